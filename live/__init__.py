@@ -1,0 +1,1 @@
+"""dany's application: OSC in/out, audio in, replay and the `dany` command line."""

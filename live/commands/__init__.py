@@ -1,0 +1,1 @@
+"""One module per `dany` subcommand: configure(parser) and run(args)."""

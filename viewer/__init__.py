@@ -1,0 +1,1 @@
+"""dany's viewer: moderngl rendering of the couple, in a window or offscreen."""
