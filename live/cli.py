@@ -6,6 +6,8 @@ import argparse
 import importlib
 import sys
 
+from engine.errors import DanyError
+
 # subcommand -> (module providing configure(parser) and run(args) -> int, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "data": ("live.commands.data", "import takes (CMU BVH pairs, AIST-M) into dany's .npz pair files"),
@@ -19,7 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-class UserError(Exception):
+class UserError(DanyError):
     """A mistake the user can fix; printed as one line, exit status 2."""
 
 
@@ -58,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return int(args._module.run(args) or 0)
-    except UserError as exc:
+    except DanyError as exc:
         print(f"dany {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
