@@ -1,0 +1,56 @@
+"""`dany data import`: convert a folder of takes into dany's .npz pair files."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from tqdm import tqdm
+
+from engine.io import find_takes, load_pair, save_take
+from live.cli import UserError
+
+CMU_ACK = (
+    "The data used in this project was obtained from mocap.cs.cmu.edu. "
+    "The database was created with funding from NSF EIA-0196217."
+)
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    sub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    imp = sub.add_parser(
+        "import",
+        help="convert CMU-style BVH pairs or AIST-M files into one .npz per take",
+        description="Convert a folder of takes into one .npz pair file per take (DESIGN.md contract). "
+        "CMU-style pairs `60_k...bvh` (lead) with `61_k...bvh` (follow); a lone BVH becomes a solo "
+        "file; AIST-M Lead-Partner files keep their music features.",
+    )
+    imp.add_argument("folder", type=Path, help="folder of BVH pairs or AIST-M files")
+    imp.add_argument("--out", type=Path, required=True, help="output folder for the .npz files")
+    imp.add_argument("--fps", type=float, default=30.0, help="frame rate to resample to (default 30)")
+    imp.add_argument("--joint-map", type=Path, help="JSON map from SMPL-24 names to this skeleton's joints")
+    imp.add_argument("--music-dir", type=Path, help="AIST-M music feature folder (<music id>.json)")
+
+
+def run(args: argparse.Namespace) -> int:
+    takes = find_takes(args.folder)
+    if not takes:
+        raise UserError(f"{args.folder}: no BVH, .npz or AIST-M files found")
+    args.out.mkdir(parents=True, exist_ok=True)
+    any_cmu = False
+    for name, lead_path, partner_path in tqdm(takes, desc="importing", unit="take"):
+        take = load_pair(
+            name, lead_path, partner_path, args.fps, joint_map=args.joint_map, music_dir=args.music_dir
+        )
+        save_take(args.out / f"{name}.npz", take)
+        any_cmu |= lead_path.suffix.lower() == ".bvh"
+        kind = "pair" if take.partner is not None else "solo"
+        tqdm.write(f"{name}: {kind}, {len(take)} frames at {take.fps:g} fps ({take.duration:.1f} s)")
+    if any_cmu and "cmu" in str(args.folder).lower():
+        (args.out / "ACKNOWLEDGEMENT.txt").write_text(
+            "CMU Graphics Lab Motion Capture Database, subjects 60 (lead) and 61 (follow), salsa.\n"
+            + CMU_ACK
+            + "\nTerms: free for research; may be included in products, not resold as data.\n"
+        )
+    print(f"wrote {len(takes)} takes to {args.out}")
+    return 0
