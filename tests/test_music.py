@@ -1,0 +1,136 @@
+"""Music features: shape, offline/streaming agreement, beats of a 120 BPM kick, bad files."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from engine.errors import AudioError
+from engine.music import (
+    BEAT,
+    CHROMA,
+    FEATURE_DIM,
+    MFCC,
+    ONSET_PEAK,
+    TEMPOGRAM,
+    MusicConfig,
+    StreamingMusicFeatures,
+    load_audio,
+    music_features,
+)
+
+KICK_MP3 = "/work/shared/data/music/808kick120bpm.mp3"
+CONFIG = MusicConfig()  # 24 kHz, 30 fps: hop 800
+TOLERANCE = 1e-4  # measured: ~1e-14 on every column; discrete columns identical
+
+
+def click_track(bpm: float, seconds: float, sample_rate: int, start: float = 0.25) -> np.ndarray:
+    """Short decaying 1 kHz clicks every beat, starting at `start` seconds."""
+    audio = np.zeros(int(seconds * sample_rate), dtype=np.float32)
+    click = np.sin(2 * np.pi * 1000 * np.arange(480) / sample_rate) * np.exp(-np.arange(480) / 100)
+    for t0 in np.arange(start, seconds - 0.05, 60.0 / bpm):
+        i = int(round(t0 * sample_rate))
+        audio[i : i + len(click)] += click.astype(np.float32)
+    return audio
+
+
+@pytest.fixture(scope="module")
+def kick() -> np.ndarray:
+    return load_audio(KICK_MP3, CONFIG.sample_rate)
+
+
+@pytest.fixture(scope="module")
+def kick_features(kick: np.ndarray) -> np.ndarray:
+    return music_features(kick, CONFIG)
+
+
+def stream(audio: np.ndarray, config: MusicConfig, chunks: list[int]) -> np.ndarray:
+    """Push audio through the streaming extractor in the given repeating chunk sizes."""
+    extractor = StreamingMusicFeatures(config)
+    out, i, j = [], 0, 0
+    while i < len(audio):
+        n = chunks[j % len(chunks)]
+        out.append(extractor.push(audio[i : i + n]))
+        i, j = i + n, j + 1
+    assert extractor.frames_out == sum(len(o) for o in out)
+    return np.concatenate(out)
+
+
+def test_shape_and_frame_count(kick: np.ndarray, kick_features: np.ndarray) -> None:
+    feats = kick_features
+    assert FEATURE_DIM == 419
+    assert feats.shape == (int(np.ceil(len(kick) / CONFIG.hop)), 419)  # 10 s at 30 fps: 301 frames
+    assert feats.dtype == np.float32 and np.isfinite(feats).all()
+    assert music_features(kick, CONFIG, n_frames=100).shape == (100, 419)
+    assert music_features(kick, CONFIG, n_frames=400).shape == (400, 419)
+    assert np.allclose(music_features(kick, CONFIG, n_frames=100), feats[:100])
+    # Chroma and tempogram are max-normalised per frame; onset peaks and beats are one-hot.
+    assert feats[:, CHROMA].max() <= 1.0 + 1e-6 and feats[100:, TEMPOGRAM][:, 0].min() > 0.99
+    assert set(np.unique(feats[:, [ONSET_PEAK, BEAT]])) <= {0.0, 1.0}
+
+
+@pytest.mark.parametrize("chunks", [[1, 2, 3], [37, 1000, 5], [8 * 800], [12345]])
+def test_streaming_matches_offline(kick: np.ndarray, kick_features: np.ndarray, chunks: list[int]) -> None:
+    offline = kick_features
+    # Sample-sized chunks cost a Python call each, so they get the first two seconds only.
+    audio = kick[: 2 * CONFIG.sample_rate + 123] if max(chunks) < 10 else kick
+    live = stream(audio, CONFIG, chunks)
+    # Streaming emits only complete frames; offline also pads the last partial one.
+    assert len(live) == len(audio) // CONFIG.hop
+    np.testing.assert_allclose(live, offline[: len(live)], atol=TOLERANCE, rtol=0)
+    assert np.array_equal(live[:, [ONSET_PEAK, BEAT]], offline[: len(live), [ONSET_PEAK, BEAT]])
+
+
+@pytest.mark.parametrize("fps", [24, 25, 60])
+def test_streaming_matches_offline_other_frame_rates(fps: int) -> None:
+    config = MusicConfig(fps=fps)
+    audio = click_track(120, 4.0, config.sample_rate)
+    live = stream(audio, config, [333, 4000])
+    np.testing.assert_allclose(live, music_features(audio, config)[: len(live)], atol=TOLERANCE, rtol=0)
+
+
+def test_kick_120bpm_beats_half_a_second_apart(kick_features: np.ndarray) -> None:
+    beats = np.flatnonzero(kick_features[:, BEAT]) / CONFIG.fps
+    settled = beats[beats > 2.0]  # warm-up: the tracker needs two kicks in its tempogram window
+    assert len(settled) >= 14
+    np.testing.assert_allclose(np.diff(settled), 0.5, atol=1.5 / CONFIG.fps)
+    # Kicks fall on whole half seconds in this file; beats mark them within a frame.
+    assert np.abs(settled - np.round(settled * 2) / 2).max() <= 1.0 / CONFIG.fps + 1e-9
+
+
+@pytest.mark.parametrize("bpm", [90.0, 150.0])
+def test_click_track_beats_and_onsets(bpm: float) -> None:
+    audio = click_track(bpm, 9.0, CONFIG.sample_rate)
+    feats = music_features(audio, CONFIG)
+    onsets = np.flatnonzero(feats[:, ONSET_PEAK]) / CONFIG.fps
+    clicks = np.arange(0.25, 8.95, 60.0 / bpm)
+    assert len(onsets) == len(clicks)
+    assert np.abs(onsets - clicks).max() <= 2.0 / CONFIG.fps  # causal: at most two frames late
+    beats = np.flatnonzero(feats[:, BEAT]) / CONFIG.fps
+    settled = np.diff(beats[beats > 3.0])
+    assert np.median(settled) == pytest.approx(60.0 / bpm, abs=1.0 / CONFIG.fps)
+
+
+def test_silence_has_no_onsets_or_beats() -> None:
+    feats = music_features(np.zeros(CONFIG.sample_rate * 3, np.float32), CONFIG)
+    assert feats[:, ONSET_PEAK].sum() == 0 and feats[:, BEAT].sum() == 0
+    assert np.isfinite(feats[:, MFCC]).all()
+
+
+def test_config_rejects_fps_that_does_not_divide_rate() -> None:
+    with pytest.raises(ValueError, match="multiple of fps"):
+        MusicConfig(sample_rate=22050, fps=60)
+
+
+def test_unreadable_or_missing_file_raises_audio_error(tmp_path) -> None:
+    bad = tmp_path / "not_audio.mp3"
+    bad.write_text("this is not an mp3\n")
+    with pytest.raises(AudioError, match="not_audio.mp3: "):
+        load_audio(bad, 24000)
+    with pytest.raises(AudioError, match="no such file"):
+        load_audio(tmp_path / "missing.ogg", 24000)
+
+
+def test_load_audio_resamples_to_mono_float32(kick: np.ndarray) -> None:
+    assert kick.dtype == np.float32 and kick.ndim == 1
+    assert len(kick) == pytest.approx(10.0 * CONFIG.sample_rate, abs=2)
