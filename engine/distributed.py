@@ -17,11 +17,15 @@ def setup() -> tuple[int, int]:
     return (dist.get_rank(), world) if dist.is_initialized() else (0, 1)
 
 
-def wrap(model: torch.nn.Module) -> torch.nn.Module:
-    """DistributedDataParallel when distributed, else the model itself."""
-    if dist.is_initialized():
-        return torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True)
-    return model
+def average_gradients(params: list[torch.nn.Parameter]) -> None:
+    """Mean of the gradients over ranks (what DistributedDataParallel does, for any call graph)."""
+    if not dist.is_initialized():
+        return
+    world = dist.get_world_size()
+    for p in params:
+        if p.grad is not None:
+            dist.all_reduce(p.grad)
+            p.grad.div_(world)
 
 
 def is_main() -> bool:

@@ -64,7 +64,6 @@ def fit(
         if "train" in data:
             opt.load_state_dict(data["train"]["optimizer"])
             step = int(data["train"]["step"])
-    ddp = distributed.wrap(model)
 
     def schedule(s: int) -> float:
         if s < cfg.warmup:
@@ -84,9 +83,10 @@ def fit(
             break
         for group in opt.param_groups:
             group["lr"] = cfg.lr * schedule(step)
-        losses = loss_fn(ddp, batch, gen)
+        losses = loss_fn(model, batch, gen)
         opt.zero_grad(set_to_none=True)
         losses["total"].backward()
+        distributed.average_gradients(params)
         torch.nn.utils.clip_grad_norm_(params, 1.0)
         opt.step()
         step += 1

@@ -1,0 +1,68 @@
+"""The training pipeline: VQ-VAE, then DPGD, then DMTD, each resumable, into one model file."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from engine import distributed
+from engine.checkpoint import load_checkpoint, load_state
+from engine.dataset import load_takes, split_by_take
+from engine.io import Take
+from engine.model import DanyModel, ModelConfig
+from engine.placement import Placement
+from engine.takemusic import attach_music
+from engine.train_diffusion import fit_statistics, train_stage
+from engine.train_vqvae import KIND as VQVAE_KIND
+from engine.train_vqvae import ReconReport, reconstruction_report, train_vqvae
+from engine.training import TrainConfig
+
+STAGES = ("vqvae", "dpgd", "dmtd")
+HELD_OUT_CMU = ("take_03", "take_10")
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    model: ModelConfig = field(default_factory=ModelConfig)
+    vqvae: TrainConfig = field(default_factory=lambda: TrainConfig(steps=3000, batch_size=32, lr=3e-4))
+    dpgd: TrainConfig = field(default_factory=lambda: TrainConfig(steps=3000, batch_size=64, lr=3e-4))
+    dmtd: TrainConfig = field(default_factory=lambda: TrainConfig(steps=6000, batch_size=64, lr=3e-4))
+
+
+@dataclass
+class Data:
+    train: list[Take]
+    held_out: list[Take]
+
+
+def prepare_data(folder: str | Path, fps: float, held_out: Sequence[str]) -> Data:
+    """Takes at the model rate, split by take, with music features (percussion where none)."""
+    takes = attach_music(load_takes(folder, fps))
+    train, test = split_by_take(takes, [h for h in held_out if h in {t.name for t in takes}])
+    return Data(train, test)
+
+
+def run_stage(stage: str, data: Data, cfg: PipelineConfig, run_dir: Path, *, resume: bool = True) -> DanyModel:
+    """Train one stage (earlier stages must exist in run_dir) and return the model so far."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    model = DanyModel(cfg.model, Placement.fit(data.train))
+    started = time.time()
+    if stage == "vqvae":
+        train_vqvae(data.train, cfg.model.vqvae, cfg.vqvae, run_dir / "vqvae.pt",
+                    window_units=cfg.model.window_units, resume=resume)
+    vq = load_checkpoint(run_dir / "vqvae.pt", VQVAE_KIND)
+    load_state(model.vqvae, vq["state"], run_dir / "vqvae.pt")
+    fit_statistics(model, data.train)
+    if stage in ("dmtd",) and (run_dir / "dpgd.pt").exists():
+        load_state(model, load_checkpoint(run_dir / "dpgd.pt", "dpgd")["state"], run_dir / "dpgd.pt")
+    if stage in ("dpgd", "dmtd"):
+        train_stage(model, stage, data.train, getattr(cfg, stage), run_dir / f"{stage}.pt", resume=resume)
+    if distributed.is_main():
+        (run_dir / f"{stage}.seconds").write_text(f"{time.time() - started:.0f}\n")
+    return model.eval()
+
+
+def vqvae_report(model: DanyModel, data: Data) -> ReconReport:
+    return reconstruction_report(model.vqvae, data.held_out or data.train)

@@ -1,0 +1,184 @@
+"""LeadStream: resampling by timestamp, gap bridging, disorder, sender restarts, units."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from live.lead_stream import LeadStream, ModelFrame, Notice, units
+from live.osc_in import LeadFrame
+
+MODEL_FPS = 30.0
+VELOCITY = np.linspace(-1.0, 1.0, 72).reshape(24, 3)  # m/s per coordinate
+
+
+def linear_pose(t: float) -> np.ndarray:
+    """A known linear motion: every coordinate moves at its own constant speed."""
+    return (0.5 + VELOCITY * t).astype(np.float32)
+
+
+def lead(frame: int, t: float, arrival: float | None = None, origin: float = 0.0) -> LeadFrame:
+    return LeadFrame(frame, t, linear_pose(t - origin), arrival)
+
+
+def frames_of(out) -> list[ModelFrame]:
+    return [o for o in out if isinstance(o, ModelFrame)]
+
+
+def notices_of(out) -> list[Notice]:
+    return [o for o in out if isinstance(o, Notice)]
+
+
+def feed(stream: LeadStream, inputs) -> list:
+    out = []
+    for f in inputs:
+        out += stream.push(f)
+    return out
+
+
+@pytest.mark.parametrize("in_fps", [24.0, 60.0, 120.0])
+def test_resamples_by_timestamp_to_exact_interpolated_values(in_fps):
+    t0 = 1000.25  # any origin on the sender's clock
+    n_in = int(2 * in_fps)
+    stream = LeadStream(MODEL_FPS)
+    out = frames_of(feed(stream, [lead(i, t0 + i / in_fps, origin=t0) for i in range(n_in)]))
+    last_t = t0 + (n_in - 1) / in_fps
+    expected_n = int(np.floor((last_t - t0) * MODEL_FPS + 1e-6)) + 1
+    assert [f.index for f in out] == list(range(expected_n))
+    for k, f in enumerate(out):
+        assert f.time == pytest.approx(t0 + k / MODEL_FPS, abs=1e-9)
+        np.testing.assert_allclose(f.joints, linear_pose(k / MODEL_FPS), atol=2e-6)
+    assert stream.stats["accepted"] == n_in and stream.dropped == 0
+
+
+def test_jittered_input_still_lands_on_model_times():
+    rng = np.random.default_rng(1)
+    times = np.cumsum(rng.uniform(0.5, 1.5, size=200) / 90.0)
+    out = frames_of(feed(LeadStream(MODEL_FPS), [lead(i, t) for i, t in enumerate(times)]))
+    ts = np.array([f.time for f in out])
+    np.testing.assert_allclose(np.diff(ts), 1 / MODEL_FPS, atol=1e-9)
+    for f in out:
+        np.testing.assert_allclose(f.joints, linear_pose(f.time), atol=2e-6)
+
+
+def test_short_gap_is_bridged_by_interpolation():
+    # 60 Hz with 0.3 s of dropped packets in the middle
+    times = [i / 60 for i in range(60) if not 20 <= i < 38]
+    stream = LeadStream(MODEL_FPS, max_gap=0.5)
+    out = feed(stream, [lead(round(t * 60), t) for t in times])
+    assert notices_of(out) == []
+    fs = frames_of(out)
+    assert [f.index for f in fs] == list(range(len(fs)))
+    assert len(fs) == 30  # 0 .. 59/60 s at 30 Hz
+    for f in fs:
+        np.testing.assert_allclose(f.joints, linear_pose(f.time), atol=2e-6)
+
+
+def test_long_gap_stops_then_resumes_with_a_new_origin_on_a_unit_boundary():
+    stream = LeadStream(MODEL_FPS, max_gap=0.5)
+    first = [lead(i, i / 60) for i in range(21)]  # 0 .. 1/3 s: model frames 0..10
+    second = [lead(100 + i, 5.01 + i / 60) for i in range(10)]
+    out = feed(stream, first + second)
+    kinds = [(n.kind, n.index) for n in notices_of(out)]
+    assert kinds == [("stopped", 11), ("resumed", 16)]
+    fs = frames_of(out)
+    assert [f.index for f in fs] == list(range(len(fs)))
+    held = [f for f in fs if f.held]
+    assert [f.index for f in held] == [11, 12, 13, 14, 15]  # the last unit completed, pose held
+    np.testing.assert_array_equal(held[-1].joints, linear_pose(20 / 60))
+    resumed = [f for f in fs if f.segment == 1]
+    assert resumed[0].index == 16 and resumed[0].time == pytest.approx(5.01)
+    assert resumed[1].time == pytest.approx(5.01 + 1 / MODEL_FPS)
+
+
+def test_poll_detects_a_stopped_lead_from_the_arrival_clock():
+    stream = LeadStream(MODEL_FPS, max_gap=0.5)
+    feed(stream, [lead(i, i / 30, arrival=100 + i / 30) for i in range(5)])
+    assert stream.poll(100.4) == []
+    out = stream.poll(100.8)
+    assert [(n.kind, n.index) for n in notices_of(out)] == [("stopped", 5)]
+    assert [f.index for f in frames_of(out)] == [5, 6, 7]
+    assert not stream.streaming
+    out = stream.push(lead(50, 9.0, arrival=105.0))
+    assert [n.kind for n in notices_of(out)] == ["resumed"]
+    assert frames_of(out)[0].index == 8
+
+
+def test_out_of_order_and_duplicate_frames_are_dropped_and_counted():
+    order = [0, 1, 2, 4, 3, 5, 5, 6, 7, 8]
+    stream = LeadStream(MODEL_FPS)
+    out = feed(stream, [lead(i, i / 30) for i in order])
+    assert [f.index for f in frames_of(out)] == [0, 1, 2, 3, 4, 5, 6, 7, 8]
+    assert notices_of(out) == []
+    # frame 3 (late) and the second 5 (duplicate) are held as a possible new sender, then dropped
+    stream.stop()
+    assert stream.stats["out_of_order"] == 2 and stream.dropped == 2
+    assert stream.stats["accepted"] == 8
+
+
+def test_sender_restart_is_reported_then_followed():
+    stream = LeadStream(MODEL_FPS)
+    old = [lead(1000 + i, 50 + i / 30) for i in range(12)]
+    new = [lead(i, i / 30) for i in range(10)]  # counter and clock reset
+    out = feed(stream, old + new)
+    notes = notices_of(out)
+    assert [n.kind for n in notes] == ["sender_restart"]
+    assert "1011 to 0" in notes[0].detail
+    fs = frames_of(out)
+    assert [f.index for f in fs] == list(range(len(fs)))
+    new_seg = [f for f in fs if f.segment == 1]
+    assert new_seg[0].index == 16  # old unit completed by holding, new sender from a unit boundary
+    assert [f.time for f in new_seg] == pytest.approx([k / 30 for k in range(10)])  # no frame lost
+    assert stream.dropped == 0
+
+
+def test_two_interleaved_senders_are_reported_not_mixed():
+    stream = LeadStream(MODEL_FPS)
+    inputs = []
+    for i in range(40):
+        inputs.append(lead(500 + i, 10 + i / 30))  # sender A
+        other = LeadFrame(20 + i, 3 + i / 30, np.full((24, 3), 9.0, np.float32))  # sender B
+        inputs.append(other)
+    out = feed(stream, inputs)
+    notes = notices_of(out)
+    assert [n.kind for n in notes] == ["second_sender"]
+    fs = frames_of(out)
+    assert len(fs) == 40 and all(f.segment == 0 for f in fs)
+    assert not any((f.joints == 9.0).any() for f in fs)  # B never leaks into the stream
+    assert stream.dropped + stream.pending == 40
+
+
+def test_clock_jump_without_a_pause_is_not_a_stop():
+    stream = LeadStream(MODEL_FPS)
+    inputs = [lead(i, i / 30, arrival=i / 30) for i in range(10)]
+    inputs += [lead(10 + i, 7000 + i / 30, arrival=(10 + i) / 30) for i in range(6)]
+    out = feed(stream, inputs)
+    assert [n.kind for n in notices_of(out)] == ["sender_restart"]
+
+
+def test_units_group_eight_frames_complete_after_the_eighth():
+    stream = LeadStream(MODEL_FPS)
+    out = feed(stream, [lead(i, i / 30) for i in range(20)])
+    us = list(units(out))
+    assert [u.index for u in us] == [0, 1]  # frames 16..19 are an incomplete unit
+    assert us[1].frames.tolist() == list(range(8, 16))
+    assert us[1].joints.shape == (8, 24, 3) and us[1].joints.dtype == np.float32
+    np.testing.assert_allclose(us[1].times, np.arange(8, 16) / 30)
+    # an assembler that joins mid-unit waits for the next unit boundary
+    assert [u.index for u in units(frames_of(out)[3:19])] == [1]
+
+
+def test_units_across_a_stop():
+    stream = LeadStream(MODEL_FPS)
+    out = feed(stream, [lead(i, i / 30) for i in range(20)])
+    out += stream.stop()
+    us = list(units(out))
+    assert [u.index for u in us] == [0, 1, 2]
+    assert us[2].held.tolist() == [False] * 4 + [True] * 4
+
+
+def test_constructor_validates():
+    with pytest.raises(ValueError):
+        LeadStream(0)
+    with pytest.raises(ValueError):
+        LeadStream(30, max_gap=0)

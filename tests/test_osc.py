@@ -1,0 +1,339 @@
+"""OSC in and out: parsing from raw bytes, a fuzz of malformed datagrams, the paced sender."""
+
+from __future__ import annotations
+
+import socket
+import struct
+
+import numpy as np
+import pytest
+from pythonosc.osc_message import OscMessage
+from pythonosc.osc_message_builder import OscMessageBuilder
+
+from live.osc_in import InputHandler, LeadFrame, OscReceiver, Rejected, parse_datagram
+from live.osc_out import (
+    PartnerSender,
+    PartnerUnit,
+    UnitStatus,
+    encode_joints,
+    parse_address,
+    parse_destinations,
+)
+
+B = OscMessageBuilder
+
+
+def lead_bytes(frame: int, t: float, joints: np.ndarray, time_type: str = B.ARG_TYPE_DOUBLE) -> bytes:
+    b = B("/lead/joints")
+    b.add_arg(frame, B.ARG_TYPE_INT)
+    b.add_arg(t, time_type)
+    for v in np.asarray(joints, dtype=np.float32).ravel().tolist():
+        b.add_arg(v, B.ARG_TYPE_FLOAT)
+    return b.build().dgram
+
+
+def ctl_bytes(name: str, *args) -> bytes:
+    b = B(f"/ctl/{name}")
+    for a in args:
+        b.add_arg(a)
+    return b.build().dgram
+
+
+def pose(k: float) -> np.ndarray:
+    return (np.arange(72, dtype=np.float32).reshape(24, 3) * 0.01 + k * 0.001).astype(np.float32)
+
+
+@pytest.mark.parametrize("time_type", [B.ARG_TYPE_FLOAT, B.ARG_TYPE_DOUBLE])
+def test_lead_frame_parses_with_float_or_double_time(time_type):
+    joints = pose(3)
+    (event,) = parse_datagram(lead_bytes(7, 1.5, joints, time_type), arrival=2.0)
+    assert isinstance(event, LeadFrame)
+    assert event.frame == 7 and event.time == 1.5 and event.arrival == 2.0
+    assert event.joints.shape == (24, 3) and event.joints.dtype == np.float32
+    np.testing.assert_array_equal(event.joints, joints)
+
+
+def test_decoder_agrees_with_python_osc():
+    dgram = lead_bytes(12, 1234567.125, pose(9))
+    msg = OscMessage(dgram)
+    (event,) = parse_datagram(dgram)
+    assert [event.frame, event.time] == msg.params[:2]
+    np.testing.assert_array_equal(event.joints.ravel(), np.float32(msg.params[2:]))
+
+
+def test_bundle_of_frames():
+    from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
+
+    bb = OscBundleBuilder(IMMEDIATELY)
+    for k in range(3):
+        bb.add_content(OscMessage(lead_bytes(k, k / 60, pose(k))))
+    events = parse_datagram(bb.build().dgram)
+    assert [e.frame for e in events] == [0, 1, 2]
+
+
+def bad_lead(kind: str) -> bytes:
+    good = lead_bytes(1, 0.1, pose(1))
+    if kind == "truncated":
+        return good[:-4]
+    if kind == "nan":
+        j = pose(1)
+        j[5, 1] = np.nan
+        return lead_bytes(1, 0.1, j)
+    if kind == "inf_time":
+        return lead_bytes(1, float("inf"), pose(1))
+    if kind == "huge":
+        j = pose(1)
+        j[0, 0] = 25.0
+        return lead_bytes(1, 0.1, j)
+    if kind == "arity":
+        b = B("/lead/joints")
+        b.add_arg(1)
+        b.add_arg(0.1)
+        for _ in range(71):
+            b.add_arg(0.0)
+        return b.build().dgram
+    if kind == "types":
+        b = B("/lead/joints")
+        b.add_arg(1.0, B.ARG_TYPE_FLOAT)  # frame as a float
+        b.add_arg(0.1, B.ARG_TYPE_DOUBLE)
+        for _ in range(72):
+            b.add_arg(0.0, B.ARG_TYPE_FLOAT)
+        return b.build().dgram
+    if kind == "string":
+        b = B("/lead/joints")
+        b.add_arg(1)
+        b.add_arg("x")
+        for _ in range(72):
+            b.add_arg(0.0)
+        return b.build().dgram
+    raise AssertionError(kind)
+
+
+@pytest.mark.parametrize(
+    "kind,reason",
+    [
+        ("truncated", "undecodable"),
+        ("nan", "non_finite"),
+        ("inf_time", "non_finite"),
+        ("huge", "out_of_range"),
+        ("arity", "arity"),
+        ("types", "types"),
+        ("string", "types"),
+    ],
+)
+def test_bad_lead_messages_are_rejected_with_a_reason(kind, reason):
+    (result,) = parse_datagram(bad_lead(kind))
+    assert isinstance(result, Rejected)
+    assert result.reason == reason
+
+
+def test_garbage_and_unknown_addresses():
+    assert parse_datagram(b"\xff\xfe\x00\x01")[0].reason == "undecodable"
+    assert parse_datagram(b"")[0].reason == "undecodable"
+    assert parse_datagram(b"/lead\xff\x00\x00")[0].reason == "undecodable"
+    assert parse_datagram(ctl_bytes("volume", 1.0))[0].reason == "unknown_address"
+
+
+def test_controls_are_clamped_and_counted():
+    handler = InputHandler()
+    for dgram in [
+        ctl_bytes("lambda", 1.7),
+        ctl_bytes("alpha", 9.0),
+        ctl_bytes("chi", -0.5),
+        ctl_bytes("steps", 80),
+        ctl_bytes("steps", 4),
+        ctl_bytes("reset"),
+        ctl_bytes("reset", 1.0),
+        ctl_bytes("reset", 0.0),  # a button's release: ignored, not a second reset
+        ctl_bytes("lambda", float("nan")),
+        ctl_bytes("alpha", "high"),
+    ]:
+        handler.handle(dgram)
+    got = [(c.name, c.value, c.clamped) for c in handler.controls.drain()]
+    assert got == [
+        ("lambda", 1.0, True),
+        ("alpha", 9.0, False),
+        ("chi", 0.0, True),
+        ("steps", 50, True),
+        ("steps", 4, False),
+        ("reset", None, False),
+        ("reset", None, False),
+    ]
+    snap = handler.stats.snapshot()
+    assert snap["clamped"] == {"lambda": 1, "chi": 1, "steps": 1}
+    assert snap["rejected"] == {"non_finite": 1, "types": 1}
+
+
+def _with_value(valid: bytes, index: int, value: float) -> bytes:
+    """`valid` with the float argument `index` (0 = first joint coordinate) overwritten."""
+    buf = bytearray(valid)
+    struct.pack_into(">f", buf, len(valid) - 4 * (72 - index), value)
+    return bytes(buf)
+
+
+def _malformed(rng: np.random.Generator, valid: bytes) -> bytes:
+    """One malformed datagram of a random kind, made from a valid lead message."""
+    kind = rng.integers(8)
+    if kind == 0:
+        return rng.bytes(int(rng.integers(0, 400)))
+    if kind == 1:
+        return valid[: int(rng.integers(0, len(valid)))]
+    if kind == 2:  # flip bytes in the address or type tags (a flipped float is just another float)
+        buf = bytearray(valid)
+        for i in rng.integers(0, valid.index(b",") + 76, size=int(rng.integers(1, 6))):
+            buf[i] = int(rng.integers(256))
+        return bytes(buf)
+    if kind == 3:
+        return _with_value(valid, int(rng.integers(72)), float(rng.choice([np.nan, np.inf, -np.inf])))
+    if kind == 4:
+        return _with_value(valid, int(rng.integers(72)), float(rng.choice([1e6, -50.0, 3e38])))
+    if kind == 5:  # wrong arity
+        n = int(rng.choice([0, 1, 2, 73, 75, 200]))
+        return b"/lead/joints\x00\x00\x00\x00" + _tags("," + "f" * n) + b"\x00" * (4 * n)
+    if kind == 6:  # wrong type tags, right length
+        buf = bytearray(valid)
+        tag_start = valid.index(b",")
+        buf[tag_start + 1 + int(rng.integers(74))] = ord(rng.choice(list("sbTFNrmt")))
+        return bytes(buf)
+    return b"/lead/joints\x00\x00\x00\x00" + rng.bytes(int(rng.integers(0, 40)) * 4)
+
+
+def _tags(text: str) -> bytes:
+    raw = text.encode() + b"\x00"
+    return raw + b"\x00" * (-len(raw) % 4)
+
+
+def test_fuzz_malformed_datagrams_interleaved_with_a_valid_stream():
+    rng = np.random.default_rng(0)
+    handler = InputHandler(frame_capacity=100_000)
+    template = lead_bytes(3, 0.5, pose(3))
+    valid_sent = []
+    n_bad = 12_000
+    for i in range(n_bad):
+        if i % 10 == 0:
+            frame = len(valid_sent)
+            valid_sent.append(frame)
+            handler.handle(lead_bytes(frame, frame / 60, pose(frame)))
+        handler.handle(_malformed(rng, template))
+    frames = handler.frames.drain()
+    ok = [f for f in frames if f.time == f.frame / 60 and np.array_equal(f.joints, pose(f.frame))]
+    assert [f.frame for f in ok] == valid_sent
+    snap = handler.stats.snapshot()
+    # Every datagram is counted once; a few random flips of padding bytes still make a
+    # well-formed frame (of the template's pose), which is accepted and counted as such.
+    assert snap["accepted"].get("lead", 0) + sum(snap["rejected"].values()) == n_bad + len(valid_sent)
+    assert snap["accepted"]["lead"] == len(frames)
+    ok_ids = {id(f) for f in ok}
+    assert all(f.frame == 3 for f in frames if id(f) not in ok_ids)
+    assert len(frames) - len(valid_sent) < n_bad * 0.02
+
+
+def test_receiver_over_loopback():
+    with OscReceiver("127.0.0.1", 0) as rx:
+        host, port = rx.address
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        for k in range(5):
+            tx.sendto(lead_bytes(k, k / 30, pose(k)), (host, port))
+        tx.sendto(b"garbage!", (host, port))
+        tx.sendto(ctl_bytes("lambda", 0.25), (host, port))
+        tx.close()
+        got: list = []
+        while len(got) < 5 and rx.frames.wait(2.0):
+            got += rx.frames.drain()
+        assert rx.controls.wait(2.0)
+    assert [f.frame for f in got] == [0, 1, 2, 3, 4]
+    assert all(f.source[0] == "127.0.0.1" for f in got)
+    assert rx.controls.drain()[0].value == 0.25
+    assert rx.stats.snapshot()["rejected"] == {"undecodable": 1}
+
+
+def test_receiver_port_in_use_is_a_user_error():
+    from live.cli import UserError
+
+    with OscReceiver("127.0.0.1", 0) as rx, pytest.raises(UserError, match="cannot listen"):
+        OscReceiver(*rx.address)
+
+
+# ---- output ----
+
+
+def test_parse_destinations():
+    assert parse_destinations("127.0.0.1:9011,localhost:9012") == [("127.0.0.1", 9011), ("localhost", 9012)]
+    assert parse_destinations("[::1]:9011") == [("::1", 9011)]
+    assert parse_address("9011") == ("127.0.0.1", 9011)
+    for bad in ["", "host:", ":9011", "host:99999", "host:abc", "[::1]9011"]:
+        with pytest.raises(ValueError):
+            parse_destinations(bad)
+
+
+def test_encode_joints_round_trips_through_python_osc():
+    j = pose(2)
+    msg = OscMessage(encode_joints("/partner/joints", 40, 12.345678901, j))
+    assert msg.address == "/partner/joints"
+    assert msg.params[0] == 40 and msg.params[1] == 12.345678901  # double keeps the time exact
+    np.testing.assert_array_equal(np.float32(msg.params[2:]).reshape(24, 3), j)
+
+
+def _receiver_socket() -> socket.socket:
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(3.0)
+    return rx
+
+
+def test_paced_sender_sends_one_datagram_per_frame_in_order():
+    fps = 60.0
+    rx1, rx2 = _receiver_socket(), _receiver_socket()
+    dests = [rx1.getsockname(), rx2.getsockname()]
+    with PartnerSender(dests, fps) as sender:
+        for u in range(3):
+            frames = np.arange(8 * u, 8 * u + 8)
+            status = UnitStatus(aligned=u % 2 == 0, compute_ms=12.5, lam=0.5, dropped_inputs=u, mode="normal")
+            joints = np.stack([pose(f) for f in frames])
+            sender.push(PartnerUnit(u, frames, 100.0 + frames / fps, joints, status))
+        for rx in (rx1, rx2):
+            joints_msgs, status_msgs = [], []
+            while len(joints_msgs) < 24:
+                msg = OscMessage(rx.recv(2048))  # one datagram = one message, never a bundle
+                (joints_msgs if msg.address == "/partner/joints" else status_msgs).append(msg)
+            assert [m.params[0] for m in joints_msgs] == list(range(24))
+            assert [m.params[1] for m in joints_msgs] == [100.0 + f / fps for f in range(24)]
+            assert all(len(m.params) == 74 for m in joints_msgs)
+            assert [m.params[:2] + m.params[4:] for m in status_msgs] == [
+                [0, 1, 0, "normal"],
+                [1, 0, 1, "normal"],
+                [2, 1, 2, "normal"],
+            ]
+    assert sender.sent_frames == 24 and sender.dropped_units == 0
+    rx1.close()
+    rx2.close()
+
+
+def test_sender_schedule_follows_lead_time_and_catches_up():
+    """With a fake clock: frames go out at their lead time + offset, overdue ones at once."""
+
+    class Clock:
+        now = 0.0
+
+    clock = Clock()
+    sender = PartnerSender([("127.0.0.1", 9)], 30.0, clock=lambda: clock.now)
+    assert sender._deadline(10.0) == 0.0  # first frame fixes the offset: -10 s
+    assert sender._deadline(10.5) == pytest.approx(0.5)
+    clock.now = 0.7
+    assert sender._deadline(10.6) == pytest.approx(0.6)  # overdue: sent now, schedule kept
+    assert sender._deadline(500.0) == 0.7 and sender.reanchors == 1  # lead clock jumped
+    sender.close()
+
+
+def test_unit_shape_is_checked():
+    with pytest.raises(ValueError, match="unit 3"):
+        PartnerUnit(3, np.arange(8), np.zeros(7), np.zeros((8, 24, 3)))
+
+
+def test_status_message_layout():
+    from live.osc_out import encode_status
+
+    msg = OscMessage(encode_status(5, UnitStatus(True, 33.0, 0.25, 2, "fewer_steps")))
+    assert msg.address == "/engine/status"
+    assert msg.params == [5, 1, 33.0, 0.25, 2, "fewer_steps"]
+    assert struct.calcsize(">iiffi") < len(msg.dgram)

@@ -1,0 +1,110 @@
+"""`dany replay`: a recorded lead over OSC on loopback, received frame by frame."""
+
+from __future__ import annotations
+
+import socket
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from engine.io import load_take, resample
+from live.cli import main
+from live.lead_stream import LeadStream, ModelFrame
+from live.osc_in import InputHandler
+
+TAKE = Path(__file__).resolve().parents[1] / "data" / "cmu_salsa" / "take_10.npz"
+pytestmark = pytest.mark.skipif(not TAKE.exists(), reason="CMU takes not converted")
+
+
+@pytest.fixture
+def rx():
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(0.2)
+    yield sock
+    sock.close()
+
+
+def received(sock: socket.socket) -> list[bytes]:
+    out = []
+    try:
+        while True:
+            out.append(sock.recv(4096))
+    except TimeoutError:
+        return out
+
+
+def replay(sock: socket.socket, *args: str) -> tuple[int, InputHandler]:
+    port = sock.getsockname()[1]
+    rc = main(["replay", str(TAKE), "--osc-out", f"127.0.0.1:{port}", "--quiet", *args])
+    handler = InputHandler()
+    for dgram in received(sock):
+        handler.handle(dgram)
+    return rc, handler
+
+
+def test_replay_sends_every_frame_in_order(rx):
+    rc, handler = replay(rx, "--duration", "1", "--speed", "4")
+    assert rc == 0
+    frames = handler.frames.drain()
+    assert handler.stats.total_rejected == 0
+    # 1 s of replay at 4x a 30 fps take: 120 frames, numbered and stamped from the start
+    assert [f.frame for f in frames] == list(range(120))
+    np.testing.assert_allclose([f.time for f in frames], np.arange(120) / 120.0, atol=1e-12)
+    lead = load_take(TAKE).lead
+    for f in frames[::17]:
+        np.testing.assert_array_equal(f.joints, lead[f.frame])
+
+
+def test_replay_resampled_rate_and_start_frame(rx):
+    rc, handler = replay(rx, "--rate", "60", "--start-frame", "100", "--count", "12", "--speed", "4")
+    assert rc == 0
+    frames = handler.frames.drain()
+    assert [f.frame for f in frames] == list(range(12))
+    np.testing.assert_allclose([f.time for f in frames], np.arange(12) / 240.0, atol=1e-12)
+    expected = resample(load_take(TAKE).lead[100:], 30.0, 60.0)[:12]
+    np.testing.assert_array_equal(np.stack([f.joints for f in frames]), expected)
+
+
+def test_replay_loops_with_continuing_counter(rx):
+    rc, handler = replay(rx, "--start-frame", "295", "--loop", "--count", "12", "--speed", "8")
+    frames = handler.frames.drain()
+    assert rc == 0 and [f.frame for f in frames] == list(range(12))
+    lead = load_take(TAKE).lead
+    np.testing.assert_array_equal(frames[5].joints, lead[295])  # the loop starts over at --start-frame
+
+
+def test_replay_into_lead_stream_gives_the_take_at_model_rate(rx):
+    """Through the real parser and resampler: at 2x, every other sent frame is a model frame."""
+    rc, handler = replay(rx, "--count", "24", "--speed", "2")
+    stream = LeadStream(30.0)
+    out = [o for f in handler.frames.drain() for o in stream.push(f)]
+    model = [o for o in out if isinstance(o, ModelFrame)]
+    assert [m.index for m in model] == list(range(12))
+    lead = load_take(TAKE).lead
+    for m in model:
+        np.testing.assert_allclose(m.joints, lead[2 * m.index], atol=1e-5)
+
+
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (["--osc-out", "localhost"], "port must be a number"),
+        (["--speed", "0"], "--speed must be above 0"),
+        (["--duration", "inf"], "--duration must be a positive number"),
+        (["--start-frame", "100000"], "has 300 frames"),
+        (["--count", "0"], "--count must be at least 1"),
+        (["--music", "/nonexistent/song.wav"], "no such file"),
+    ],
+)
+def test_user_mistakes_are_one_line(args, message, capsys):
+    assert main(["replay", str(TAKE), "--quiet", *args]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_missing_file_is_one_line(capsys):
+    assert main(["replay", "/nonexistent/take.npz"]) == 2
+    assert "no such file" in capsys.readouterr().err
