@@ -1,0 +1,183 @@
+"""`dany view`: see the couple dance, in a window, as a PNG, an MP4 or a GIF, or live over OSC."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from engine.errors import MotionFormatError
+from engine.skeleton import NUM_JOINTS
+
+WINDOW_SIZE = (1280, 720)
+GIF_SIZE = (640, 360)
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """Add the options of `dany view`."""
+    parser.add_argument("file", nargs="?", type=Path, help="a motion .npz (lead, optional partner)")
+    out = parser.add_mutually_exclusive_group()
+    out.add_argument("--png", type=Path, metavar="OUT.png", help="write one frame to a PNG")
+    out.add_argument("--video", type=Path, metavar="OUT.mp4", help="write the whole take to an MP4")
+    out.add_argument("--gif", type=Path, metavar="OUT.gif", help="write the whole take to a GIF (<= 50 fps)")
+    out.add_argument("--osc", metavar="HOST:PORT", help="live: listen for /lead/joints, /partner/joints")
+    parser.add_argument(
+        "--frame", type=int, default=0, metavar="N", help="the frame for --png, or where the window starts"
+    )
+    parser.add_argument("--size", metavar="WxH", help="pixels (default 1280x720; 640x360 for --gif)")
+    parser.add_argument(
+        "--ctl", metavar="HOST:PORT", help="with --osc: send [ and ] as /ctl/lambda to the engine here"
+    )
+    parser.add_argument("--max-frames", type=int, metavar="N", help="close the window after drawing N frames")
+    parser.add_argument("--stats", action="store_true", help="print the measured frame rate at the end")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run `dany view` with parsed args."""
+    from live.cli import UserError
+
+    if args.osc is not None:
+        if args.file is not None:
+            raise UserError("give either a FILE or --osc, not both")
+        return _view_osc(args)
+    if args.file is None:
+        raise UserError("give a motion FILE.npz to view, or --osc HOST:PORT for a live stream")
+    clip = load_clip(args.file)
+    out = args.png or args.video or args.gif
+    if out is not None and not out.resolve().parent.is_dir():
+        raise UserError(f"{out}: folder {out.parent} does not exist")
+    if not 0 <= args.frame < len(clip):
+        raise UserError(f"--frame {args.frame} is outside the take (0..{len(clip) - 1})")
+    if args.max_frames is not None and args.max_frames < 1:
+        raise UserError("--max-frames must be at least 1")
+    if args.png is not None:
+        from viewer.offscreen import write_png
+
+        write_png(args.png, clip, args.frame, _size(args.size, WINDOW_SIZE))
+        print(f"wrote {args.png}")
+        return 0
+    if args.video is not None or args.gif is not None:
+        size = _size(args.size, GIF_SIZE if args.gif else WINDOW_SIZE)
+        return _export(args.video or args.gif, clip, size, args)
+    from viewer.window import FileSource
+
+    return _window(FileSource(clip, start=args.frame), args, title=f"dany: {args.file.name}")
+
+
+def load_clip(path: Path):
+    """Read a motion .npz of the contract (lead, optional partner and aligned, fps) into a Clip."""
+    from viewer.scene import Clip
+
+    if not path.is_file():
+        raise MotionFormatError(f"{path}: no such file")
+    with open(path, "rb") as f:
+        if f.read(2) != b"PK":  # numpy would read other files as pickles and say so, confusingly
+            raise MotionFormatError(f"{path}: not an .npz file")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+    except (OSError, ValueError, zipfile.BadZipFile) as exc:
+        raise MotionFormatError(f"{path}: not a readable .npz ({exc})") from exc
+    if "lead" not in arrays or "fps" not in arrays:
+        raise MotionFormatError(f"{path}: needs arrays 'lead' and 'fps' (has {sorted(arrays)})")
+    lead = _joints(path, "lead", arrays["lead"])
+    partner = _joints(path, "partner", arrays["partner"]) if "partner" in arrays else None
+    if partner is not None and len(partner) != len(lead):
+        raise MotionFormatError(f"{path}: partner has {len(partner)} frames, lead {len(lead)}")
+    aligned = arrays.get("aligned")
+    if aligned is not None and aligned.shape != (len(lead),):
+        raise MotionFormatError(f"{path}: aligned has shape {aligned.shape}, expected ({len(lead)},)")
+    fps = float(arrays["fps"])
+    if not fps > 0:
+        raise MotionFormatError(f"{path}: fps must be positive, got {fps}")
+    lam = float(arrays["lam"]) if "lam" in arrays and arrays["lam"].size == 1 else None
+    if aligned is not None:
+        aligned = aligned.astype(bool)
+    return Clip(lead=lead, partner=partner, aligned=aligned, fps=fps, lam=lam)
+
+
+def _joints(path: Path, key: str, array: np.ndarray) -> np.ndarray:
+    if array.ndim != 3 or array.shape[1:] != (NUM_JOINTS, 3) or len(array) == 0:
+        raise MotionFormatError(f"{path}: '{key}' has shape {array.shape}, expected (T, {NUM_JOINTS}, 3)")
+    return array.astype(np.float32, copy=False)
+
+
+def _size(text: str | None, default: tuple[int, int]) -> tuple[int, int]:
+    from live.cli import UserError
+
+    if text is None:
+        return default
+    w, sep, h = text.lower().partition("x")
+    if not sep or not w.isdigit() or not h.isdigit() or not (16 <= int(w) <= 8192 and 16 <= int(h) <= 8192):
+        raise UserError(f"--size {text}: expected WxH with 16..8192 pixels each, e.g. 1280x720")
+    # video encoders want even sizes; rounding down by one pixel is invisible
+    return int(w) // 2 * 2, int(h) // 2 * 2
+
+
+def _export(path: Path, clip, size: tuple[int, int], args) -> int:
+    from live.cli import UserError
+    from viewer.offscreen import export
+
+    if path.suffix.lower() not in (".mp4", ".gif", ".mov", ".mkv"):
+        raise UserError(f"{path}: unknown video type (use .mp4 or .gif)")
+    start = time.perf_counter()
+    seconds = export(path, clip, size, progress=sys.stderr.isatty())
+    total = time.perf_counter() - start
+    print(f"wrote {path} ({len(seconds)} frames)")
+    if args.stats and seconds:
+        print(
+            f"offscreen render: median {1 / float(np.median(seconds)):.1f} fps at {size[0]}x{size[1]}; "
+            f"export with encoding: {len(seconds) / total:.1f} fps"
+        )
+    return 0
+
+
+def _view_osc(args) -> int:
+    from live.cli import UserError
+    from viewer.osc_source import OscSource, parse_address
+
+    try:
+        host, port = parse_address(args.osc)
+        ctl = parse_address(args.ctl) if args.ctl else None
+    except ValueError as exc:
+        raise UserError(str(exc)) from exc
+    on_lambda = None
+    if ctl is not None:
+        from pythonosc.udp_client import SimpleUDPClient
+
+        client = SimpleUDPClient(*ctl)
+
+        def on_lambda(lam: float) -> None:
+            client.send_message("/ctl/lambda", float(lam))
+
+    try:
+        source = OscSource(host, port).start()
+    except OSError as exc:
+        raise UserError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from exc
+    try:
+        return _window(source, args, title=f"dany: live {host}:{source.port}", on_lambda=on_lambda)
+    finally:
+        source.stop()
+
+
+def _window(source, args, *, title: str, on_lambda=None) -> int:
+    from live.cli import UserError
+    from viewer.window import WindowError, run_window
+
+    try:
+        stats = run_window(
+            source,
+            size=_size(args.size, WINDOW_SIZE),
+            title=title,
+            on_lambda=on_lambda,
+            max_frames=args.max_frames,
+        )
+    except WindowError as exc:
+        raise UserError(str(exc)) from exc
+    if args.stats:
+        print(f"window: median {stats.median_fps():.1f} fps over {len(stats.frame_s)} frames")
+    return 0
