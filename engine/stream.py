@@ -1,0 +1,265 @@
+"""StreamEngine: the partner, one code unit at a time, causally.
+
+Each step takes one complete unit of lead frames (and its music features, if any):
+encode the lead unit, decide aligned or not (the streaming lambda rule), pre-fill
+with DPGD and refine with DMTD under composed guidance over a sliding window whose
+older partner units are held fixed, decode, place the partner and blend the unit
+boundary. Offline generation runs this same engine over a recorded lead.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+
+from engine.diffusion import cosine_alphas_cumprod, ddim_timesteps, inpaint, q_sample, sample
+from engine.guidance import compose
+from engine.lam import LambdaSchedule
+from engine.model import DanyModel
+from engine.placement import HeadingFilter
+from engine.pose import root_xz, to_world
+from engine.skeleton import heading
+
+
+@dataclass(frozen=True)
+class Controls:
+    """What the user can change while dancing; a change applies from the next unit."""
+
+    lam: float = 0.5  # share of units aligned with the lead
+    alpha: float = 9.0  # guidance strength
+    chi: float = 0.9  # joint (lead and music) versus separate conditions
+    steps: int = 4  # DMTD DDIM steps per unit
+    dpgd_steps: int = 2  # DPGD DDIM steps per unit (the paper uses 10 offline)
+    strength: float = 0.8  # how far DMTD noises the pre-generated codes before refining
+    guidance: bool = True  # False: one joint-condition pass per step instead of four
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.lam <= 1.0:
+            raise ValueError(f"lambda must lie in [0, 1], got {self.lam}")
+        if not 0.0 <= self.chi <= 1.0:
+            raise ValueError(f"chi must lie in [0, 1], got {self.chi}")
+        if self.alpha < 0:
+            raise ValueError(f"alpha must be >= 0, got {self.alpha}")
+        if not 1 <= self.steps <= 50 or not 1 <= self.dpgd_steps <= 50:
+            raise ValueError("steps and dpgd_steps must lie in 1..50")
+        if not 0.0 < self.strength <= 1.0:
+            raise ValueError(f"strength must lie in (0, 1], got {self.strength}")
+
+
+PAPER_CONTROLS = Controls(steps=50, dpgd_steps=10, strength=1.0)
+
+
+@dataclass
+class UnitResult:
+    index: int
+    partner: np.ndarray  # (8, 24, 3) world joints
+    aligned: bool
+    compute_ms: float
+    steps: int  # DMTD steps actually run
+    mode: str  # "full", or "fewer-steps" after a missed deadline
+    partner_codes: tuple[int, int]  # (upper, lower) code indices of the unit
+    lead_codes: tuple[int, int]
+
+
+class StreamEngine:
+    """Causal partner generation over a sliding window of the last W units."""
+
+    def __init__(
+        self,
+        model: DanyModel,
+        controls: Controls | None = None,
+        *,
+        seed: int = 0,
+        deadline_ms: float | None = None,
+        device: str | torch.device = "cpu",
+    ) -> None:
+        self.model = model.eval().to(device)
+        self.device = torch.device(device)
+        self.cfg = model.cfg
+        self.controls = controls or Controls()
+        self._pending: Controls | None = None
+        self.unit_ms = 1000.0 * self.cfg.unit_frames / self.cfg.fps
+        self.deadline_ms = deadline_ms  # None: never fall back (offline)
+        self.seed = seed
+        self.abar = cosine_alphas_cumprod().to(self.device)
+        self.reset()
+
+    # ---- controls -------------------------------------------------------------------------
+    def set_controls(self, **changes) -> Controls:
+        """Validate and queue control changes; they take effect at the next unit."""
+        base = self._pending or self.controls
+        self._pending = replace(base, **changes)
+        return self._pending
+
+    def reset(self) -> None:
+        """Forget the dance so far (a new piece): history, lambda phase, noise seed."""
+        w = self.cfg.window_units
+        f = self.cfg.unit_frames
+        self.index = 0
+        self.schedule = LambdaSchedule()
+        self.gen = torch.Generator(device="cpu").manual_seed(self.seed)
+        self.lead_frames: deque[np.ndarray] = deque(maxlen=w * f)
+        self.lead_tokens: deque[torch.Tensor] = deque(maxlen=w)  # (2, C) per unit
+        self.partner_tokens: deque[torch.Tensor] = deque(maxlen=w)
+        self.partner_vectors: deque[torch.Tensor] = deque(maxlen=w)  # (2, C) code vectors
+        self.music: deque[np.ndarray | None] = deque(maxlen=w)
+        self.aligned: deque[bool] = deque(maxlen=w)
+        self.heading_filter = HeadingFilter(self.model.placement.heading_smoothing_s, self.cfg.fps)
+        self.last_frames: np.ndarray | None = None  # last two emitted frames, for blending
+        self.fallback_steps: int | None = None
+
+    # ---- one unit -------------------------------------------------------------------------
+    @torch.no_grad()
+    def step(self, lead_unit: np.ndarray, music_unit: np.ndarray | None = None) -> UnitResult:
+        """Partner frames for one complete unit of lead frames (8, 24, 3) in world metres."""
+        f = self.cfg.unit_frames
+        lead_unit = np.asarray(lead_unit, dtype=np.float32)
+        if lead_unit.shape != (f, 24, 3):
+            raise ValueError(f"a lead unit is ({f}, 24, 3), got {lead_unit.shape}")
+        if music_unit is not None and music_unit.shape != (f, self.cfg.music_dim):
+            raise ValueError(f"a music unit is ({f}, {self.cfg.music_dim}), got {music_unit.shape}")
+        started = time.perf_counter()
+        if self._pending is not None:
+            self.controls, self._pending = self._pending, None
+        ctl = self.controls
+        steps, mode = ctl.steps, "full"
+        if self.fallback_steps is not None and self.fallback_steps < steps:
+            steps, mode = self.fallback_steps, "fewer-steps"
+
+        aligned = self.schedule.next(ctl.lam)
+        lead_idx = self._encode_lead(lead_unit)
+        self.lead_tokens.append(self.model.tokens(self.model.vqvae.codes(lead_idx[None, None]))[0].reshape(2, -1))
+        self.music.append(None if music_unit is None else np.asarray(music_unit, dtype=np.float32))
+        self.aligned.append(aligned)
+
+        tokens = self._generate(ctl, steps)  # (2, C) normalised tokens of the new unit
+        vectors = self.model.vectors(tokens.reshape(1, 2, -1))[0].reshape(1, 2, -1)  # (1, 2, C)
+        idx = self.model.vqvae.snap(vectors[None])[0, 0]  # (2,)
+        snapped = self.model.vqvae.codes(idx[None, None])[0, 0]  # (2, C)
+        self.partner_vectors.append(snapped)
+        self.partner_tokens.append(self.model.tokens(snapped[None, None])[0].reshape(2, -1))
+
+        partner = self._decode_and_place(lead_unit)
+        compute_ms = 1000.0 * (time.perf_counter() - started)
+        self._adapt(compute_ms, ctl.steps, steps)
+        result = UnitResult(
+            self.index, partner, aligned, compute_ms, steps, mode,
+            (int(idx[0]), int(idx[1])), (int(lead_idx[0]), int(lead_idx[1])),
+        )
+        self.index += 1
+        return result
+
+    def _encode_lead(self, lead_unit: np.ndarray) -> torch.Tensor:
+        self.lead_frames.extend(lead_unit)
+        window = self.model.lead_as_partner(np.stack(self.lead_frames))
+        idx = self.model.encode(window[None])  # (1, n, 2)
+        return idx[0, -1].to(self.device)
+
+    def _window(self) -> tuple[int, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """Units in the window, lead tokens (1, 2n, C), aligned (1, n), music (1, n, F, D) or None."""
+        n = len(self.lead_tokens)
+        lead = torch.stack(list(self.lead_tokens))  # (n, 2, C)
+        lead = lead.transpose(0, 1).reshape(1, 2 * n, -1)
+        aligned = torch.tensor(list(self.aligned), device=self.device)[None]
+        music = None
+        if all(m is not None for m in self.music):
+            frames = torch.from_numpy(np.concatenate(list(self.music)))[None].to(self.device)
+            music = self.model.music_units(frames)
+        return n, lead, aligned, music
+
+    def _generate(self, ctl: Controls, steps: int) -> torch.Tensor:
+        n, lead, aligned, music = self._window()
+        c = lead.shape[-1]
+        past = torch.zeros(1, 2 * n, c, device=self.device)
+        if n > 1:
+            hist = torch.stack(list(self.partner_tokens)[-(n - 1) :])  # (n-1, 2, C)
+            past = past.clone()
+            past[:, : n - 1] = hist[:, 0]
+            past[:, n : 2 * n - 1] = hist[:, 1]
+        past_mask = torch.zeros(1, 2 * n, dtype=torch.bool, device=self.device)
+        past_mask[:, : n - 1] = True
+        past_mask[:, n : 2 * n - 1] = True
+        token_aligned = torch.cat([aligned, aligned], dim=1)  # (1, 2n)
+        now = torch.zeros_like(past_mask)
+        now[:, n - 1] = now[:, 2 * n - 1] = True
+
+        # DPGD: fill what is unknown; known = held past units + the lead's codes on an aligned unit.
+        known_mask = past_mask | (now & token_aligned)
+        selected = torch.where(past_mask[..., None], past, lead * token_aligned[..., None])
+        noise = torch.randn(1, 2 * n, c, generator=self.gen).to(self.device)
+
+        def dpgd(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+            return self.model.dpgd(x_t, t, selected, known_mask)
+
+        prefill = sample(
+            inpaint(dpgd, selected, known_mask[..., None]), noise, ddim_timesteps(ctl.dpgd_steps), self.abar
+        )
+
+        # DMTD: noise the pre-generated codes, then denoise under composed guidance.
+        timesteps = ddim_timesteps(steps, ctl.strength)
+        t0 = torch.full((1,), timesteps[0], dtype=torch.long, device=self.device)
+        noise = torch.randn(1, 2 * n, c, generator=self.gen).to(self.device)
+        x = q_sample(prefill, t0, noise, self.abar)
+        phi = token_aligned[..., None].float()
+        denoise = self._dmtd_denoiser(lead, aligned, music, phi, ctl)
+        out = sample(inpaint(denoise, past, past_mask[..., None]), x, timesteps, self.abar)
+        return torch.stack([out[0, n - 1], out[0, 2 * n - 1]])
+
+    def _dmtd_denoiser(self, lead, aligned, music, phi, ctl: Controls):
+        dmtd = self.model.dmtd
+        if not ctl.guidance:
+            keep = torch.zeros(1, dtype=torch.bool, device=self.device)
+            return lambda x_t, t: dmtd(x_t, t, lead, aligned, music, keep, keep | (music is None))
+        # The four condition variants (none, lead, music, both) in one batched pass; without
+        # music the music-only and joint variants equal the unconditional and lead ones.
+        variants = 4 if music is not None else 2
+        drop_lead = torch.tensor([True, False, True, False][:variants], device=self.device)
+        drop_music = torch.tensor([True, True, False, False][:variants], device=self.device)
+        lead_b = lead.expand(variants, -1, -1)
+        aligned_b = aligned.expand(variants, -1)
+        music_b = music.expand(variants, -1, -1, -1) if music is not None else None
+
+        def denoise(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+            out = dmtd(x_t.expand(variants, -1, -1), t.expand(variants), lead_b, aligned_b, music_b, drop_lead,
+                       drop_music)
+            if variants == 4:
+                u, l, m, lm = out.split(1)
+            else:
+                u, l = out.split(1)
+                m, lm = u, l
+            return compose(u, l, m, lm, phi, ctl.alpha, ctl.chi)
+
+        return denoise
+
+    def _decode_and_place(self, lead_unit: np.ndarray) -> np.ndarray:
+        f = self.cfg.unit_frames
+        vectors = torch.stack(list(self.partner_vectors))[None]  # (1, n, 2, C)
+        poses = self.model.vqvae.decode(vectors)[0, -f:].cpu().numpy()  # (8, 24, 3) model poses
+        h = self.heading_filter(heading(lead_unit))
+        root = root_xz(lead_unit) + self.model.placement.offset_world(h)
+        world = to_world(poses, root).astype(np.float32)
+        world = self._blend(world)
+        self.last_frames = world[-2:].copy()
+        return world
+
+    def _blend(self, frames: np.ndarray) -> np.ndarray:
+        """Fade out the jump between the last emitted frame and this unit's first one."""
+        if self.last_frames is None:
+            return frames
+        expected = 2 * self.last_frames[-1] - self.last_frames[-2]  # constant velocity
+        jump = frames[0] - expected
+        fade = (1.0 - np.arange(len(frames)) / len(frames))[:, None, None]
+        return frames - fade * jump
+
+    def _adapt(self, compute_ms: float, wanted: int, ran: int) -> None:
+        """After a unit over the deadline, run fewer steps; earn them back when there is room."""
+        if self.deadline_ms is None:
+            return
+        if compute_ms > self.deadline_ms:
+            self.fallback_steps = max(1, ran // 2)
+        elif self.fallback_steps is not None and compute_ms < 0.5 * self.deadline_ms:
+            self.fallback_steps = None if ran * 2 >= wanted else ran * 2

@@ -1,0 +1,54 @@
+"""Shared fixtures: a tiny model trained for a few steps on two real CMU takes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from engine.denoiser import DenoiserConfig
+from engine.model import ModelConfig
+from engine.pipeline import PipelineConfig, prepare_data, run_stage
+from engine.training import TrainConfig
+from engine.vqvae import VQVAEConfig
+
+ROOT = Path(__file__).resolve().parent.parent
+CMU = ROOT / "data" / "cmu_salsa"
+
+TINY_MODEL = ModelConfig(
+    window_units=4,
+    vqvae=VQVAEConfig(codebook_size=32, code_dim=16, hidden=32, res_blocks=1),
+    denoiser=DenoiserConfig(dim=32, layers=1, heads=2),
+)
+
+
+def tiny_pipeline(steps: int = 20) -> PipelineConfig:
+    train = TrainConfig(steps=steps, batch_size=8, lr=1e-3, warmup=5, checkpoint_every=1000)
+    return PipelineConfig(model=TINY_MODEL, vqvae=train, dpgd=train, dmtd=train)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _one_thread():
+    # Two cores shared with other work: one torch thread avoids OpenMP spin contention.
+    torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="session")
+def tiny_data():
+    """Two short CMU takes for training and one held out, with percussion music."""
+    data = prepare_data(CMU, 30.0, ["take_05"])
+    data.train = [t for t in data.train if t.name in ("take_10", "take_12")]
+    return data
+
+
+@pytest.fixture(scope="session")
+def tiny_model_path(tmp_path_factory, tiny_data) -> Path:
+    """A tiny model file trained for a few steps per stage (seconds, not minutes)."""
+    run = tmp_path_factory.mktemp("tiny_run")
+    cfg = tiny_pipeline()
+    for stage in ("vqvae", "dpgd", "dmtd"):
+        model = run_stage(stage, tiny_data, cfg, run, resume=False)
+    path = run / "model.pt"
+    model.save(path)
+    return path
