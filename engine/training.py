@@ -92,7 +92,8 @@ def fit(
         step += 1
         for k, v in losses.items():
             if v.dim() == 0 and v.is_floating_point():
-                smooth[k] = 0.98 * smooth.get(k, float(v)) + 0.02 * float(v)
+                value = float(v.detach())
+                smooth[k] = 0.98 * smooth.get(k, value) + 0.02 * value
         bar.update(1)
         bar.set_postfix(loss=f"{smooth['total']:.4f}")
         if step % cfg.checkpoint_every == 0:

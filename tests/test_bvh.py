@@ -1,0 +1,287 @@
+"""BVH parsing, forward kinematics and the SMPL-24 mapping, against hand-computed joints."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from engine.bvh import forward_kinematics, parse_bvh, rest_height
+from engine.errors import MotionFormatError
+from engine.io import STATURE_M, load_pair, read_bvh, read_npz
+from engine.skeleton import FEET, HEAD, JOINT_NAMES
+
+ROOT = Path(__file__).resolve().parents[1]
+TAKE_10 = ROOT / "data" / "cmu_salsa" / "take_10.npz"
+RAW = Path("/work/shared/data/cmu_salsa")
+
+# hip (root, 6 channels) -> spine -> arm -> End Site; rotations in ZXY order.
+TINY_HIERARCHY = """HIERARCHY
+ROOT hip
+{
+  OFFSET 0 0 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+  JOINT spine
+  {
+    OFFSET 0 1 0
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    JOINT arm
+    {
+      OFFSET 1 0 0
+      CHANNELS 3 Zrotation Xrotation Yrotation
+      End Site
+      {
+        OFFSET 0 0 1
+      }
+    }
+  }
+}
+"""
+
+# Per frame: hip tx ty tz rz rx ry | spine rz rx ry | arm rz rx ry (degrees).
+TINY_MOTION = np.array(
+    [
+        [1, 2, 3, 0, 0, 0, 0, 0, 0, 0, 0, 0],  # rest pose, translated
+        [0, 0, 0, 90, 0, 0, 0, 0, 0, 0, 0, 0],  # root turned 90 deg about z
+        [0, 0, 0, 90, 90, 0, 0, 0, 0, 0, 0, 0],  # z then x: the order matters
+        [0, 0, 0, 0, 0, 0, 0, 0, 90, 0, 0, 0],  # spine turned 90 deg about y
+        [0.5, -1, 2, 30, -20, 45, 10, 60, -35, -70, 15, 25],  # generic angles
+    ],
+    dtype=float,
+)
+
+# World positions (hip, spine, arm, arm end site) worked out by hand for frames 0-3.
+HAND_EXPECTED = np.array(
+    [
+        [[1, 2, 3], [1, 3, 3], [2, 3, 3], [2, 3, 4]],
+        [[0, 0, 0], [-1, 0, 0], [-1, 1, 0], [-1, 1, 1]],
+        [[0, 0, 0], [0, 0, 1], [0, 1, 1], [1, 1, 1]],
+        [[0, 0, 0], [0, 1, 0], [0, 1, -1], [1, 1, -1]],
+    ],
+    dtype=float,
+)
+
+
+def rot(axis: str, degrees: float) -> np.ndarray:
+    a = np.radians(degrees)
+    c, s = np.cos(a), np.sin(a)
+    return {
+        "x": np.array([[1, 0, 0], [0, c, -s], [0, s, c]]),
+        "y": np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]),
+        "z": np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]),
+    }[axis]
+
+
+def zxy(z: float, x: float, y: float) -> np.ndarray:
+    return rot("z", z) @ rot("x", x) @ rot("y", y)
+
+
+def expected_generic(row: np.ndarray) -> np.ndarray:
+    r_hip = zxy(*row[3:6])
+    r_spine = r_hip @ zxy(*row[6:9])
+    r_arm = r_spine @ zxy(*row[9:12])
+    hip = row[:3]
+    spine = hip + r_hip @ np.array([0, 1, 0])
+    arm = spine + r_spine @ np.array([1, 0, 0])
+    end = arm + r_arm @ np.array([0, 0, 1])
+    return np.stack([hip, spine, arm, end])
+
+
+def write_bvh(path: Path, motion: np.ndarray, frame_time: float = 1 / 30, hierarchy: str = TINY_HIERARCHY):
+    rows = "\n".join(" ".join(f"{v:.6f}" for v in r) for r in motion)
+    path.write_text(f"{hierarchy}MOTION\nFrames: {len(motion)}\nFrame Time: {frame_time:.6f}\n{rows}\n")
+    return path
+
+
+def full_map(**overrides: str | list[str]) -> dict[str, str | list[str]]:
+    mapping: dict[str, str | list[str]] = {name: "hip" for name in JOINT_NAMES}
+    mapping.update(overrides)
+    return mapping
+
+
+def test_parse_reads_hierarchy_and_frame_rate(tmp_path):
+    bvh = parse_bvh(write_bvh(tmp_path / "tiny.bvh", TINY_MOTION))
+    assert bvh.names == ["hip", "spine", "arm", "arm.end"]
+    assert [j.parent for j in bvh.joints] == [-1, 0, 1, 2]
+    assert bvh.motion.shape == (5, 12)
+    assert bvh.fps == 30.0
+
+
+def test_forward_kinematics_matches_hand_computed_joints(tmp_path):
+    world = forward_kinematics(parse_bvh(write_bvh(tmp_path / "tiny.bvh", TINY_MOTION)))
+    assert world.shape == (5, 4, 3)
+    np.testing.assert_allclose(world[:4], HAND_EXPECTED, atol=1e-5)
+    np.testing.assert_allclose(world[4], expected_generic(TINY_MOTION[4]), atol=1e-5)
+
+
+def test_rotation_order_follows_channel_order(tmp_path):
+    hierarchy = TINY_HIERARCHY.replace("Zrotation Xrotation Yrotation", "Xrotation Zrotation Yrotation", 1)
+    motion = TINY_MOTION[[2]][:, [0, 1, 2, 4, 3, 5, 6, 7, 8, 9, 10, 11]]  # same angles, X channel first
+    world = forward_kinematics(parse_bvh(write_bvh(tmp_path / "xzy.bvh", motion, hierarchy=hierarchy)))
+    r = rot("x", 90) @ rot("z", 90)
+    np.testing.assert_allclose(world[0, 1], r @ [0, 1, 0], atol=1e-5)
+    assert not np.allclose(world[0, 1], HAND_EXPECTED[2, 1], atol=1e-3)
+
+
+def test_rest_height_is_vertical_extent_of_rest_pose(tmp_path):
+    assert rest_height(parse_bvh(write_bvh(tmp_path / "tiny.bvh", TINY_MOTION))) == pytest.approx(1.0)
+
+
+def test_read_bvh_with_joint_map_gives_smpl_joints_in_metres(tmp_path):
+    path = write_bvh(tmp_path / "tiny.bvh", TINY_MOTION)
+    jmap = tmp_path / "map.json"
+    jmap.write_text(json.dumps(full_map(head="arm.end", left_wrist="arm", spine3=["spine", "arm"])))
+    joints, fps = read_bvh(path, joint_map=jmap, scale=1.0)
+    assert fps == 30.0 and joints.shape == (5, 24, 3) and joints.dtype == np.float32
+    np.testing.assert_allclose(joints[:4, JOINT_NAMES.index("head")], HAND_EXPECTED[:, 3], atol=1e-5)
+    np.testing.assert_allclose(joints[:4, JOINT_NAMES.index("left_wrist")], HAND_EXPECTED[:, 2], atol=1e-5)
+    np.testing.assert_allclose(joints[:4, 0], HAND_EXPECTED[:, 0], atol=1e-5)
+    mean = 0.5 * (HAND_EXPECTED[:, 1] + HAND_EXPECTED[:, 2])
+    np.testing.assert_allclose(joints[:4, JOINT_NAMES.index("spine3")], mean, atol=1e-5)
+    # Default scale maps the rest stature (1 file unit here) to STATURE_M.
+    scaled, _ = read_bvh(path, joint_map=jmap)
+    np.testing.assert_allclose(scaled, joints * STATURE_M, atol=1e-5)
+
+
+def test_read_bvh_resamples_to_requested_rate(tmp_path):
+    t = np.arange(61) / 60.0
+    motion = np.zeros((61, 12))
+    motion[:, 0] = t  # root moves 1 unit/s along x
+    path = write_bvh(tmp_path / "slide.bvh", motion, frame_time=1 / 60)
+    jmap = tmp_path / "map.json"
+    jmap.write_text(json.dumps(full_map()))
+    joints, fps = read_bvh(path, fps=30.0, joint_map=jmap, scale=1.0)
+    assert fps == 30.0 and len(joints) == 31
+    np.testing.assert_allclose(joints[:, 0, 0], np.arange(31) / 30.0, atol=1e-3)
+
+
+def test_truncated_bvh_names_the_file(tmp_path):
+    path = write_bvh(tmp_path / "short.bvh", TINY_MOTION)
+    text = path.read_text().replace("Frames: 5", "Frames: 9")
+    path.write_text(text)
+    with pytest.raises(MotionFormatError, match="short.bvh.*truncated"):
+        parse_bvh(path)
+
+
+def test_frame_with_missing_values_is_rejected(tmp_path):
+    path = write_bvh(tmp_path / "ragged.bvh", TINY_MOTION)
+    lines = path.read_text().splitlines()
+    lines[-1] = " ".join(lines[-1].split()[:-3])
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(MotionFormatError, match="ragged.bvh.*frame 4 has 9 values, expected 12"):
+        parse_bvh(path)
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "not a bvh at all\n",
+        TINY_HIERARCHY + "Frames: 1\nFrame Time: 0.03\n" + " ".join(["0"] * 12),  # no MOTION
+        TINY_HIERARCHY.replace("  }\n}\n", "  }\n") + "MOTION\nFrames: 0\nFrame Time: 0.03\n",  # braces
+        TINY_HIERARCHY.replace("OFFSET 0 1 0", "OFFSET 0 one 0") + "MOTION\nFrames: 0\nFrame Time: 0.03\n",
+        TINY_HIERARCHY + "MOTION\nFrames: 1\nFrame Time: 0\n" + " ".join(["0"] * 12),  # zero frame time
+        TINY_HIERARCHY + "MOTION\n",
+    ],
+)
+def test_malformed_bvh_names_the_file(tmp_path, text):
+    path = tmp_path / "broken.bvh"
+    path.write_text(text)
+    with pytest.raises(MotionFormatError, match="broken.bvh"):
+        parse_bvh(path)
+
+
+def test_missing_bvh_names_the_file(tmp_path):
+    with pytest.raises(MotionFormatError, match="nowhere.bvh"):
+        parse_bvh(tmp_path / "nowhere.bvh")
+
+
+@pytest.mark.parametrize("bad", ["nan", "inf"])
+def test_non_finite_motion_is_rejected(tmp_path, bad):
+    path = write_bvh(tmp_path / "nan.bvh", TINY_MOTION)
+    lines = path.read_text().splitlines()
+    values = lines[-2].split()
+    values[4] = bad
+    lines[-2] = " ".join(values)
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(MotionFormatError, match="nan.bvh.*NaN"):
+        parse_bvh(path)
+
+
+def test_unknown_skeleton_without_joint_map_asks_for_one(tmp_path):
+    path = write_bvh(tmp_path / "robot.bvh", TINY_MOTION)
+    with pytest.raises(MotionFormatError, match="robot.bvh.*not recognised.*joint map"):
+        read_bvh(path)
+
+
+def test_joint_map_missing_joints_names_the_unmapped_smpl_joints(tmp_path):
+    path = write_bvh(tmp_path / "robot.bvh", TINY_MOTION)
+    mapping = full_map()
+    for name in ("left_hand", "right_hand", "head"):
+        del mapping[name]
+    jmap = tmp_path / "partial.json"
+    jmap.write_text(json.dumps(mapping))
+    with pytest.raises(MotionFormatError) as err:
+        read_bvh(path, joint_map=jmap)
+    msg = str(err.value)
+    assert "robot.bvh" in msg and "unmapped" in msg
+    for name in ("head", "left_hand", "right_hand"):
+        assert name in msg
+    assert "pelvis" not in msg
+
+
+def test_joint_map_naming_absent_bvh_joints_names_them(tmp_path):
+    path = write_bvh(tmp_path / "robot.bvh", TINY_MOTION)
+    jmap = tmp_path / "typo.json"
+    jmap.write_text(json.dumps(full_map(head="heda", neck=["spine", "nek"])))
+    with pytest.raises(MotionFormatError, match="robot.bvh.*not in the file: heda, nek"):
+        read_bvh(path, joint_map=jmap)
+
+
+@pytest.mark.parametrize(
+    ("content", "problem"),
+    [("{not json", "not a readable JSON"), ("[1, 2]", "JSON object"), ('{"toes": "hip"}', "toes")],
+)
+def test_bad_joint_map_file_names_it(tmp_path, content, problem):
+    path = write_bvh(tmp_path / "robot.bvh", TINY_MOTION)
+    jmap = tmp_path / "bad_map.json"
+    jmap.write_text(content)
+    with pytest.raises(MotionFormatError, match=f"bad_map.json.*{problem}"):
+        read_bvh(path, joint_map=jmap)
+
+
+def check_cmu_body(joints: np.ndarray) -> None:
+    """Human-sized (head 1.4-1.8 m above the lowest foot), feet on the floor, finite."""
+    assert joints.shape[1:] == (24, 3) and np.isfinite(joints).all()
+    feet = joints[:, list(FEET), 1].min(axis=1)
+    head_height = joints[:, HEAD, 1] - feet
+    assert 1.4 < np.median(head_height) < 1.8
+    assert -0.05 < np.median(feet) < 0.12
+    assert np.percentile(feet, 95) < 0.3
+
+
+@pytest.mark.skipif(not TAKE_10.exists(), reason="CMU takes not converted")
+def test_converted_cmu_take_is_a_human_couple_at_30_fps():
+    take = read_npz(TAKE_10)
+    assert take.fps == 30.0
+    assert take.partner is not None and take.lead.shape == take.partner.shape
+    assert take.lead.shape == (300, 24, 3)
+    for joints in (take.lead, take.partner):
+        check_cmu_body(joints)
+    gap = np.linalg.norm(take.lead[:, 0, [0, 2]] - take.partner[:, 0, [0, 2]], axis=1)
+    assert 0.2 < np.median(gap) < 2.0  # a salsa couple stands within arm's reach
+
+
+@pytest.mark.skipif(not (RAW / "60_10_scaled.bvh").exists(), reason="raw CMU BVH not present")
+def test_raw_cmu_bvh_is_recognised_and_matches_the_converted_take():
+    lead, fps = read_bvh(RAW / "60_10_scaled.bvh", fps=30.0)
+    assert fps == 30.0
+    assert parse_bvh(RAW / "60_10_scaled.bvh").fps == 120.0
+    assert len(lead) == -(-1197 * 30 // 120)
+    check_cmu_body(lead)
+    if TAKE_10.exists():
+        pair = load_pair("take_10", RAW / "60_10_scaled.bvh", RAW / "61_10_scaled.bvh", 30.0)
+        converted = read_npz(TAKE_10)
+        np.testing.assert_allclose(pair.lead, converted.lead, atol=1e-5)
+        np.testing.assert_allclose(pair.partner, converted.partner, atol=1e-5)

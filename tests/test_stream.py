@@ -1,0 +1,97 @@
+"""The stream engine: causal, deterministic, same as offline generation, controls per unit."""
+
+import numpy as np
+import pytest
+
+from engine.generate import generate
+from engine.io import read_npz
+from engine.model import DanyModel
+from engine.stream import Controls, StreamEngine
+from engine.takemusic import features_for
+
+from conftest import CMU
+
+
+@pytest.fixture(scope="module")
+def model(tiny_model_path):
+    return DanyModel.load(tiny_model_path)
+
+
+@pytest.fixture(scope="module")
+def take():
+    t = read_npz(CMU / "take_10.npz")
+    t.lead = t.lead[:160]
+    t.partner = t.partner[:160]
+    t.music = features_for(t)
+    return t
+
+
+def _units(x, f=8):
+    return [x[k * f : (k + 1) * f] for k in range(len(x) // f)]
+
+
+def test_offline_equals_stream(model, take):
+    partner, aligned, _ = generate(model, take.lead, take.music, Controls(lam=0.5), seed=7)
+    engine = StreamEngine(model, Controls(lam=0.5), seed=7)
+    streamed = [engine.step(lu, mu).partner for lu, mu in zip(_units(take.lead), _units(take.music))]
+    assert np.array_equal(partner, np.concatenate(streamed))
+    assert aligned.mean() == pytest.approx(0.5, abs=0.05)
+
+
+def test_same_seed_same_partner(model, take):
+    a, _, _ = generate(model, take.lead, take.music, seed=1)
+    b, _, _ = generate(model, take.lead, take.music, seed=1)
+    assert np.array_equal(a, b)
+
+
+def test_causal_future_lead_changes_nothing_before(model, take):
+    lead2 = take.lead.copy()
+    lead2[80:] += np.array([0.5, 0.0, 0.0], dtype=np.float32)  # the lead moves from unit 10 on
+    a, _, _ = generate(model, take.lead, take.music, seed=0)
+    b, _, _ = generate(model, lead2, take.music, seed=0)
+    assert np.array_equal(a[:80], b[:80])
+    assert not np.allclose(a[80:], b[80:])
+
+
+def test_partner_stands_opposite_the_lead_without_jumps(model, take):
+    partner, _, _ = generate(model, take.lead, take.music, seed=0)
+    dist = np.linalg.norm(partner[:, 0, [0, 2]] - take.lead[:, 0, [0, 2]], axis=1)
+    assert 0.4 < np.median(dist) < 1.2  # placed as a couple, not on top of the lead
+    step = np.linalg.norm(np.diff(partner, axis=0), axis=-1).max(axis=1)
+    assert np.percentile(step, 99) < 0.25  # no joint jumps 25 cm between frames
+
+
+def test_controls_apply_from_the_next_unit(model, take):
+    engine = StreamEngine(model, Controls(lam=0.0), seed=0)
+    units = _units(take.lead)
+    assert not engine.step(units[0]).aligned
+    engine.set_controls(lam=1.0)
+    assert engine.controls.lam == 0.0  # not yet
+    assert engine.step(units[1]).aligned
+    assert all(engine.step(u).aligned for u in units[2:5])
+
+
+def test_lambda_one_copies_lead_codes_mostly(model, take):
+    engine = StreamEngine(model, Controls(lam=1.0), seed=0)
+    results = [engine.step(u) for u in _units(take.lead)]
+    # Aligned units are pinned to the lead's codes by DPGD; the tiny model keeps many of them.
+    same = np.mean([r.partner_codes == r.lead_codes for r in results])
+    assert same > 0.3
+
+
+def test_deadline_fallback_reduces_steps(model, take):
+    engine = StreamEngine(model, Controls(steps=8), seed=0, deadline_ms=0.001)  # every unit is late
+    results = [engine.step(u) for u in _units(take.lead)[:4]]
+    assert results[0].steps == 8 and results[0].mode == "full"
+    assert results[1].steps == 4 and results[1].mode == "fewer-steps"
+    assert results[3].steps == 1
+
+
+def test_lead_only_without_music_and_bad_shapes(model, take):
+    engine = StreamEngine(model, seed=0)
+    r = engine.step(take.lead[:8], None)
+    assert r.partner.shape == (8, 24, 3) and np.isfinite(r.partner).all()
+    with pytest.raises(ValueError):
+        engine.step(take.lead[:7])
+    with pytest.raises(ValueError):
+        engine.set_controls(lam=2.0)
