@@ -19,7 +19,7 @@ from torch import nn
 
 @dataclass(frozen=True)
 class DenoiserConfig:
-    dim: int = 192
+    dim: int = 128
     layers: int = 4
     heads: int = 4
     ff_mult: int = 2
@@ -74,7 +74,7 @@ class Denoiser(nn.Module):
         self.window_units = window_units
         self.inp = nn.Linear(code_dim + extra_dim, d)
         self.pos = nn.Parameter(torch.randn(window_units, d) * 0.02)  # unit position in the window
-        self.half = nn.Parameter(torch.randn(2, d) * 0.02)  # upper or lower body token
+        self.body_half = nn.Parameter(torch.randn(2, d) * 0.02)  # upper or lower body token
         self.temb = nn.Sequential(nn.Linear(d, d), nn.SiLU(), nn.Linear(d, d))
         self.blocks = nn.ModuleList(Block(cfg, cross) for _ in range(cfg.layers))
         self.out_norm = nn.LayerNorm(d)
@@ -83,7 +83,7 @@ class Denoiser(nn.Module):
     def token_position(self, n_units: int) -> torch.Tensor:
         """(2N, d) embedding of each token's unit (counted back from the newest) and half."""
         pos = self.pos[self.window_units - n_units :]
-        return torch.cat([pos + self.half[0], pos + self.half[1]])
+        return torch.cat([pos + self.body_half[0], pos + self.body_half[1]])
 
     def forward(
         self,

@@ -76,7 +76,9 @@ class StreamEngine:
         seed: int = 0,
         deadline_ms: float | None = None,
         device: str | torch.device = "cpu",
+        batch_guidance: bool = True,
     ) -> None:
+        self.batch_guidance = batch_guidance  # False: one forward per condition variant (benchmarks)
         self.model = model.eval().to(device)
         self.device = torch.device(device)
         self.cfg = model.cfg
@@ -223,9 +225,17 @@ class StreamEngine:
         aligned_b = aligned.expand(variants, -1)
         music_b = music.expand(variants, -1, -1, -1) if music is not None else None
 
+        def forward(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+            if self.batch_guidance:
+                return dmtd(x_t.expand(variants, -1, -1), t.expand(variants), lead_b, aligned_b, music_b,
+                            drop_lead, drop_music)
+            return torch.cat([
+                dmtd(x_t, t, lead, aligned, music, drop_lead[i : i + 1], drop_music[i : i + 1])
+                for i in range(variants)
+            ])
+
         def denoise(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-            out = dmtd(x_t.expand(variants, -1, -1), t.expand(variants), lead_b, aligned_b, music_b, drop_lead,
-                       drop_music)
+            out = forward(x_t, t)
             if variants == 4:
                 u, l, m, lm = out.split(1)
             else:

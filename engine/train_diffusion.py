@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from engine.dataset import Augment, PairWindows
+from engine.codepool import CodeWindows
 from engine.diffusion import TRAIN_STEPS, cosine_alphas_cumprod, q_sample
 from engine.dmtd import dmtd_loss
 from engine.dpgd import dpgd_loss
@@ -53,6 +53,8 @@ def _random_aligned(batch: int, n_units: int, gen: torch.Generator) -> torch.Ten
 @torch.no_grad()
 def window_tokens(model: DanyModel, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
     """Tokens of the lead (as an aligned partner would copy it) and of the partner."""
+    if "lead_codes" in batch:  # pre-encoded windows (CodeWindows)
+        return model.tokens(batch["lead_codes"]), model.tokens(batch["partner_codes"])
     lead = model.lead_as_partner(batch["lead_world"].numpy())
     lead_idx = model.encode(lead)
     partner_idx = model.encode(batch["partner"])
@@ -113,8 +115,7 @@ def train_stage(
     for name, p in model.named_parameters():
         p.requires_grad_(name.startswith(stage + "."))
     model.vqvae.eval()
-    frames = model.cfg.window_units * model.cfg.unit_frames
-    data = PairWindows([t for t in takes if t.partner is not None] or takes, frames, augment=Augment())
+    data = CodeWindows(model, takes, model.cfg.window_units)
     step = dpgd_step(model, abar) if stage == "dpgd" else dmtd_step(model, abar)
     return fit(
         model,

@@ -27,6 +27,7 @@ class VQVAEConfig:
     velocity_weight: float = 1.0
     acceleration_weight: float = 1.0
     dead_code_after: int = 50  # steps without use before a code is re-seeded
+    ema_decay: float = 0.99  # codebook update by moving averages; 0: by the codebook loss
 
     def __post_init__(self) -> None:
         d = self.downsample
@@ -34,6 +35,8 @@ class VQVAEConfig:
             raise ValueError(f"downsample must be a power of two, got {d}")
         if self.codebook_size < 2 or self.code_dim < 1:
             raise ValueError("codebook_size must be >= 2 and code_dim >= 1")
+        if not 0.0 <= self.ema_decay < 1.0:
+            raise ValueError(f"ema_decay must lie in [0, 1), got {self.ema_decay}")
 
 
 PAPER_VQVAE = VQVAEConfig(codebook_size=512, code_dim=512, hidden=512, res_blocks=3)
@@ -93,14 +96,21 @@ class Decoder(nn.Module):
 
 
 class Codebook(nn.Module):
-    """Nearest-code quantisation, straight-through gradients, dead codes re-seeded from the batch."""
+    """Nearest-code quantisation, straight-through gradients, dead codes re-seeded from the batch.
 
-    def __init__(self, size: int, dim: int, dead_after: int) -> None:
+    With ema_decay > 0 the codes follow moving averages of the latents assigned to them
+    (van den Oord et al.), which tracks the encoder faster than the codebook loss does.
+    """
+
+    def __init__(self, size: int, dim: int, dead_after: int, ema_decay: float = 0.0) -> None:
         super().__init__()
-        self.embedding = nn.Parameter(torch.randn(size, dim) * 0.1)
+        self.embedding = nn.Parameter(torch.randn(size, dim) * 0.1, requires_grad=ema_decay == 0)
         self.register_buffer("idle", torch.zeros(size, dtype=torch.long))
         self.register_buffer("seeded", torch.zeros((), dtype=torch.bool))
+        self.register_buffer("ema_count", torch.ones(size))
+        self.register_buffer("ema_sum", torch.zeros(size, dim))
         self.dead_after = dead_after
+        self.ema_decay = ema_decay
 
     def indices(self, z: torch.Tensor) -> torch.Tensor:  # (..., C) -> (...)
         flat = z.reshape(-1, z.shape[-1])
@@ -119,10 +129,23 @@ class Codebook(nn.Module):
         if self.training and not self.seeded:
             self._seed(z.detach())
         idx = self.indices(z)
+        if self.training and self.ema_decay > 0:
+            self._ema(z.detach(), idx)
         q = self.lookup(idx)
         if self.training:
             self._revive(z.detach(), idx)
         return z + (q - z).detach(), idx, q
+
+    @torch.no_grad()
+    def _ema(self, z: torch.Tensor, idx: torch.Tensor) -> None:
+        flat = z.reshape(-1, z.shape[-1])
+        onehot = F.one_hot(idx.reshape(-1), len(self.embedding)).type_as(flat)
+        d = self.ema_decay
+        self.ema_count.mul_(d).add_(onehot.sum(0), alpha=1 - d)
+        self.ema_sum.mul_(d).add_(onehot.t() @ flat, alpha=1 - d)
+        n = self.ema_count.sum()
+        count = (self.ema_count + 1e-5) / (n + len(self.embedding) * 1e-5) * n  # Laplace smoothing
+        self.embedding.data.copy_(self.ema_sum / count[:, None])
 
     @torch.no_grad()
     def _seed(self, z: torch.Tensor) -> None:
@@ -130,6 +153,8 @@ class Codebook(nn.Module):
         flat = z.reshape(-1, z.shape[-1])
         pick = torch.randint(0, len(flat), (len(self.embedding),), device=z.device)
         self.embedding.data.copy_(flat[pick] + 0.01 * torch.randn_like(flat[pick]))
+        self.ema_sum.copy_(self.embedding.data)
+        self.ema_count.fill_(1.0)
         self.seeded.fill_(True)
 
     @torch.no_grad()
@@ -142,6 +167,8 @@ class Codebook(nn.Module):
             flat = z.reshape(-1, z.shape[-1])
             pick = torch.randint(0, len(flat), (len(dead),), device=z.device)
             self.embedding.data[dead] = flat[pick] + 0.01 * torch.randn_like(flat[pick])
+            self.ema_sum[dead] = self.embedding.data[dead]
+            self.ema_count[dead] = 1.0
             self.idle[dead] = 0
 
 
@@ -152,7 +179,7 @@ class HalfVQVAE(nn.Module):
         dim = 3 * len(joints)
         self.encoder = Encoder(dim, cfg)
         self.decoder = Decoder(dim, cfg)
-        self.codebook = Codebook(cfg.codebook_size, cfg.code_dim, cfg.dead_code_after)
+        self.codebook = Codebook(cfg.codebook_size, cfg.code_dim, cfg.dead_code_after, cfg.ema_decay)
 
 
 class PoseVQVAE(nn.Module):
@@ -217,7 +244,7 @@ class PoseVQVAE(nn.Module):
             losses["position"]
             + self.cfg.velocity_weight * losses["velocity"]
             + self.cfg.acceleration_weight * losses["acceleration"]
-            + losses["codebook"]
+            + (losses["codebook"] if self.cfg.ema_decay == 0 else 0.0)
             + self.cfg.commitment * losses["commitment"]
         )
         losses["indices"] = torch.stack(idx, 2)

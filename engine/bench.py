@@ -1,0 +1,145 @@
+"""Compute-time benchmarks of the stream engine and offline generation (no wall-time assertions).
+
+Every figure is a distribution over units measured after a warm-up that is excluded
+and reported; ratios are taken between figures measured in the same run.
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+
+from engine.generate import generate
+from engine.model import DanyModel
+from engine.stream import Controls, StreamEngine
+
+
+@dataclass(frozen=True)
+class ComputeRow:
+    config: str  # model: "default" or "paper"
+    steps: int  # DMTD steps (DPGD steps in the controls)
+    guidance: str  # "batched" (4 variants in one pass), "sequential" (4 passes) or "none" (1 pass)
+    units: int
+    warmup: int
+    median_ms: float
+    p95_ms: float
+    p99_ms: float
+    unit_ms: float  # the unit's duration: the real-time budget
+
+    @property
+    def budget_share(self) -> float:
+        return self.median_ms / self.unit_ms
+
+    @property
+    def fits(self) -> bool:
+        return self.p99_ms < self.unit_ms
+
+    def as_dict(self) -> dict:
+        return {**asdict(self), "budget_share": self.budget_share, "fits": self.fits}
+
+
+def environment(device: str) -> dict:
+    """What the numbers were measured on."""
+    info = {
+        "device": device,
+        "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+        "cpu": platform.processor() or platform.machine(),
+        "python": platform.python_version(),
+        "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+    }
+    if device.startswith("cuda") and torch.cuda.is_available():
+        info["gpu"] = torch.cuda.get_device_name(0)
+    return info
+
+
+def _sync(device: str) -> None:
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+
+
+def time_units(
+    model: DanyModel,
+    controls: Controls,
+    lead: np.ndarray,
+    music: np.ndarray | None,
+    *,
+    units: int,
+    warmup: int,
+    max_seconds: float,
+    batch_guidance: bool = True,
+    device: str = "cpu",
+) -> tuple[list[float], int]:
+    """Per-unit compute times (ms) of the stream engine over a looped lead; stops early at max_seconds."""
+    f = model.cfg.unit_frames
+    n = len(lead) // f
+    engine = StreamEngine(model, controls, seed=0, device=device, batch_guidance=batch_guidance)
+    times: list[float] = []
+    started = time.perf_counter()
+    for k in range(warmup + units):
+        i = k % n
+        sl = slice(i * f, (i + 1) * f)
+        t0 = time.perf_counter()
+        engine.step(lead[sl], None if music is None else music[sl])
+        _sync(device)
+        if k >= warmup:
+            times.append(1000.0 * (time.perf_counter() - t0))
+            if time.perf_counter() - started > max_seconds and len(times) >= 5:
+                break
+    return times, warmup
+
+
+def compute_rows(
+    models: dict[str, tuple[DanyModel, Controls]],
+    steps: Sequence[int],
+    guidance: Sequence[str],
+    lead: np.ndarray,
+    music: np.ndarray | None,
+    *,
+    units: int,
+    warmup: int,
+    max_seconds: float,
+    device: str = "cpu",
+    progress: Callable[[str], None] | None = None,
+) -> list[ComputeRow]:
+    """One row per (model, steps, guidance mode)."""
+    rows = []
+    for name, (model, base) in models.items():
+        unit_ms = 1000.0 * model.cfg.unit_frames / model.cfg.fps
+        for s in steps:
+            for mode in guidance:
+                ctl = Controls(**{**base.__dict__, "steps": s, "guidance": mode != "none"})
+                if progress:
+                    progress(f"{name} steps={s} {mode}")
+                times, w = time_units(
+                    model, ctl, lead, music, units=units, warmup=warmup, max_seconds=max_seconds,
+                    batch_guidance=mode != "sequential", device=device,
+                )
+                p = np.percentile(times, [50, 95, 99])
+                rows.append(ComputeRow(name, s, mode, len(times), w, *map(float, p), unit_ms))
+    return rows
+
+
+def realtime_factor(
+    model: DanyModel, lead: np.ndarray, music: np.ndarray | None, controls: Controls, *, runs: int, device: str
+) -> dict:
+    """Offline generation speed: seconds of motion per second of compute (median of runs)."""
+    seconds = len(lead) / model.cfg.fps
+    took = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        generate(model, lead, music, controls, device=device)
+        took.append(time.perf_counter() - t0)
+    med = float(np.median(took))
+    return {
+        "motion_s": seconds,
+        "runs": runs,
+        "median_s": med,
+        "realtime_factor": seconds / med,
+        "seconds_per_minute": 60.0 * med / seconds,
+    }

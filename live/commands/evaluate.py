@@ -1,0 +1,232 @@
+"""`dany evaluate`: the paper's metrics, duet metrics, baselines and the lambda study on held-out takes."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+from engine.checkpoint import load_checkpoint
+from engine.dataset import load_takes
+from engine.evaluate import METHODS, EvalConfig, evaluate
+from engine.io import Take
+from engine.model import DEFAULT_MODEL, KIND, DanyModel
+from engine.report import markdown, plot_lambda
+from engine.stream import Controls
+from engine.takemusic import features_for
+from live.cli import UserError
+
+DEFAULT_DATA = Path(__file__).resolve().parents[2] / "data" / "cmu_salsa"
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--checkpoint", type=Path, help="model file (default: the shipped default model)")
+    p.add_argument(
+        "--data",
+        type=Path,
+        default=DEFAULT_DATA,
+        help="folder of pairs: CMU BVH pairs, dany .npz pairs or AIST-M (default: the training data)",
+    )
+    p.add_argument(
+        "--train-data",
+        type=Path,
+        default=DEFAULT_DATA,
+        help="the model's training data: what --held-out refers to and NN retrieval draws from",
+    )
+    p.add_argument(
+        "--held-out",
+        help="comma-separated take names to evaluate on, or 'all' (default: the checkpoint's held-out list)",
+    )
+    p.add_argument(
+        "--lambdas", default="0,0.2,0.5,0.6,0.8,1", help="lambda study values (default %(default)s)"
+    )
+    p.add_argument("--samples", type=int, default=3, help="seeds per stochastic method (default 3)")
+    p.add_argument(
+        "--music",
+        type=Path,
+        help="music file for takes without music (default: percussion on the couple's footwork beat)",
+    )
+    p.add_argument("--methods", default=",".join(METHODS), help="comma-separated (default: all: %(default)s)")
+    p.add_argument("--steps", type=int, default=4, help="DMTD DDIM steps per unit (default 4)")
+    p.add_argument("--dpgd-steps", type=int, default=2, help="DPGD DDIM steps per unit (default 2)")
+    p.add_argument("--alpha", type=float, default=9.0, help="guidance strength (default 9)")
+    p.add_argument("--chi", type=float, default=0.9, help="joint vs separate conditions (default 0.9)")
+    p.add_argument("--strength", type=float, default=0.8, help="DMTD start noise level (default 0.8)")
+    p.add_argument(
+        "--max-frames", type=int, default=1200, help="cut takes to this many frames (default 1200)"
+    )
+    p.add_argument(
+        "--segment-frames",
+        type=int,
+        default=120,
+        help="FID_k/FID_g/Div/GenDiv on windows this long; 0: whole takes, as Bailando (default 120)",
+    )
+    p.add_argument("--segment-hop", type=int, default=30, help="frames between windows (default 30)")
+    p.add_argument("--seed", type=int, default=0, help="first noise seed (default 0)")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--out", type=Path, required=True, help="output folder: metrics.json, report.md, PNGs")
+
+
+def _floats(text: str, what: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError as exc:
+        raise UserError(f"{what}: not a comma-separated list of numbers: {text!r}") from exc
+    if not values or any(math.isnan(v) or not 0.0 <= v <= 1.0 for v in values):
+        raise UserError(f"{what}: values must lie in [0, 1], got {text!r}")
+    return values
+
+
+def _config(args: argparse.Namespace) -> EvalConfig:
+    methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    unknown = sorted(set(methods) - set(METHODS))
+    if unknown or not methods:
+        raise UserError(
+            f"--methods: unknown {', '.join(unknown) or '(none given)'}; choose from {', '.join(METHODS)}"
+        )
+    if args.samples < 1:
+        raise UserError("--samples must be at least 1")
+    if args.max_frames < 16:
+        raise UserError("--max-frames must be at least 16")
+    if args.segment_frames < 0 or (args.segment_frames and args.segment_frames < 16) or args.segment_hop < 1:
+        raise UserError("--segment-frames must be 0 or at least 16, and --segment-hop at least 1")
+    try:
+        controls = Controls(
+            alpha=args.alpha,
+            chi=args.chi,
+            steps=args.steps,
+            dpgd_steps=args.dpgd_steps,
+            strength=args.strength,
+        )
+    except ValueError as exc:
+        raise UserError(str(exc)) from exc
+    return EvalConfig(
+        lambdas=_floats(args.lambdas, "--lambdas"),
+        samples=args.samples,
+        methods=methods,
+        controls=controls,
+        max_frames=args.max_frames,
+        segment_frames=args.segment_frames,
+        segment_hop=args.segment_hop,
+        seed=args.seed,
+    )
+
+
+def _json_ready(value: object) -> object:
+    """NaN (an undefined metric) as null, so metrics.json is strict JSON."""
+    if isinstance(value, float) and math.isnan(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_ready(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_ready(v) for v in value]
+    return value
+
+
+def _same(a: Path, b: Path) -> bool:
+    return a.resolve() == b.resolve()
+
+
+def select_held_out(
+    args: argparse.Namespace, takes: list[Take], checkpoint_held_out: list[str] | None
+) -> tuple[list[Take], str]:
+    """The takes to evaluate on and a sentence saying why they are held out."""
+    names = [t.name for t in takes]
+    if args.held_out:
+        if args.held_out.strip() == "all":
+            return takes, "All takes of --data, as asked with --held-out all."
+        wanted = [h.strip() for h in args.held_out.split(",") if h.strip()]
+        unknown = sorted(set(wanted) - set(names))
+        if unknown:
+            raise UserError(
+                f"--held-out: no take {', '.join(unknown)} in {args.data} (takes: {', '.join(names)})"
+            )
+        return [t for t in takes if t.name in wanted], "Named with --held-out."
+    if not _same(args.data, args.train_data):
+        return takes, f"{args.data} is not the training data ({args.train_data}): all its takes are held out."
+    if not checkpoint_held_out:
+        raise UserError(
+            "the checkpoint has no held-out list and --data is its training data; name the held-out takes "
+            "with --held-out (or --held-out all to score every take, training takes included)"
+        )
+    chosen = [t for t in takes if t.name in checkpoint_held_out]
+    if not chosen:
+        raise UserError(
+            f"none of the checkpoint's held-out takes ({', '.join(checkpoint_held_out)}) is in {args.data}"
+        )
+    return chosen, "From the checkpoint's held-out list (never seen in training)."
+
+
+def _load_folder(folder: Path, fps: float, what: str) -> list[Take]:
+    if not folder.is_dir():
+        raise UserError(f"{what} {folder}: no such folder")
+    return load_takes(folder, fps)
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = _config(args)
+    if args.music is not None and not args.music.is_file():
+        raise UserError(f"--music {args.music}: no such file")
+    torch.set_num_threads(max(1, args.threads))
+    if args.device.startswith("cuda") and not torch.cuda.is_available():
+        raise UserError("--device cuda: no CUDA device here")
+    path = args.checkpoint or DEFAULT_MODEL
+    model = DanyModel.load(args.checkpoint)
+    ckpt_held_out = load_checkpoint(path, KIND).get("held_out")
+    fps = model.cfg.fps
+
+    takes = _load_folder(args.data, fps, "--data")
+    test, note = select_held_out(args, takes, ckpt_held_out)
+    solo = [t.name for t in test if t.partner is None]
+    if solo:
+        raise UserError(f"held-out takes without a partner cannot be scored: {', '.join(solo)}")
+    for take in test:
+        if take.music is None:
+            take.music = features_for(take, args.music)
+    music = f"{args.music}" if args.music else "the takes' own, else percussion on the couple's footwork beat"
+
+    train: list[Take] = []
+    if "nn_retrieval" in cfg.methods:
+        pool = (
+            takes if _same(args.data, args.train_data) else _load_folder(args.train_data, fps, "--train-data")
+        )
+        excluded = {*(ckpt_held_out or []), *(t.name for t in test if _same(args.data, args.train_data))}
+        train = [t for t in pool if t.name not in excluded and t.partner is not None]
+        if not train:
+            raise UserError(
+                f"NN retrieval: no training pairs left in {args.train_data} once held-out takes "
+                "are removed (pass --train-data or leave nn_retrieval out of --methods)"
+            )
+
+    print(f"evaluating on {', '.join(t.name for t in test)}: {note}")
+    bar = tqdm(total=1, desc="evaluating", unit="run", leave=False)
+
+    def progress(done: int, total: int, label: str) -> None:
+        bar.total = total
+        bar.n = done
+        bar.set_postfix_str(label, refresh=True)
+
+    try:
+        results = evaluate(model, test, train, cfg, device=args.device, progress=progress)
+    except ValueError as exc:
+        raise UserError(str(exc)) from exc
+    finally:
+        bar.close()
+    results["settings"].update(
+        held_out_note=note,
+        music=music,
+        checkpoint=str(path),
+        data=str(args.data),
+        train_takes=[t.name for t in train],
+    )
+    args.out.mkdir(parents=True, exist_ok=True)
+    results["plots"] = plot_lambda(results, args.out)
+    (args.out / "metrics.json").write_text(json.dumps(_json_ready(results), indent=2, allow_nan=False) + "\n")
+    (args.out / "report.md").write_text(markdown(results))
+    print(f"wrote {args.out / 'metrics.json'}, {args.out / 'report.md'} and {len(results['plots'])} plots")
+    return 0

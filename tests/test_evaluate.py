@@ -1,0 +1,164 @@
+"""`dany evaluate` end to end on the tiny model, and the baselines' known answers."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from engine.baselines import (
+    AblationEngine,
+    NearestNeighbour,
+    copy_lead,
+    lead_target,
+    mirror_lead,
+    random_walk,
+    run_engine,
+)
+from engine.evaluate import METHODS, METRICS, find_run
+from engine.io import Take, save_take
+from engine.metrics import canonical_pose
+from engine.model import DanyModel
+from engine.skeleton import mirror, root_relative
+from engine.stream import Controls
+from live.cli import main
+
+
+def _piece(take: Take, start: int, n: int, name: str) -> Take:
+    sl = slice(start, start + n)
+    return Take(name, take.lead[sl], take.fps, take.partner[sl], take.music[sl])
+
+
+@pytest.fixture(scope="module")
+def folders(tmp_path_factory, tiny_data) -> tuple[Path, Path]:
+    """Two short held-out takes (with music) and one short training pair, as .npz folders."""
+    root = tmp_path_factory.mktemp("eval_data")
+    held, train = root / "held", root / "train"
+    source = tiny_data.held_out[0]
+    save_take(held / "a.npz", _piece(source, 0, 100, "a"))
+    save_take(held / "b.npz", _piece(source, 200, 92, "b"))
+    save_take(train / "t.npz", _piece(tiny_data.train[0], 0, 160, "t"))
+    return held, train
+
+
+@pytest.fixture(scope="module")
+def evaluated(tmp_path_factory, tiny_model_path, folders) -> Path:
+    held, train = folders
+    out = tmp_path_factory.mktemp("eval_out")
+    rc = main(
+        [
+            "evaluate",
+            "--checkpoint",
+            str(tiny_model_path),
+            "--data",
+            str(held),
+            "--train-data",
+            str(train),
+            "--lambdas",
+            "0,1",
+            "--samples",
+            "2",
+            "--steps",
+            "2",
+            "--dpgd-steps",
+            "1",
+            "--out",
+            str(out),
+        ]
+    )
+    assert rc == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def model(tiny_model_path) -> DanyModel:
+    return DanyModel.load(tiny_model_path)
+
+
+def test_metrics_json_has_every_method_and_metric(evaluated):
+    results = json.loads((evaluated / "metrics.json").read_text())
+    assert {r["method"] for r in results["runs"]} == set(METHODS)
+    for run in results["runs"]:
+        assert set(run["metrics"]) == set(METRICS)
+    assert results["settings"]["held_out"] == ["a", "b"]
+    assert results["settings"]["fps"] == 30.0
+    # DanY at the study's lambdas and both tables'; ablations at 0.6 only
+    assert sorted(r["lambda"] for r in results["runs"] if r["method"] == "dany") == [0.0, 0.5, 0.6, 1.0]
+    assert [r["lambda"] for r in results["runs"] if r["method"] == "no_dmtd"] == [0.6]
+
+
+def test_report_has_the_three_tables_and_plots(evaluated):
+    report = (evaluated / "report.md").read_text()
+    for title in (
+        "Table 3",
+        "Table 4",
+        "Table 5",
+        "Lower bound",
+        "w/o DMTD",
+        "w/o DPGD",
+        "Held-out takes: a",
+    ):
+        assert title in report
+    pngs = sorted(p.name for p in evaluated.glob("*.png"))
+    assert "lambda_mfid.png" in pngs and len(pngs) >= 5
+    assert (evaluated / "lambda_mfid.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_known_answers(evaluated):
+    results = json.loads((evaluated / "metrics.json").read_text())
+    copy1 = find_run(results, "copy_lead", 1.0)["metrics"]
+    walk1 = find_run(results, "random_walk", 1.0)["metrics"]
+    real = find_run(results, "real_partner", 0.0)["metrics"]
+    assert copy1["aligned_error_mm"] < 1e-3
+    assert copy1["mfid"] < 1e-3 < walk1["mfid"]
+    assert find_run(results, "copy_lead", 0.0)["metrics"]["aligned_error_mm"] is None  # no aligned frames
+    assert abs(real["fid_k"]) < 1e-6 and abs(real["fid_cd"]) < 1e-6 and abs(real["mfid"]) < 1e-6
+    assert find_run(results, "copy_lead", 0.5)["metrics"]["gen_div"] == 0.0
+    assert find_run(results, "random_walk", 0.5)["metrics"]["gen_div"] > 0.0  # seeds differ
+
+
+def test_baseline_shapes(model, tiny_data):
+    take = _piece(tiny_data.held_out[0], 0, 45, "x")  # not a whole number of units
+    nn = NearestNeighbour.fit(tiny_data.train, model.cfg.unit_frames)
+    for partner in (
+        copy_lead(model, take.lead),
+        mirror_lead(model, take.lead),
+        nn(model, take.lead),
+        random_walk(model, take.lead, seed=1),
+    ):
+        assert partner.shape == (45, 24, 3) and partner.dtype == np.float32
+        assert np.isfinite(partner).all()
+    for without in ("dmtd", "dpgd"):
+        engine = AblationEngine(model, Controls(lam=0.6, steps=1, dpgd_steps=1), without=without)
+        partner, aligned = run_engine(engine, take.lead, take.music)
+        assert partner.shape == (45, 24, 3) and aligned.shape == (45,)
+
+
+def test_nn_retrieval_finds_the_real_partner_of_a_training_lead(model, tiny_data):
+    take = tiny_data.train[0]
+    nn = NearestNeighbour.fit([take], model.cfg.unit_frames)
+    out = nn(model, take.lead[:8])
+    np.testing.assert_allclose(root_relative(out), root_relative(take.partner[:8]), atol=1e-4)
+
+
+def test_copy_is_the_lead_target_and_mirror_its_mirror_image(model, tiny_data):
+    lead = tiny_data.held_out[0].lead[:40]
+    np.testing.assert_allclose(root_relative(copy_lead(model, lead)), root_relative(lead_target(model, lead)))
+    # seen facing its own way, the mirror partner is the lead's left/right mirror image
+    np.testing.assert_allclose(
+        canonical_pose(mirror_lead(model, lead)), mirror(canonical_pose(lead)), atol=1e-4
+    )
+
+
+def test_user_errors(tiny_model_path, folders, capsys):
+    held, train = folders
+    base = ["evaluate", "--checkpoint", str(tiny_model_path), "--out", "unused"]
+    assert main([*base, "--data", str(held), "--lambdas", "0,2"]) == 2
+    assert "--lambdas" in capsys.readouterr().err
+    assert main([*base, "--data", str(held), "--methods", "dany,nope"]) == 2
+    assert "nope" in capsys.readouterr().err
+    # the tiny checkpoint has no held-out list: scoring its own training folder needs --held-out
+    assert main([*base, "--data", str(train), "--train-data", str(train)]) == 2
+    assert "--held-out" in capsys.readouterr().err
