@@ -7,7 +7,10 @@ resampled to the requested frame rate.
 from __future__ import annotations
 
 import json
+import pickle
 import re
+import zipfile
+import zlib
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
@@ -22,6 +25,8 @@ from engine.skeleton import JOINT_NAMES, NUM_JOINTS
 STATURE_M = 1.70  # body height the BVH units are rescaled to when the file is not in metres
 AIST_FPS = 60.0
 MUSIC_DIM = 419
+# What np.load raises on a corrupt or truncated file (a broken .npz is a broken zip).
+_LOAD_ERRORS = (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error)
 
 
 @dataclass
@@ -133,7 +138,7 @@ def read_npz(path: str | Path, fps: float | None = None) -> Take:
     try:
         with np.load(path, allow_pickle=False) as f:
             data = {k: f[k] for k in f.files}
-    except (OSError, ValueError, EOFError) as exc:
+    except _LOAD_ERRORS as exc:
         raise MotionFormatError(f"{path}: not a readable .npz motion file ({exc})") from exc
     if "lead" not in data:
         raise MotionFormatError(f"{path}: no 'lead' array (keys: {', '.join(sorted(data)) or 'none'})")
@@ -183,7 +188,7 @@ def read_aist_m(path: str | Path, fps: float | None = None, music_dir: str | Pat
     try:
         raw = np.load(path, allow_pickle=True)
         data = raw.item() if isinstance(raw, np.ndarray) and raw.dtype == object else dict(raw)
-    except (OSError, ValueError, EOFError) as exc:
+    except (*_LOAD_ERRORS, pickle.UnpicklingError) as exc:
         raise MotionFormatError(f"{path}: not a readable AIST-M file ({exc})") from exc
     for key in ("leader_name", "lead_dancer", "partner_dancer"):
         if key not in data:
@@ -232,7 +237,7 @@ def _is_aist_m(path: Path) -> bool:
         try:
             with np.load(path, allow_pickle=False) as f:
                 return "lead_dancer" in f.files
-        except (OSError, ValueError, EOFError):
+        except _LOAD_ERRORS:
             return False
     return False
 

@@ -61,3 +61,52 @@ class HeadingFilter:
 
     def reset(self) -> None:
         self.state = None
+
+
+class FootPlanter:
+    """Causal root placement that keeps a supporting foot planted while it touches the floor.
+
+    The partner's pelvis is drawn towards its target (the lead's position plus the learned
+    offset) slowly while a foot is planted and quickly while both feet are in the air, so
+    the partner travels by stepping rather than skating.
+    """
+
+    def __init__(
+        self,
+        fps: float,
+        *,
+        contact_height: float = 0.06,
+        planted_time_s: float = 1.0,
+        swing_time_s: float = 0.15,
+        feet: tuple[int, ...] = (7, 8, 10, 11),
+    ) -> None:
+        self.contact_height = contact_height
+        self.planted_gain = 1.0 - math.exp(-1.0 / (planted_time_s * fps))
+        self.swing_gain = 1.0 - math.exp(-1.0 / (swing_time_s * fps))
+        self.feet = list(feet)
+        self.reset()
+
+    def reset(self) -> None:
+        self.root: np.ndarray | None = None
+        self.support: int | None = None  # index into feet of the planted joint
+        self.support_xz: np.ndarray | None = None
+
+    def __call__(self, poses: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """Pelvis floor positions (T, 2) for model poses (T, 24, 3) and target positions (T, 2)."""
+        out = np.empty((len(poses), 2))
+        for t, (pose, goal) in enumerate(zip(poses, target)):
+            height = pose[self.feet, 1] + pose[PELVIS, 1]  # world heights of the foot joints
+            lowest = int(np.argmin(height))
+            planted = height[lowest] < self.contact_height
+            if self.root is None:
+                root = goal.astype(np.float64)
+            elif planted and self.support == lowest and self.support_xz is not None:
+                root = self.support_xz - pose[self.feet[lowest], [0, 2]]  # the foot stays put
+                root = root + self.planted_gain * (goal - root)
+            else:
+                root = self.root + self.swing_gain * (goal - self.root)
+            self.root = root
+            self.support = lowest if planted else None
+            self.support_xz = root + pose[self.feet[lowest], [0, 2]] if planted else None
+            out[t] = root
+        return out

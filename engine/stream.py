@@ -20,7 +20,7 @@ from engine.diffusion import cosine_alphas_cumprod, ddim_timesteps, inpaint, q_s
 from engine.guidance import compose
 from engine.lam import LambdaSchedule
 from engine.model import DanyModel
-from engine.placement import HeadingFilter
+from engine.placement import FootPlanter, HeadingFilter
 from engine.pose import root_xz, to_world
 from engine.skeleton import heading
 
@@ -111,6 +111,7 @@ class StreamEngine:
         self.music: deque[np.ndarray | None] = deque(maxlen=w)
         self.aligned: deque[bool] = deque(maxlen=w)
         self.heading_filter = HeadingFilter(self.model.placement.heading_smoothing_s, self.cfg.fps)
+        self.planter = FootPlanter(self.cfg.fps)
         self.last_frames: np.ndarray | None = None  # last two emitted frames, for blending
         self.fallback_steps: int | None = None
 
@@ -250,8 +251,8 @@ class StreamEngine:
         vectors = torch.stack(list(self.partner_vectors))[None]  # (1, n, 2, C)
         poses = self.model.vqvae.decode(vectors)[0, -f:].cpu().numpy()  # (8, 24, 3) model poses
         h = self.heading_filter(heading(lead_unit))
-        root = root_xz(lead_unit) + self.model.placement.offset_world(h)
-        world = to_world(poses, root).astype(np.float32)
+        target = root_xz(lead_unit) + self.model.placement.offset_world(h)
+        world = to_world(poses, self.planter(poses, target)).astype(np.float32)
         world = self._blend(world)
         self.last_frames = world[-2:].copy()
         return world
