@@ -1,0 +1,407 @@
+"""`dany live`: the lead over OSC, music from the sound card (or a file), the partner out over OSC.
+
+Threads: OSC receive, audio callback, engine (`live.session.LiveSession`), paced sender,
+background recorder flushes; the main thread prints a status line per second or, with
+`--view`, runs the window. Ctrl-C, SIGTERM, `--duration` and closing the window all end
+the session the same way: the unit in progress is finished, the queued partner frames
+are sent, and the recording is flushed.
+
+Settings may come from a TOML file (`--config`): its keys are the long option names with
+underscores (`osc_in = "0.0.0.0:9010"`, `lambda = 0.7`, `no_guidance = true`); flags given
+on the command line override it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from live.cli import UserError
+from live.commands.generate import add_model_options, controls_from, load_model
+from live.osc_in import DEFAULT_HOST, DEFAULT_PORT
+from live.osc_out import DEFAULT_OUT_PORT, parse_address, parse_destinations
+from live.recorder import Recorder, UnitRecord
+
+DEFAULT_IN = f"{DEFAULT_HOST}:{DEFAULT_PORT}"
+DEFAULT_OUT = f"{DEFAULT_HOST}:{DEFAULT_OUT_PORT}"
+FALLBACK_DEVICE_RATE = 48000  # when the device will not say its own rate
+STATUS_EVERY_S = 1.0
+
+
+class _Unset:
+    """Default of every option, so settings from --config can tell 'not given' from a value."""
+
+    def __repr__(self) -> str:
+        return "unset"
+
+
+UNSET = _Unset()
+
+
+@dataclass(frozen=True)
+class _Option:
+    dest: str
+    default: Any
+    type: Any
+    flag: bool  # store_true
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    """Add the options of `dany live`."""
+    p.add_argument(
+        "--osc-in",
+        default=DEFAULT_IN,
+        metavar="HOST:PORT",
+        help=f"where to listen for /lead/joints and /ctl/* (default {DEFAULT_IN})",
+    )
+    p.add_argument(
+        "--osc-out",
+        default=DEFAULT_OUT,
+        metavar="HOST:PORT[,HOST:PORT]",
+        help=f"where to send /partner/joints and /engine/status (default {DEFAULT_OUT})",
+    )
+    p.add_argument(
+        "--audio",
+        metavar="DEVICE|none",
+        help="sound-card input, by index or name (default: the default input; none: lead-only)",
+    )
+    p.add_argument("--music", type=Path, metavar="FILE", help="play this file through the audio path instead")
+    p.add_argument("--play", action="store_true", help="with --music: also play it to the speakers")
+    p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    p.add_argument("--record", type=Path, metavar="OUT.npz", help="record the session (flushed every 10 s)")
+    p.add_argument("--view", action="store_true", help="open a window with the couple dancing")
+    p.add_argument("--duration", type=float, metavar="S", help="end the session after S seconds")
+    p.add_argument("--quiet", action="store_true", help="no status line per second")
+    add_model_options(p)
+    options: dict[str, _Option] = {}
+    # argparse has no public list of a parser's actions; _actions is stable across versions.
+    for action in p._actions:
+        longs = [s for s in action.option_strings if s.startswith("--")]
+        if not longs or action.dest == "help":
+            continue
+        flag = action.nargs == 0 and action.const is True  # store_true
+        options[longs[0][2:].replace("-", "_")] = _Option(action.dest, action.default, action.type, flag)
+        action.default = UNSET
+    p.add_argument("--config", type=Path, metavar="FILE.toml", help="settings file; flags override it")
+    p.set_defaults(_live_options=options)
+
+
+def _read_config(path: Path) -> dict[str, Any]:
+    try:
+        import tomllib
+    except ImportError:  # Python 3.10
+        try:
+            import tomli as tomllib
+        except ImportError:
+            raise UserError("--config needs Python 3.11 or the tomli package") from None
+    try:
+        with path.open("rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise UserError(f"--config {path}: no such file") from None
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise UserError(f"--config {path}: not a readable TOML file ({exc})") from exc
+
+
+def _convert(key: str, opt: _Option, value: Any, path: Path) -> Any:
+    """A TOML value as the option's type; UserError naming the key when it does not fit."""
+    bad = UserError(f"--config {path}: {key} = {value!r} is not a valid value")
+    if opt.flag:
+        if not isinstance(value, bool):
+            raise bad
+        return value
+    if isinstance(value, bool):
+        raise bad
+    if opt.type is float and isinstance(value, int | float):
+        return float(value)
+    if opt.type is int and isinstance(value, int):
+        return value
+    if opt.type is Path and isinstance(value, str):
+        return Path(value)
+    if opt.type is None and isinstance(value, str | int):
+        return str(value)  # e.g. audio = 3, a device index
+    raise bad
+
+
+def resolve_settings(args: argparse.Namespace) -> argparse.Namespace:
+    """Fill every option not given on the command line from --config, else its default."""
+    options: dict[str, _Option] = args._live_options
+    config: dict[str, Any] = {}
+    if args.config is not None:
+        config = _read_config(args.config)
+        unknown = sorted(set(config) - set(options))
+        if unknown:
+            raise UserError(f"--config {args.config}: unknown setting {', '.join(unknown)}")
+    for key, opt in options.items():
+        if getattr(args, opt.dest) is UNSET:
+            value = _convert(key, opt, config[key], args.config) if key in config else opt.default
+            setattr(args, opt.dest, value)
+    return args
+
+
+def _check(args: argparse.Namespace) -> tuple[tuple[str, int], list[tuple[str, int]]]:
+    try:
+        listen = parse_address(args.osc_in)
+    except ValueError as exc:
+        raise UserError(f"--osc-in {exc}") from exc
+    try:
+        destinations = parse_destinations(args.osc_out)
+    except ValueError as exc:
+        raise UserError(f"--osc-out {exc}") from exc
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        raise UserError(f"--duration must be a positive number of seconds, got {args.duration:g}")
+    if args.record is not None:
+        if args.record.suffix != ".npz":
+            raise UserError(f"--record {args.record}: the recording must be a .npz file")
+        if not args.record.resolve().parent.is_dir():
+            raise UserError(f"--record {args.record}: folder {args.record.parent} does not exist")
+    if args.play and args.music is None:
+        raise UserError("--play needs --music FILE")
+    return listen, destinations
+
+
+def _device_rate(device: str | None) -> int:
+    """The input device's own sample rate (the session resamples to 24 kHz)."""
+    from live.audio import load_sounddevice
+
+    sd, _ = load_sounddevice()
+    if sd is None:
+        return FALLBACK_DEVICE_RATE
+    name = None if device is None or device.strip().lower() in ("", "default") else device.strip()
+    try:
+        info = sd.query_devices(int(name) if name and name.isdigit() else name, "input")
+        return int(info["default_samplerate"])
+    except (sd.PortAudioError, ValueError, TypeError, KeyError):
+        return FALLBACK_DEVICE_RATE
+
+
+def _open_audio(args: argparse.Namespace):
+    from live.audio import open_audio
+    from live.session import MUSIC_RATE
+
+    lead_only = args.music is None and args.audio is not None and args.audio.strip().lower() == "none"
+    rate = MUSIC_RATE if args.music is not None or lead_only else _device_rate(args.audio)
+    source, note = open_audio(args.audio, args.music, rate, play=args.play)
+    if note is not None:
+        print(f"live: {note}", file=sys.stderr)
+    return source
+
+
+def _view_source(fps: float, unit_frames: int):
+    """A viewer source that plays each unit's frames at the model rate as they come."""
+    from viewer.scene import ViewState
+    from viewer.window import LiveSource
+
+    class UnitView(LiveSource):
+        def __init__(self) -> None:
+            super().__init__()
+            self._unit: tuple[UnitRecord, float] | None = None
+
+        def show(self, record: UnitRecord) -> None:
+            with self._lock:
+                self._unit = (record, time.monotonic())
+
+        def latest(self) -> ViewState:
+            if self.paused and self._frozen is not None:
+                return self._frozen
+            with self._lock:
+                unit = self._unit
+            if unit is None:
+                return ViewState(note="waiting for the lead")
+            record, shown = unit
+            elapsed = time.monotonic() - shown
+            j = min(max(int(elapsed * fps), 0), unit_frames - 1)
+            # Lead frame j arrived about (7 - j) frames before the unit was ready.
+            latency = 1000.0 * (elapsed + (unit_frames - 1 - j) / fps)
+            return ViewState(
+                lead=record.lead[j],
+                partner=record.partner[j],
+                aligned=record.aligned,
+                lam=record.lam,
+                frame=int(record.frames[j]),
+                time=float(record.times[j]),
+                latency_ms=latency,
+                note="" if record.mode == "full" else record.mode,
+            )
+
+    return UnitView()
+
+
+class _Status:
+    """The one-line status of a running session."""
+
+    def __init__(self, session, sender) -> None:
+        self.session, self.sender = session, sender
+
+    def line(self) -> str:
+        s = self.session.stats
+        share = s.aligned / s.units if s.units else 0.0
+        lead = "lead streaming" if self.session.stream.streaming else "waiting for the lead"
+        extra = "".join(f", {n} {what}" for n, what in ((s.skipped, "skipped"), (s.errors, "errors")) if n)
+        return (
+            f"live: {s.units} units ({share:.0%} aligned{extra}) | compute {s.median_compute_ms():.1f} ms"
+            f" | dropped inputs {self.session.dropped_inputs()} | sent {self.sender.sent_frames} frames"
+            f" | {lead}"
+        )
+
+
+def _on_sigterm(signum, frame) -> None:
+    # The same orderly shutdown as Ctrl-C: unwind to run()'s finally.
+    raise KeyboardInterrupt
+
+
+def _wait(session, status: _Status, duration: float | None, quiet: bool) -> None:
+    end = None if duration is None else time.monotonic() + duration
+    while session.running:
+        left = STATUS_EVERY_S if end is None else min(STATUS_EVERY_S, end - time.monotonic())
+        if left <= 0:
+            return
+        time.sleep(left)
+        if not quiet:
+            print(status.line(), file=sys.stderr, flush=True)
+
+
+def _window(view, receiver, status: _Status, args: argparse.Namespace) -> None:
+    import _thread
+
+    from live.osc_in import Control
+    from viewer.window import WindowError, run_window
+
+    stop = threading.Event()
+
+    def printer() -> None:
+        while not stop.wait(STATUS_EVERY_S):
+            print(status.line(), file=sys.stderr, flush=True)
+
+    def on_lambda(lam: float) -> None:
+        receiver.controls.put(Control("lambda", float(lam), float(lam)))
+
+    threads = [] if args.quiet else [threading.Thread(target=printer, daemon=True)]
+    if args.duration is not None:
+        # The window owns the main thread; the timer ends it like Ctrl-C would.
+        threads.append(threading.Timer(args.duration, _thread.interrupt_main))
+        threads[-1].daemon = True
+    for t in threads:
+        t.start()
+    try:
+        run_window(view, title="dany: live", on_lambda=on_lambda)
+    except WindowError as exc:
+        raise UserError(str(exc)) from exc
+    finally:
+        stop.set()
+        for t in threads:
+            if isinstance(t, threading.Timer):
+                t.cancel()
+
+
+def _summary(session, sender, recorder: Recorder | None) -> str:
+    s = session.stats
+    ms = np.asarray(list(s.compute_ms))
+    timing = (
+        f"compute median {np.median(ms):.1f} ms, p99 {np.percentile(ms, 99):.1f} ms"
+        if len(ms)
+        else "no units"
+    )
+    text = (
+        f"live: {s.units} units, {sender.sent_frames} partner frames sent, {timing}, "
+        f"{session.dropped_inputs()} dropped inputs"
+    )
+    if recorder is not None:
+        text += (
+            f"; recorded {recorder.units} units to {recorder.path}"
+            if recorder.units
+            else "; nothing to record"
+        )
+    return text
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the session until Ctrl-C, SIGTERM, --duration or the window closes; 0 when it ended cleanly."""
+    resolve_settings(args)
+    (host, port), destinations = _check(args)
+    controls = controls_from(args)
+    logging.basicConfig(level=logging.WARNING, format="live: %(message)s")
+
+    from engine.stream import StreamEngine
+    from live.osc_in import OscReceiver
+    from live.osc_out import PartnerSender
+    from live.session import LiveSession
+
+    model = load_model(args)
+    fps, unit_frames = model.cfg.fps, model.cfg.unit_frames
+    engine = StreamEngine(
+        model, controls, seed=args.seed, deadline_ms=1000.0 * unit_frames / fps, device=args.device
+    )
+    view = _view_source(fps, unit_frames) if args.view else None
+    receiver = OscReceiver(host, port)
+    try:
+        sender = PartnerSender(destinations, fps)
+    except ValueError as exc:
+        receiver.close()
+        raise UserError(f"--osc-out {exc}") from exc
+    audio = None
+    recorder = Recorder(args.record, fps, name=args.record.stem).start() if args.record else None
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _on_sigterm) if main_thread else None
+    session = None
+    try:
+        audio = _open_audio(args)
+        session = LiveSession(
+            engine,
+            receiver.handler,
+            sender=sender,
+            audio=audio,
+            recorder=recorder,
+            observers=[view.show] if view is not None else [],
+        )
+        sender.start()
+        session.start()
+        session.ready.wait(60.0)
+        receiver.start()
+        bound = "{}:{}".format(*receiver.address)
+        music = "lead-only" if audio is None else audio.description
+        print(
+            f"live: listening on {bound}, partner to {args.osc_out}, {music}, "
+            f"lambda {controls.lam:g}, {controls.steps} steps",
+            file=sys.stderr,
+            flush=True,
+        )
+        status = _Status(session, sender)
+        if view is not None:
+            _window(view, receiver, status, args)
+        else:
+            _wait(session, status, args.duration, args.quiet)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if main_thread:
+            # A second Ctrl-C or SIGTERM must not cut the last flush short.
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            old_int = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        receiver.close()
+        if session is not None:
+            session.stop()
+        sender.close(drain=True, timeout=2.0)
+        if audio is not None:
+            audio.close()
+        try:
+            if recorder is not None:
+                recorder.close()
+        except OSError as exc:
+            print(f"live: error: cannot write {args.record}: {exc}", file=sys.stderr)
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
+            signal.signal(signal.SIGINT, old_int)
+    if session is not None:
+        print(_summary(session, sender, recorder), file=sys.stderr, flush=True)
+    return 0

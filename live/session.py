@@ -1,0 +1,362 @@
+"""The live session: lead frames and audio in, the engine on its own thread, partner out.
+
+Threads (DESIGN.md, "Threads"):
+
+- OSC receive (`OscReceiver`) and the audio callback only copy into bounded queues.
+- The engine thread (`LiveSession`) owns everything else and is the only one using
+  torch: it drains the lead queue into a `LeadStream` (resampling by timestamp),
+  assembles units, takes the unit's music features, runs `StreamEngine.step`, and hands
+  the unit to the paced `PartnerSender`, the `Recorder` and any observers (the viewer).
+- The sender thread paces frames out at the model rate; the viewer draws on the main thread.
+
+Music alignment. The lead and the sound card have different clocks and no shared time
+stamp, so the two are aligned by arrival: when a lead unit completes (its last frame
+has just arrived), the audio captured so far is run through the streaming features and
+the unit gets the newest 8 feature frames, i.e. the last 8/fps s of audio, the span the
+unit was danced in (give or take the capture latencies). When n units complete at once,
+they get the newest n*8 frames, in order. A unit for which no new audio arrived at all
+(the music file ended, the device stalled) gets the features of silence rather than a
+repeat of stale ones.
+
+Falling behind. The engine's `deadline_ms` is one unit, so after a unit computed too
+slowly it runs fewer steps. If units still pile up (more than one complete unit waiting),
+all but the newest are skipped: the partner holds its last pose for them, their status
+says "skipped", and the newest is computed, so the stream never stalls. A unit whose step
+raises is held the same way ("error"), logged and counted; the session goes on.
+
+When the lead stops sending, `LeadStream.poll` ends the segment: the unit in progress is
+completed by holding the lead's last pose and computed, then no units follow until frames
+return.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from engine.music import MusicConfig, StreamingMusicFeatures
+from engine.stream import StreamEngine
+from live.lead_stream import LeadStream, LeadUnit, ModelFrame, Notice, UnitAssembler
+from live.osc_in import Control, InputHandler
+from live.osc_out import PartnerSender, PartnerUnit, UnitStatus
+from live.recorder import Recorder, UnitRecord
+
+log = logging.getLogger("dany.live")
+
+POLL_S = 0.02  # engine thread wake-up without frames: stop detection and controls
+MUSIC_RATE = 24000  # what the feature extractor analyses
+LOGGED_ERRORS = 3  # unit errors logged with a traceback; later ones are only counted
+
+
+class MusicAligner:
+    """Audio from a ring buffer -> 24 kHz -> streaming features -> per-unit blocks (see module doc)."""
+
+    def __init__(self, source, fps: float, unit_frames: int = 8, history_units: int = 8) -> None:
+        self.source = source
+        self.config = MusicConfig(sample_rate=MUSIC_RATE, fps=int(round(fps)))
+        self.unit_frames = unit_frames
+        self.features = StreamingMusicFeatures(self.config)
+        self._resampler = None
+        if int(source.sample_rate) != MUSIC_RATE:
+            import soxr
+
+            self._resampler = soxr.ResampleStream(int(source.sample_rate), MUSIC_RATE, 1, dtype="float32")
+        silence = StreamingMusicFeatures(self.config).push(np.zeros(unit_frames * self.config.hop))
+        self.silence = silence[-1]  # (419,)
+        self._capacity = history_units * unit_frames
+        self._history = np.repeat(self.silence[None], self._capacity, axis=0)
+        self.silent_units = 0  # units that got silence because no audio had arrived
+
+    def _pull(self) -> int:
+        """Analyse all audio captured since the last call; the number of new feature frames."""
+        samples = self.source.read_available()
+        if self._resampler is not None and len(samples):
+            samples = self._resampler.resample_chunk(samples)
+        rows = (
+            self.features.push(samples) if len(samples) else np.zeros((0, self.silence.shape[0]), np.float32)
+        )
+        self._append(rows)
+        return len(rows)
+
+    def _append(self, rows: np.ndarray) -> None:
+        self._history = np.concatenate([self._history, rows])[-self._capacity :]
+
+    def units(self, n: int) -> np.ndarray:
+        """Music (n, 8, 419) for the n units that just completed, oldest first."""
+        f = self.unit_frames
+        if self._pull() == 0:
+            self.silent_units += n
+            self._append(np.repeat(self.silence[None], n * f, axis=0))
+        need = n * f
+        block = self._history[-need:]
+        if len(block) < need:  # more units at once than the history holds: silence in front
+            block = np.concatenate([np.repeat(self.silence[None], need - len(block), axis=0), block])
+        return block.reshape(n, f, -1).astype(np.float32)
+
+
+@dataclass
+class SessionStats:
+    """Counters of the engine thread; read from other threads for status lines (plain ints)."""
+
+    units: int = 0
+    aligned: int = 0
+    skipped: int = 0
+    errors: int = 0
+    resets: int = 0
+    control_errors: int = 0
+    notices: collections.Counter = field(default_factory=collections.Counter)
+    last_notice: str = ""
+    compute_ms: collections.deque = field(default_factory=lambda: collections.deque(maxlen=256))
+
+    def median_compute_ms(self) -> float:
+        """Median compute time of the recent computed units (0 when none)."""
+        recent = list(self.compute_ms)
+        return float(np.median(recent)) if recent else 0.0
+
+
+class LiveSession:
+    """The engine thread: lead queue -> units -> StreamEngine -> sender, recorder, observers."""
+
+    def __init__(
+        self,
+        engine: StreamEngine,
+        inputs: InputHandler,
+        *,
+        sender: PartnerSender | None = None,
+        audio=None,
+        recorder: Recorder | None = None,
+        observers: Sequence[Callable[[UnitRecord], None]] = (),
+        max_gap: float = 0.5,
+        skip_late: bool = True,
+        warmup: bool = True,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.engine = engine
+        self.inputs = inputs
+        self.sender = sender
+        self.recorder = recorder
+        self.observers = list(observers)
+        self.skip_late = skip_late
+        self.warmup = warmup
+        self.clock = clock
+        cfg = engine.cfg
+        self.unit_frames = cfg.unit_frames
+        self.stream = LeadStream(cfg.fps, max_gap=max_gap)
+        self.assembler = UnitAssembler(cfg.unit_frames)
+        self.music = MusicAligner(audio, cfg.fps, cfg.unit_frames) if audio is not None else None
+        self.stats = SessionStats()
+        self.last: UnitRecord | None = None  # the newest unit, for whoever wants a look
+        self._last_partner: np.ndarray | None = None  # (24, 3), held when a unit is skipped
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.ready = threading.Event()  # set once the engine is warm and frames are taken
+
+    # ---- thread ---------------------------------------------------------------------------
+    def start(self) -> LiveSession:
+        """Start the engine thread."""
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name="engine", daemon=True)
+            self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 10.0) -> None:
+        """Finish the unit in progress, stop the engine thread and write the last stats."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+
+    @property
+    def running(self) -> bool:
+        """True while the engine thread is alive."""
+        return self._thread is not None and self._thread.is_alive()
+
+    def _run(self) -> None:
+        try:
+            if self.warmup:
+                self._warm_up()
+            self.ready.set()
+            while not self._stop.is_set():
+                self.inputs.frames.wait(POLL_S)
+                self.tick()
+        except Exception:  # tick guards each unit; this is a bug in the wiring itself
+            log.exception("engine thread failed")
+        finally:
+            self.ready.set()
+            self.finish()
+
+    def _warm_up(self) -> None:
+        """One throw-away unit, so the first real one is not slowed by lazy initialisation.
+
+        The sender fixes its latency on the first frame it sends, so a slow first unit would
+        raise the latency of the whole session. Any finite pose runs the same kernels.
+        """
+        rng = np.random.default_rng(0)
+        pose = rng.normal(0.0, 0.2, (self.unit_frames, 24, 3)).astype(np.float32) + np.float32([0, 1, 0])
+        music = None if self.music is None else np.repeat(self.music.silence[None], self.unit_frames, axis=0)
+        try:
+            self.engine.step(pose, music)
+        except Exception:
+            log.exception("engine warm-up failed")
+        self.engine.reset()
+
+    # ---- one pass -------------------------------------------------------------------------
+    def tick(self, now: float | None = None) -> list[UnitRecord]:
+        """Apply controls, take queued frames, compute the units they complete; the units out."""
+        self._apply_controls(self.inputs.controls.drain())
+        units: list[LeadUnit] = []
+        for frame in self.inputs.frames.drain():
+            units += self._take(self.stream.push(frame))
+        units += self._take(self.stream.poll(self.clock() if now is None else now))
+        return self._process(units)
+
+    def finish(self) -> list[UnitRecord]:
+        """End the stream: the queued frames, then the unit in progress completed and computed."""
+        self._apply_controls(self.inputs.controls.drain())
+        units: list[LeadUnit] = []
+        for frame in self.inputs.frames.drain():
+            units += self._take(self.stream.push(frame))
+        units += self._take(self.stream.stop())
+        out = self._process(units)
+        if self.recorder is not None:
+            self.recorder.set_stats(self.input_stats())
+        return out
+
+    def _apply_controls(self, controls: list[Control]) -> None:
+        # The engine queues changes for its next step; a reset forgets the dance before it.
+        for ctl in controls:
+            try:
+                if ctl.name == "reset":
+                    self.engine.reset()
+                    self.stats.resets += 1
+                    self._note("reset", "controls")
+                else:
+                    name = "lam" if ctl.name == "lambda" else ctl.name
+                    self.engine.set_controls(**{name: ctl.value})
+                    if ctl.clamped:
+                        self._note("clamped", f"/ctl/{ctl.name} {ctl.requested:g} -> {ctl.value:g}")
+            except ValueError as exc:
+                self.stats.control_errors += 1
+                self._note("control_error", f"/ctl/{ctl.name}: {exc}")
+
+    def _take(self, outputs: list) -> list[LeadUnit]:
+        units = []
+        for item in outputs:
+            if isinstance(item, ModelFrame):
+                unit = self.assembler.add(item)
+                if unit is not None:
+                    units.append(unit)
+            elif isinstance(item, Notice):
+                self._note(item.kind, f"frame {item.index}: {item.detail}")
+        return units
+
+    def _note(self, kind: str, detail: str) -> None:
+        self.stats.notices[kind] += 1
+        self.stats.last_notice = f"{kind} ({detail})"
+        log.info("%s: %s", kind, detail)
+        if self.recorder is not None:
+            self.recorder.note(f"{kind}: {detail}")
+
+    def _process(self, units: list[LeadUnit]) -> list[UnitRecord]:
+        if not units:
+            return []
+        music = self.music.units(len(units)) if self.music is not None else [None] * len(units)
+        late = len(units) - 1 if self.skip_late else 0
+        out = [self._held(u, m, "skipped") for u, m in zip(units[:late], music[:late], strict=True)]
+        out += [self._compute(u, m) for u, m in zip(units[late:], music[late:], strict=True)]
+        return out
+
+    def _compute(self, unit: LeadUnit, music: np.ndarray | None) -> UnitRecord:
+        try:
+            result = self.engine.step(unit.joints, music)
+        except Exception:
+            self.stats.errors += 1
+            if self.stats.errors <= LOGGED_ERRORS:
+                log.exception("unit %d failed; holding the partner's pose", unit.index)
+            return self._held(unit, music, "error")
+        self.stats.compute_ms.append(result.compute_ms)
+        record = UnitRecord(
+            index=unit.index,
+            frames=unit.frames,
+            times=unit.times,
+            lead=unit.joints,
+            partner=result.partner,
+            held=unit.held,
+            aligned=result.aligned,
+            compute_ms=result.compute_ms,
+            mode=result.mode,
+            steps=result.steps,
+            lam=self.engine.controls.lam,
+            dropped_inputs=self.dropped_inputs(),
+            music=music,
+        )
+        return self._emit(record)
+
+    def _held(self, unit: LeadUnit, music: np.ndarray | None, mode: str) -> UnitRecord:
+        """The partner holding its last pose for a unit that was not computed."""
+        if mode == "skipped":
+            self.stats.skipped += 1
+        # Before any partner exists there is nothing to hold; the lead's own pose stands in.
+        pose = self._last_partner if self._last_partner is not None else unit.joints[-1]
+        record = UnitRecord(
+            index=unit.index,
+            frames=unit.frames,
+            times=unit.times,
+            lead=unit.joints,
+            partner=np.repeat(pose[None], len(unit.frames), axis=0).astype(np.float32),
+            held=unit.held,
+            aligned=False,
+            compute_ms=0.0,
+            mode=mode,
+            steps=0,
+            lam=self.engine.controls.lam,
+            dropped_inputs=self.dropped_inputs(),
+            music=music,
+        )
+        return self._emit(record)
+
+    def _emit(self, record: UnitRecord) -> UnitRecord:
+        self.stats.units += 1
+        self.stats.aligned += int(record.aligned)
+        self._last_partner = record.partner[-1]
+        self.last = record
+        if self.sender is not None:
+            status = UnitStatus(
+                record.aligned, record.compute_ms, record.lam, record.dropped_inputs, record.mode
+            )
+            self.sender.push(PartnerUnit(record.index, record.frames, record.times, record.partner, status))
+        if self.recorder is not None:
+            self.recorder.add(record)
+            self.recorder.set_stats(self.input_stats())
+        for observer in self.observers:
+            try:
+                observer(record)
+            except Exception:  # a viewer's trouble must not stop the dance
+                log.exception("observer failed")
+        return record
+
+    # ---- numbers --------------------------------------------------------------------------
+    def dropped_inputs(self) -> int:
+        """Input messages lost so far: rejected by the parser, out of order, or queue overflow."""
+        return self.inputs.stats.total_rejected + self.stream.dropped + self.inputs.frames.dropped
+
+    def input_stats(self) -> dict:
+        """Input and session counters as a JSON-able dict (for the recording)."""
+        snap = self.inputs.stats.snapshot()
+        return {
+            **snap,
+            "lead_stream": dict(self.stream.stats),
+            "queue_dropped": self.inputs.frames.dropped,
+            "dropped_inputs": self.dropped_inputs(),
+            "units": self.stats.units,
+            "skipped": self.stats.skipped,
+            "errors": self.stats.errors,
+            "notices": dict(self.stats.notices),
+            "silent_music_units": 0 if self.music is None else self.music.silent_units,
+        }

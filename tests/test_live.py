@@ -1,0 +1,416 @@
+"""`dany live`: the session wiring in-process, offline/stream equality, and the real processes on loopback."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pythonosc.osc_message import OscMessage
+from pythonosc.osc_message_builder import OscMessageBuilder
+
+from engine.generate import generate
+from engine.io import load_take
+from engine.model import DanyModel
+from engine.music import MusicConfig, music_features
+from engine.stream import Controls, StreamEngine
+from live.cli import UserError, build_parser
+from live.commands.live import resolve_settings
+from live.osc_in import LEAD_ADDRESS, Control, InputHandler, LeadFrame
+from live.osc_out import encode_joints
+from live.recorder import Recorder
+from live.session import LiveSession, MusicAligner
+
+ROOT = Path(__file__).resolve().parents[1]
+TAKE = ROOT / "data" / "cmu_salsa" / "take_10.npz"
+pytestmark = pytest.mark.skipif(not TAKE.exists(), reason="CMU takes not converted")
+FPS = 30.0
+F = 8
+
+
+@pytest.fixture(scope="module")
+def model(tiny_model_path) -> DanyModel:
+    return DanyModel.load(tiny_model_path)
+
+
+@pytest.fixture(scope="module")
+def lead() -> np.ndarray:
+    return load_take(TAKE, FPS).lead
+
+
+def make_session(model, **kw) -> tuple[LiveSession, InputHandler]:
+    engine = StreamEngine(model, Controls(), seed=0)
+    handler = InputHandler()
+    kw.setdefault("warmup", False)
+    return LiveSession(engine, handler, **kw), handler
+
+
+def feed(handler: InputHandler, lead: np.ndarray, start: int, stop: int, arrival: float = 0.0) -> None:
+    """Lead frames start..stop-1 as a 30 Hz sender would stamp them."""
+    for k in range(start, stop):
+        handler.frames.put(LeadFrame(k, k / FPS, lead[k], arrival=arrival + k / FPS))
+
+
+# ---- (b) the engine-side wiring, in-process ------------------------------------------------
+
+
+def test_frames_become_units_and_late_units_are_skipped_not_stalled(model, lead):
+    session, handler = make_session(model)
+    feed(handler, lead, 0, 8)
+    (first,) = session.tick(now=0.3)
+    assert first.index == 0 and first.mode == "full" and first.partner.shape == (F, 24, 3)
+    np.testing.assert_array_equal(first.times, np.arange(8) / FPS)
+    # Three units arrive while the engine was busy: the two older ones are held, the newest computed.
+    feed(handler, lead, 8, 32)
+    out = session.tick(now=1.1)
+    assert [r.index for r in out] == [1, 2, 3]
+    assert [r.mode for r in out] == ["skipped", "skipped", "full"]
+    np.testing.assert_array_equal(out[0].partner, np.repeat(first.partner[-1:], F, axis=0))
+    assert session.stats.skipped == 2 and session.stats.units == 4
+
+
+def test_controls_apply_at_the_next_unit_and_reset_starts_over(model, lead):
+    session, handler = make_session(model)
+    feed(handler, lead, 0, 8)
+    session.tick(now=0.3)
+    handler.controls.put(Control("lambda", 1.0, 1.0))
+    handler.controls.put(Control("steps", 2, 2.0))
+    feed(handler, lead, 8, 16)
+    (unit,) = session.tick(now=0.6)
+    assert unit.lam == 1.0 and unit.steps == 2 and unit.aligned
+    handler.controls.put(Control("lambda", 0.0, 0.0))
+    feed(handler, lead, 16, 24)
+    (unit,) = session.tick(now=0.9)
+    assert unit.lam == 0.0 and not unit.aligned
+
+    handler.controls.put(Control("reset", None))
+    feed(handler, lead, 24, 32)
+    (after_reset,) = session.tick(now=1.2)
+    assert session.engine.index == 1 and session.stats.resets == 1
+    # After a reset the engine is as new: the same partner as a fresh engine given this unit first.
+    fresh = StreamEngine(model, Controls(lam=0.0, steps=2), seed=0)
+    np.testing.assert_array_equal(after_reset.partner, fresh.step(lead[24:32]).partner)
+
+
+def test_a_failing_unit_is_held_counted_and_the_session_goes_on(model, lead):
+    session, handler = make_session(model)
+    real_step = session.engine.step
+    calls = {"n": 0}
+
+    def flaky(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise RuntimeError("boom")
+        return real_step(*args, **kwargs)
+
+    session.engine.step = flaky
+    out = []
+    for k in range(3):
+        feed(handler, lead, 8 * k, 8 * k + 8)
+        out += session.tick(now=0.3 * (k + 1))
+    assert [r.mode for r in out] == ["full", "error", "full"]
+    np.testing.assert_array_equal(out[1].partner, np.repeat(out[0].partner[-1:], F, axis=0))
+    assert session.stats.errors == 1 and np.isfinite(out[2].partner).all()
+
+
+def test_when_the_lead_stops_its_unit_is_finished_then_nothing_follows(model, lead):
+    session, handler = make_session(model)
+    feed(handler, lead, 0, 12)  # one and a half units
+    assert len(session.tick(now=0.4)) == 1
+    (last,) = session.tick(now=0.4 + 1.0)  # no frame for a second: the lead stopped
+    assert last.index == 1 and last.held[4:].all() and not last.held[:4].any()
+    assert session.tick(now=3.0) == [] and session.stats.notices["stopped"] == 1
+    feed(handler, lead, 12, 20, arrival=5.0)  # frames return: a new segment, the next unit number
+    session.tick(now=5.8)
+    assert session.last.index == 2
+
+
+def test_the_engine_thread_feeds_observers_and_the_recorder_and_stops_cleanly(model, lead, tmp_path):
+    seen = []
+    rec = Recorder(tmp_path / "s.npz", FPS, interval_s=None)
+    session, handler = make_session(model, recorder=rec, observers=[seen.append], warmup=True)
+    session.start()
+    assert session.ready.wait(30)
+    now = time.monotonic()
+    for k in range(20):
+        handler.frames.put(LeadFrame(k, k / FPS, lead[k], arrival=now))
+    deadline = time.monotonic() + 10
+    while len(seen) < 2 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    session.stop()  # the 4 frames of the third unit are completed and computed
+    assert not session.running
+    assert [r.index for r in seen] == [0, 1, 2]
+    assert seen[2].held[4:].all()
+    rec.close()
+    take = load_take(tmp_path / "s.npz")
+    assert len(take) == 24 and take.partner is not None
+
+
+class _FakeAudio:
+    """A ring-buffer-like source that hands out what the test gives it."""
+
+    def __init__(self, rate: int) -> None:
+        self.sample_rate = rate
+        self.pending: list[np.ndarray] = []
+
+    def read_available(self) -> np.ndarray:
+        out = np.concatenate(self.pending) if self.pending else np.zeros(0, np.float32)
+        self.pending = []
+        return out.astype(np.float32)
+
+
+def test_music_units_are_the_newest_feature_frames_and_silence_when_audio_stops():
+    source = _FakeAudio(24000)
+    aligner = MusicAligner(source, FPS)
+    hop = 24000 // 30
+    audio = np.random.default_rng(0).normal(0, 0.1, 24 * hop).astype(np.float32)
+    offline = music_features(audio, MusicConfig(fps=30))
+    source.pending = [audio[: 16 * hop]]
+    np.testing.assert_allclose(aligner.units(1)[0], offline[8:16], rtol=1e-5, atol=1e-5)
+    source.pending = [audio[16 * hop :]]
+    np.testing.assert_allclose(aligner.units(1)[0], offline[16:24], rtol=1e-5, atol=1e-5)
+    silent = aligner.units(1)[0]  # no audio since the last unit: silence, not a stale repeat
+    np.testing.assert_array_equal(silent, np.repeat(aligner.silence[None], 8, axis=0))
+    assert aligner.silent_units == 1
+
+    resampled = MusicAligner(_FakeAudio(48000), FPS)  # a device at 48 kHz is resampled to 24 kHz
+    resampled.source.pending = [np.zeros(48000, np.float32)]
+    assert resampled.units(2).shape == (2, 8, 419) and resampled.features.frames_out >= 20
+
+
+# ---- (c) offline and stream agree -----------------------------------------------------------
+
+
+def test_offline_generate_equals_the_stream_engine_unit_by_unit(model, lead):
+    rng = np.random.default_rng(1)
+    n = 12 * F
+    music = rng.normal(size=(n, 419)).astype(np.float32)
+    controls = Controls(lam=0.5, steps=3)
+    partner, aligned, _ = generate(model, lead[:n], music, controls, seed=0)
+    engine = StreamEngine(model, controls, seed=0)
+    streamed = [engine.step(lead[k : k + F], music[k : k + F]) for k in range(0, n, F)]
+    np.testing.assert_array_equal(partner, np.concatenate([r.partner for r in streamed]))
+    np.testing.assert_array_equal(aligned, np.repeat([r.aligned for r in streamed], F))
+
+
+def test_offline_generate_equals_the_live_session_fed_frame_by_frame(model, lead):
+    n = 10 * F
+    partner, _, _ = generate(model, lead[:n], None, Controls(), seed=0)
+    session, handler = make_session(model, skip_late=False)
+    out = []
+    for k in range(0, n, F):
+        feed(handler, lead, k, k + F)
+        out += session.tick(now=(k + F) / FPS)
+    np.testing.assert_array_equal(np.concatenate([r.lead for r in out]), lead[:n])
+    np.testing.assert_array_equal(np.concatenate([r.partner for r in out]), partner)
+
+
+# ---- settings -------------------------------------------------------------------------------
+
+
+def parse(*argv: str):
+    return resolve_settings(build_parser().parse_args(["live", *argv]))
+
+
+def test_toml_settings_and_flags_override_them(tmp_path):
+    cfg = tmp_path / "live.toml"
+    cfg.write_text('osc_in = "0.0.0.0:9100"\nlambda = 0.7\nsteps = 6\nquiet = true\naudio = "none"\n')
+    args = parse("--config", str(cfg), "--steps", "2")
+    assert (args.osc_in, args.lam, args.steps, args.quiet, args.audio) == (
+        "0.0.0.0:9100",
+        0.7,
+        2,
+        True,
+        "none",
+    )
+    assert parse().osc_in == "127.0.0.1:9010" and parse().osc_out == "127.0.0.1:9011" and parse().lam == 0.5
+    cfg.write_text("lamda = 0.7\n")
+    with pytest.raises(UserError, match="unknown setting lamda"):
+        parse("--config", str(cfg))
+    cfg.write_text('steps = "many"\n')
+    with pytest.raises(UserError, match="steps"):
+        parse("--config", str(cfg))
+
+
+# ---- (a), (d) the real processes on loopback ---------------------------------------------
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Receiver:
+    """A UDP socket collecting /partner/joints and /engine/status on a thread."""
+
+    def __init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.1)
+        self.port = self.sock.getsockname()[1]
+        self.partner: list[tuple] = []
+        self.status: list[tuple] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = OscMessage(self.sock.recv(4096))
+            except TimeoutError:
+                continue
+            target = self.partner if msg.address == "/partner/joints" else self.status
+            target.append((*msg.params, time.monotonic()))
+
+    def wait_for(self, n: int, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        while len(self.partner) < n and time.monotonic() < deadline:
+            time.sleep(0.02)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.sock.close()
+
+
+class LiveProcess:
+    """`dany live` as a subprocess on loopback, lead-only, with the tiny model."""
+
+    def __init__(self, port_in: int, port_out: int, *extra: str) -> None:
+        env = {**os.environ, "OMP_NUM_THREADS": "1"}
+        cmd = [sys.executable, "-m", "live.cli", "live", "--osc-in", f"127.0.0.1:{port_in}"]
+        cmd += ["--osc-out", f"127.0.0.1:{port_out}", "--audio", "none", "--quiet", *extra]
+        self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True)
+        self.port_in = port_in
+        self.lines: list[str] = []
+        self._ready = threading.Event()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.proc.stderr:
+            self.lines.append(line)
+            if "listening on" in line:
+                self._ready.set()
+
+    def wait_ready(self) -> LiveProcess:
+        if not self._ready.wait(60):
+            self.proc.kill()
+            pytest.fail(f"dany live did not start: {''.join(self.lines)}")
+        return self
+
+    @property
+    def output(self) -> str:
+        return "".join(self.lines)
+
+
+@pytest.fixture(scope="module")
+def cut_live(tiny_model_path, tmp_path_factory):
+    """The process the SIGTERM test cuts; started early so its start-up overlaps the loopback test."""
+    rx = Receiver()
+    record = tmp_path_factory.mktemp("cut") / "cut.npz"
+    live = LiveProcess(free_port(), rx.port, "--checkpoint", str(tiny_model_path), "--record", str(record))
+    yield live, rx, record
+    live.proc.kill()
+    rx.close()
+
+
+def lead_dgram(frame: int, t: float, joints: np.ndarray) -> bytes:
+    return encode_joints(LEAD_ADDRESS, frame, t, joints)
+
+
+def bad_datagrams(lead: np.ndarray) -> list[bytes]:
+    """5 undecodable, 5 NaN frames, 1 with the wrong arity."""
+    rng = np.random.default_rng(2)
+    junk = [rng.bytes(int(n)) for n in rng.integers(1, 300, 5)]
+    nan = lead[0].copy()
+    nan[3, 1] = np.nan
+    nans = [lead_dgram(10_000 + i, 99.0, nan) for i in range(5)]
+    short = OscMessageBuilder(LEAD_ADDRESS)
+    short.add_arg(1, "i")
+    short.add_arg(0.5, "d")
+    return junk + nans + [short.build().dgram]
+
+
+def test_live_and_replay_processes_on_loopback(tiny_model_path, lead, tmp_path, cut_live):
+    port_in, rx = free_port(), Receiver()
+    record = tmp_path / "session.npz"
+    # `dany replay` in its own process, started now so its imports overlap those of `dany live`;
+    # it begins sending once told (a line on stdin), when live listens.
+    go = "import sys; from live.cli import build_parser, main; build_parser(); sys.stdin.readline(); "
+    go += "sys.exit(main(sys.argv[1:]))"
+    replay_args = ["replay", str(TAKE), "--osc-out", f"127.0.0.1:{port_in}", "--duration", "2", "--quiet"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    replay = subprocess.Popen(
+        [sys.executable, "-c", go, *replay_args], cwd=ROOT, env=env, stdin=subprocess.PIPE, text=True
+    )
+    live = LiveProcess(port_in, rx.port, "--checkpoint", str(tiny_model_path), "--record", str(record))
+    try:
+        live.wait_ready()
+        replay.stdin.write("go\n")
+        replay.stdin.close()
+        rx.wait_for(1, 30)  # the lead is streaming: now disturb it
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            for dgram in bad_datagrams(lead):
+                s.sendto(dgram, ("127.0.0.1", port_in))
+        assert replay.wait(30) == 0
+        sent = 60  # 2 s at 30 fps
+        expected = -(-sent // F) * F  # the last unit completed by holding the lead's last pose
+        rx.wait_for(expected, 10)
+        time.sleep(0.3)  # nothing more may come
+        live.proc.send_signal(signal.SIGINT)  # Ctrl-C
+        assert live.proc.wait(30) == 0, live.output
+    finally:
+        live.proc.kill()
+        replay.kill()
+        rx.close()
+
+    frames = [p[0] for p in rx.partner]
+    assert frames == list(range(expected)), "partner frames lost, repeated or out of order"
+    np.testing.assert_allclose([p[1] for p in rx.partner], np.arange(expected) / FPS, atol=1e-9)
+    partner_sent = np.array([p[2:74] for p in rx.partner], dtype=np.float32).reshape(-1, 24, 3)
+    units = [s[0] for s in rx.status]
+    assert units == list(range(expected // F))
+    assert rx.status[-1][4] == 11  # dropped inputs, as reported in /engine/status
+
+    take = load_take(record)
+    with np.load(record) as f:
+        held, modes, stats = f["held"], list(f["unit_mode"]), json.loads(str(f["stats_json"]))
+    assert len(take) == expected and int((~held).sum()) == sent
+    np.testing.assert_allclose(take.lead[:sent], lead[:sent], atol=1e-6)
+    np.testing.assert_array_equal(take.partner, partner_sent)
+    assert take.aligned is not None and 0 < take.aligned.mean() < 1
+    # A starved CPU may make the engine skip a unit; its frames are still sent (held).
+    assert set(modes) <= {"full", "fewer-steps", "skipped"}
+    assert stats["rejected"] == {"undecodable": 5, "non_finite": 5, "arity": 1}
+
+
+def test_sigterm_flushes_the_recording_with_everything_so_far(lead, cut_live):
+    live, rx, record = cut_live
+    live.wait_ready()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        start = time.monotonic()
+        for k in range(len(lead)):
+            time.sleep(max(0.0, start + k / FPS - time.monotonic()))
+            s.sendto(lead_dgram(k, k / FPS, lead[k]), ("127.0.0.1", live.port_in))
+            if len(rx.partner) >= 2 * F:
+                break  # mid-stream, mid-unit most likely
+        live.proc.send_signal(signal.SIGTERM)
+        assert live.proc.wait(30) == 0, live.output
+    with np.load(record) as f:
+        partner, held = f["partner"], f["held"]
+    # The unit in progress was completed (holding the lead's last pose) and recorded.
+    assert len(partner) % F == 0 and len(partner) >= len(rx.partner) >= 2 * F
+    assert int((~held).sum()) <= k + 1
+    received = np.array([p[2:74] for p in rx.partner], dtype=np.float32).reshape(-1, 24, 3)
+    np.testing.assert_array_equal(partner[: len(received)], received)
