@@ -30,6 +30,7 @@ class ComputeRow:
     p95_ms: float
     p99_ms: float
     unit_ms: float  # the unit's duration: the real-time budget
+    samples_ms: tuple[float, ...] = ()
 
     @property
     def budget_share(self) -> float:
@@ -117,16 +118,29 @@ def compute_rows(
                 if progress:
                     progress(f"{name} steps={s} {mode}")
                 times, w = time_units(
-                    model, ctl, lead, music, units=units, warmup=warmup, max_seconds=max_seconds,
-                    batch_guidance=mode != "sequential", device=device,
+                    model,
+                    ctl,
+                    lead,
+                    music,
+                    units=units,
+                    warmup=warmup,
+                    max_seconds=max_seconds,
+                    batch_guidance=mode != "sequential",
+                    device=device,
                 )
                 p = np.percentile(times, [50, 95, 99])
-                rows.append(ComputeRow(name, s, mode, len(times), w, *map(float, p), unit_ms))
+                rows.append(ComputeRow(name, s, mode, len(times), w, *map(float, p), unit_ms, tuple(times)))
     return rows
 
 
 def realtime_factor(
-    model: DanyModel, lead: np.ndarray, music: np.ndarray | None, controls: Controls, *, runs: int, device: str
+    model: DanyModel,
+    lead: np.ndarray,
+    music: np.ndarray | None,
+    controls: Controls,
+    *,
+    runs: int,
+    device: str,
 ) -> dict:
     """Offline generation speed: seconds of motion per second of compute (median of runs)."""
     seconds = len(lead) / model.cfg.fps

@@ -1,0 +1,177 @@
+"""`dany bench`: the latency numbers a performer needs before going on stage."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from engine.bench import compute_rows, environment, realtime_factor, time_units
+from engine.io import read_npz
+from engine.model import DEFAULT_MODEL, PAPER_CONFIG, DanyModel
+from engine.stream import PAPER_CONTROLS, Controls
+from engine.takemusic import features_for
+from live.cli import UserError
+from live.e2e import end_to_end
+
+TAKE = Path(__file__).resolve().parents[2] / "data" / "cmu_salsa" / "take_03.npz"
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--quick", action="store_true", help="a short run (about a minute)")
+    p.add_argument("--checkpoint", type=Path, help="model file (default: the shipped default model)")
+    p.add_argument("--take", type=Path, default=TAKE, help="lead take to stream (default: CMU take 03)")
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    p.add_argument("--units", type=int, help="units timed per configuration (default 100; quick 15)")
+    p.add_argument("--no-e2e", action="store_true", help="skip the end-to-end loopback run")
+    p.add_argument("--json", type=Path, help="write every figure to this JSON file")
+    p.add_argument("--plot", type=Path, help="write the latency distributions to this PNG")
+
+
+def _table(rows) -> str:
+    lines = [
+        "| model | DMTD steps | guidance | units | median ms | p95 ms | p99 ms | share of unit | real time |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r.config} | {r.steps} | {r.guidance} | {r.units} | {r.median_ms:.1f} | {r.p95_ms:.1f} "
+            f"| {r.p99_ms:.1f} | {r.budget_share:.0%} | {'yes' if r.fits else 'no'} |"
+        )
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.device.startswith("cuda") and not torch.cuda.is_available():
+        raise UserError("--device cuda: no CUDA device here")
+    torch.set_num_threads(max(1, args.threads))
+    quick = args.quick
+    units = args.units or (15 if quick else 100)
+    take = read_npz(args.take, 30.0)
+    model = DanyModel.load(args.checkpoint)
+    if abs(model.cfg.fps - take.fps) > 1e-6:
+        take = read_npz(args.take, model.cfg.fps)
+    music = features_for(take)
+    env = environment(args.device)
+    print(f"dany bench on {env['cpu']}, {env['device']}, torch {env['torch']}, {env['threads']} thread(s)")
+
+    steps = (1, 4, 10) if quick else (1, 2, 4, 10, 50)
+    guidance = ("batched", "none") if quick else ("batched", "sequential", "none")
+    models = {"default": (model, Controls())}
+    if not quick:
+        paper_size = DanyModel(PAPER_CONFIG, model.placement).eval()  # untrained: timing only
+        paper_size.music_mean.copy_(model.music_mean)
+        paper_size.music_std.copy_(model.music_std)
+        models["paper-size"] = (paper_size, Controls())
+    bar = tqdm(desc="timing", total=len(models) * len(steps) * len(guidance) + 1, leave=False)
+
+    def tick(label: str) -> None:
+        bar.set_postfix_str(label)
+        bar.update(1)
+
+    rows = compute_rows(
+        models,
+        steps,
+        guidance,
+        take.lead,
+        music,
+        units=units,
+        warmup=3,
+        max_seconds=8 if quick else 30,
+        device=args.device,
+        progress=tick,
+    )
+    # The paper's own configuration, streamed the same way: DPGD 10 + DMTD 50 steps, four
+    # passes per step, 256-frame (32-unit) windows, paper-size networks.
+    paper_model = models.get("paper-size", (None,))[0] or DanyModel(PAPER_CONFIG, model.placement)
+    tick("paper configuration")
+    paper_times, _ = time_units(
+        paper_model,
+        PAPER_CONTROLS,
+        take.lead,
+        music,
+        units=min(units, 3 if quick else 20),
+        warmup=1,
+        max_seconds=30 if quick else 120,
+        device=args.device,
+    )
+    bar.close()
+    live_default = next(r for r in rows if r.config == "default" and r.steps == 4 and r.guidance == "batched")
+    paper = {
+        "units": len(paper_times),
+        "median_ms": float(np.median(paper_times)),
+        "p99_ms": float(np.percentile(paper_times, 99)),
+        "window_frames": PAPER_CONFIG.window_units * PAPER_CONFIG.unit_frames,
+        "speedup_of_default_live": float(np.median(paper_times) / live_default.median_ms),
+    }
+    rtf = realtime_factor(model, take.lead, music, Controls(), runs=1 if quick else 3, device=args.device)
+
+    print(_table(rows))
+    print(
+        f"\npaper configuration (DPGD 10 + DMTD 50 steps, 4 passes, {paper['window_frames']}-frame window, "
+        f"paper-size networks): median {paper['median_ms']:.0f} ms per unit over {paper['units']} units; "
+        f"the default live configuration (4 steps, batched) is {paper['speedup_of_default_live']:.0f}x faster"
+    )
+    print(
+        f"offline generation: {rtf['realtime_factor']:.1f}x real time "
+        f"({rtf['seconds_per_minute']:.1f} s per minute of motion, median of {rtf['runs']})"
+    )
+    e2e = None
+    if not args.no_e2e:
+        live_args = ["--checkpoint", str(args.checkpoint or DEFAULT_MODEL), "--threads", str(args.threads)]
+        e2e = end_to_end(
+            args.take, seconds=4 if quick else 20, rate=60.0, live_args=live_args, fps=model.cfg.fps
+        )
+        print(
+            f"end to end (replay -> live -> here, loopback, lead at 60 Hz): latency median "
+            f"{e2e['latency_median_ms']:.0f} ms, p99 {e2e['latency_p99_ms']:.0f} ms "
+            f"(floor: one unit, {1000 * model.cfg.unit_frames / model.cfg.fps:.0f} ms, minus a frame); "
+            f"pacing jitter median {e2e['pacing_jitter_median_abs_ms']:.1f} ms, p99 "
+            f"{e2e['pacing_jitter_p99_abs_ms']:.1f} ms; {e2e['partner_frames']} frames in order: "
+            f"{e2e['in_order']}; dany live peak memory {e2e['live_peak_rss_mb'] or float('nan'):.0f} MB"
+        )
+    print("warm-up excluded: 3 units per configuration, 1 for the paper configuration, 16 frames end to end")
+    result = {
+        "environment": env,
+        "quick": quick,
+        "compute": [r.as_dict() for r in rows],
+        "paper_configuration": paper,
+        "offline": rtf,
+        "end_to_end": e2e,
+    }
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=2))
+    if args.plot:
+        _plot(rows, paper_times, e2e, args.plot, 1000 * model.cfg.unit_frames / model.cfg.fps)
+    return 0
+
+
+def _plot(rows, paper_times, e2e, path: Path, unit_ms: float) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    shown = [r for r in rows if r.guidance == "batched"]
+    data = [list(r.samples_ms) for r in shown] + [paper_times]
+    labels = [f"{r.config}\n{r.steps} st" for r in shown] + ["paper\nconfig"]
+    if e2e:
+        data.append(e2e["latency_samples_ms"])
+        labels.append("end to\nend")
+    fig, ax = plt.subplots(figsize=(0.9 * len(data) + 2, 4))
+    ax.boxplot(data, showfliers=True)
+    ax.set_xticks(range(1, len(labels) + 1), labels, fontsize=7)
+    ax.set_yscale("log")
+    ax.set_ylabel("compute ms per unit (end to end: latency per frame)")
+    ax.axhline(unit_ms, color="r", lw=0.8, ls="--", label="unit duration (real-time budget)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
