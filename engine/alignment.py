@@ -29,7 +29,11 @@ def _mpjpe_mm(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def alignment_table(
-    model: DanyModel, takes: Sequence[Take], lambdas: Sequence[float], controls: Controls | None = None, seed: int = 0
+    model: DanyModel,
+    takes: Sequence[Take],
+    lambdas: Sequence[float],
+    controls: Controls | None = None,
+    seed: int = 0,
 ) -> list[AlignmentRow]:
     """Generate a partner for each take at each lambda and measure it against lead and partner."""
     base = controls or Controls()

@@ -46,7 +46,9 @@ class Block(nn.Module):
         self.film = nn.Linear(d, 2 * d)
         self.norm_self = nn.LayerNorm(d)
         self.attn = nn.MultiheadAttention(d, cfg.heads, dropout=cfg.dropout, batch_first=True)
-        self.cross = nn.MultiheadAttention(d, cfg.heads, dropout=cfg.dropout, batch_first=True) if cross else None
+        self.cross = (
+            nn.MultiheadAttention(d, cfg.heads, dropout=cfg.dropout, batch_first=True) if cross else None
+        )
         self.norm_cross = nn.LayerNorm(d) if cross else None
         self.norm_ff = nn.LayerNorm(d)
         self.ff = nn.Sequential(nn.Linear(d, cfg.ff_mult * d), nn.GELU(), nn.Linear(cfg.ff_mult * d, d))

@@ -13,7 +13,9 @@ class DPGD(nn.Module):
 
     def __init__(self, cfg: DenoiserConfig, *, code_dim: int, window_units: int) -> None:
         super().__init__()
-        self.net = Denoiser(cfg, code_dim=code_dim, window_units=window_units, extra_dim=code_dim + 1, cross=False)
+        self.net = Denoiser(
+            cfg, code_dim=code_dim, window_units=window_units, extra_dim=code_dim + 1, cross=False
+        )
 
     def forward(self, x_t: torch.Tensor, t: torch.Tensor, selected: torch.Tensor, mask: torch.Tensor):
         # x_t, selected (B, 2N, C); mask (B, 2N) bool
@@ -34,9 +36,13 @@ def nearest_code_distance(x: torch.Tensor, codebooks: torch.Tensor) -> torch.Ten
     return torch.cat(out, dim=1)
 
 
-def dpgd_loss(out: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, codebooks: torch.Tensor, gamma: float):
+def dpgd_loss(
+    out: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, codebooks: torch.Tensor, gamma: float
+):
     """Paper eq. 5: MSE on the known tokens + gamma * nearest-code distance on the filled ones."""
     m = mask.to(out.dtype)
     mse = (((out - target) ** 2).mean(-1) * m).sum() / m.sum().clamp(min=1)
-    code = (nearest_code_distance(out, codebooks) / out.shape[-1] * (1 - m)).sum() / (1 - m).sum().clamp(min=1)
+    code = (nearest_code_distance(out, codebooks) / out.shape[-1] * (1 - m)).sum() / (1 - m).sum().clamp(
+        min=1
+    )
     return {"omega": mse, "codebook": code, "total": mse + gamma * code}

@@ -17,7 +17,13 @@ VARIANTS = ("none", "lead", "music", "both")
 
 
 def compose(
-    u: torch.Tensor, l: torch.Tensor, m: torch.Tensor, lm: torch.Tensor, phi: torch.Tensor, alpha: float, chi: float
+    u: torch.Tensor,
+    l: torch.Tensor,
+    m: torch.Tensor,
+    lm: torch.Tensor,
+    phi: torch.Tensor,
+    alpha: float,
+    chi: float,
 ) -> torch.Tensor:
     """Combine the four predictions; phi broadcasts over the channel dimension."""
     return u + alpha * (chi * (lm - u) + (1 - chi) * (phi * (l - u) + (1 - phi) * (m - u)))

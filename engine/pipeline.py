@@ -44,14 +44,22 @@ def prepare_data(folder: str | Path, fps: float, held_out: Sequence[str]) -> Dat
     return Data(train, test)
 
 
-def run_stage(stage: str, data: Data, cfg: PipelineConfig, run_dir: Path, *, resume: bool = True) -> DanyModel:
+def run_stage(
+    stage: str, data: Data, cfg: PipelineConfig, run_dir: Path, *, resume: bool = True
+) -> DanyModel:
     """Train one stage (earlier stages must exist in run_dir) and return the model so far."""
     run_dir.mkdir(parents=True, exist_ok=True)
     model = DanyModel(cfg.model, Placement.fit(data.train))
     started = time.time()
     if stage == "vqvae":
-        train_vqvae(data.train, cfg.model.vqvae, cfg.vqvae, run_dir / "vqvae.pt",
-                    window_units=cfg.model.window_units, resume=resume)
+        train_vqvae(
+            data.train,
+            cfg.model.vqvae,
+            cfg.vqvae,
+            run_dir / "vqvae.pt",
+            window_units=cfg.model.window_units,
+            resume=resume,
+        )
     vq = load_checkpoint(run_dir / "vqvae.pt", VQVAE_KIND)
     load_state(model.vqvae, vq["state"], run_dir / "vqvae.pt")
     fit_statistics(model, data.train)

@@ -94,7 +94,7 @@ class FootPlanter:
     def __call__(self, poses: np.ndarray, target: np.ndarray) -> np.ndarray:
         """Pelvis floor positions (T, 2) for model poses (T, 24, 3) and target positions (T, 2)."""
         out = np.empty((len(poses), 2))
-        for t, (pose, goal) in enumerate(zip(poses, target)):
+        for t, (pose, goal) in enumerate(zip(poses, target, strict=True)):
             height = pose[self.feet, 1] + pose[PELVIS, 1]  # world heights of the foot joints
             lowest = int(np.argmin(height))
             planted = height[lowest] < self.contact_height

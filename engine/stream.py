@@ -135,7 +135,9 @@ class StreamEngine:
 
         aligned = self.schedule.next(ctl.lam)
         lead_idx = self._encode_lead(lead_unit)
-        self.lead_tokens.append(self.model.tokens(self.model.vqvae.codes(lead_idx[None, None]))[0].reshape(2, -1))
+        self.lead_tokens.append(
+            self.model.tokens(self.model.vqvae.codes(lead_idx[None, None]))[0].reshape(2, -1)
+        )
         self.music.append(None if music_unit is None else np.asarray(music_unit, dtype=np.float32))
         self.aligned.append(aligned)
 
@@ -150,8 +152,14 @@ class StreamEngine:
         compute_ms = 1000.0 * (time.perf_counter() - started)
         self._adapt(compute_ms, ctl.steps, steps)
         result = UnitResult(
-            self.index, partner, aligned, compute_ms, steps, mode,
-            (int(idx[0]), int(idx[1])), (int(lead_idx[0]), int(lead_idx[1])),
+            self.index,
+            partner,
+            aligned,
+            compute_ms,
+            steps,
+            mode,
+            (int(idx[0]), int(idx[1])),
+            (int(lead_idx[0]), int(lead_idx[1])),
         )
         self.index += 1
         return result
@@ -228,12 +236,21 @@ class StreamEngine:
 
         def forward(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
             if self.batch_guidance:
-                return dmtd(x_t.expand(variants, -1, -1), t.expand(variants), lead_b, aligned_b, music_b,
-                            drop_lead, drop_music)
-            return torch.cat([
-                dmtd(x_t, t, lead, aligned, music, drop_lead[i : i + 1], drop_music[i : i + 1])
-                for i in range(variants)
-            ])
+                return dmtd(
+                    x_t.expand(variants, -1, -1),
+                    t.expand(variants),
+                    lead_b,
+                    aligned_b,
+                    music_b,
+                    drop_lead,
+                    drop_music,
+                )
+            return torch.cat(
+                [
+                    dmtd(x_t, t, lead, aligned, music, drop_lead[i : i + 1], drop_music[i : i + 1])
+                    for i in range(variants)
+                ]
+            )
 
         def denoise(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
             out = forward(x_t, t)

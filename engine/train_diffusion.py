@@ -47,7 +47,9 @@ def _random_aligned(batch: int, n_units: int, gen: torch.Generator) -> torch.Ten
     """Aligned units (B, N) for a random lambda and phase per window."""
     lam = torch.rand(batch, generator=gen).numpy()
     start = torch.randint(0, 64, (batch,), generator=gen).numpy()
-    return torch.from_numpy(np.stack([aligned_units(n_units, float(l), int(s)) for l, s in zip(lam, start)]))
+    return torch.from_numpy(
+        np.stack([aligned_units(n_units, float(l), int(s)) for l, s in zip(lam, start, strict=True)])
+    )
 
 
 @torch.no_grad()

@@ -76,7 +76,9 @@ def fit(
             save_checkpoint(checkpoint, kind, {**payload(model), "train": train_state})
 
     smooth: dict[str, float] = {}
-    bar = tqdm(total=cfg.steps, initial=step, desc=desc, disable=not distributed.is_main(), dynamic_ncols=True)
+    bar = tqdm(
+        total=cfg.steps, initial=step, desc=desc, disable=not distributed.is_main(), dynamic_ncols=True
+    )
     model.train()
     for batch in _batches(dataset, cfg.batch_size, cfg.seed, rank):
         if step >= cfg.steps:

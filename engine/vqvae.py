@@ -70,7 +70,10 @@ class Encoder(nn.Module):
         layers: list[nn.Module] = [CausalConv(in_dim, cfg.hidden, 3)]
         for _ in range(cfg.downsample.bit_length() - 1):
             # kernel 2, stride 2: each output summarises two inputs of the same unit
-            layers += [nn.Conv1d(cfg.hidden, cfg.hidden, 2, stride=2), *_res_stack(cfg.hidden, cfg.res_blocks)]
+            layers += [
+                nn.Conv1d(cfg.hidden, cfg.hidden, 2, stride=2),
+                *_res_stack(cfg.hidden, cfg.res_blocks),
+            ]
         layers += [nn.ReLU(), nn.Conv1d(cfg.hidden, cfg.code_dim, 1)]
         self.net = nn.Sequential(*layers)
 
@@ -251,7 +254,9 @@ class PoseVQVAE(nn.Module):
         return recon, losses
 
 
-def reconstruction_losses(recon: torch.Tensor, target: torch.Tensor, cfg: VQVAEConfig) -> dict[str, torch.Tensor]:
+def reconstruction_losses(
+    recon: torch.Tensor, target: torch.Tensor, cfg: VQVAEConfig
+) -> dict[str, torch.Tensor]:
     """L1 on positions, velocities and accelerations (per frame differences)."""
     vel_r, vel_t = recon.diff(dim=1), target.diff(dim=1)
     return {

@@ -16,7 +16,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "live": ("live.commands.live", "dance live: lead over OSC, music from the sound card, partner out"),
     "replay": ("live.commands.replay", "send a recorded lead over OSC at its real pace, like a mocap rig"),
     "view": ("live.commands.view", "see the couple dance: window, PNG, video or GIF"),
-    "evaluate": ("live.commands.evaluate", "the paper's metrics, duet metrics, baselines and the lambda study"),
+    "evaluate": (
+        "live.commands.evaluate",
+        "the paper's metrics, duet metrics, baselines and the lambda study",
+    ),
     "bench": ("live.commands.bench", "latency benchmarks of the stream engine and generation"),
 }
 

@@ -2,14 +2,13 @@
 
 import numpy as np
 import pytest
+from conftest import CMU
 
 from engine.generate import generate
 from engine.io import read_npz
 from engine.model import DanyModel
 from engine.stream import Controls, StreamEngine
 from engine.takemusic import features_for
-
-from conftest import CMU
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +32,9 @@ def _units(x, f=8):
 def test_offline_equals_stream(model, take):
     partner, aligned, _ = generate(model, take.lead, take.music, Controls(lam=0.5), seed=7)
     engine = StreamEngine(model, Controls(lam=0.5), seed=7)
-    streamed = [engine.step(lu, mu).partner for lu, mu in zip(_units(take.lead), _units(take.music))]
+    streamed = [
+        engine.step(lu, mu).partner for lu, mu in zip(_units(take.lead), _units(take.music), strict=True)
+    ]
     assert np.array_equal(partner, np.concatenate(streamed))
     assert aligned.mean() == pytest.approx(0.5, abs=0.05)
 

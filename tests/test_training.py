@@ -1,8 +1,8 @@
 """A few training steps lower each stage's loss (on a fixed batch, fixed noise)."""
 
 import torch
-
 from conftest import TINY_MODEL, tiny_pipeline
+
 from engine.dataset import Augment, PairWindows
 from engine.diffusion import cosine_alphas_cumprod
 from engine.model import DanyModel

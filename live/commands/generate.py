@@ -20,12 +20,16 @@ from live.cli import UserError
 def add_model_options(p: argparse.ArgumentParser) -> None:
     """Options shared by the commands that run the model."""
     p.add_argument("--checkpoint", type=Path, help="model file (default: the shipped default model)")
-    p.add_argument("--lambda", dest="lam", type=float, default=0.5, help="share of units aligned (default 0.5)")
+    p.add_argument(
+        "--lambda", dest="lam", type=float, default=0.5, help="share of units aligned (default 0.5)"
+    )
     p.add_argument("--alpha", type=float, default=9.0, help="guidance strength (default 9)")
     p.add_argument("--chi", type=float, default=0.9, help="joint vs separate conditions (default 0.9)")
     p.add_argument("--steps", type=int, default=4, help="DMTD DDIM steps per unit, 1..50 (default 4)")
     p.add_argument("--dpgd-steps", type=int, default=2, help="DPGD DDIM steps per unit (default 2)")
-    p.add_argument("--strength", type=float, default=0.8, help="DMTD start noise level in (0,1] (default 0.8)")
+    p.add_argument(
+        "--strength", type=float, default=0.8, help="DMTD start noise level in (0,1] (default 0.8)"
+    )
     p.add_argument("--no-guidance", action="store_true", help="one joint-condition pass instead of four")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1: lowest latency)")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
@@ -34,8 +38,13 @@ def add_model_options(p: argparse.ArgumentParser) -> None:
 def controls_from(args: argparse.Namespace) -> Controls:
     try:
         return Controls(
-            lam=args.lam, alpha=args.alpha, chi=args.chi, steps=args.steps, dpgd_steps=args.dpgd_steps,
-            strength=args.strength, guidance=not args.no_guidance,
+            lam=args.lam,
+            alpha=args.alpha,
+            chi=args.chi,
+            steps=args.steps,
+            dpgd_steps=args.dpgd_steps,
+            strength=args.strength,
+            guidance=not args.no_guidance,
         )
     except ValueError as exc:
         raise UserError(str(exc)) from exc
@@ -51,9 +60,13 @@ def load_model(args: argparse.Namespace) -> DanyModel:
 def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lead", type=Path, required=True, help="lead motion: BVH, dany .npz or AIST-M file")
     p.add_argument("--music", type=Path, help="music file (default: the file's own music, else lead-only)")
-    p.add_argument("--percussion", action="store_true", help="use a percussion track on the lead's footwork beat")
+    p.add_argument(
+        "--percussion", action="store_true", help="use a percussion track on the lead's footwork beat"
+    )
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
-    p.add_argument("--out", type=Path, required=True, help="output .npz (lead, partner, aligned, fps, joint_names)")
+    p.add_argument(
+        "--out", type=Path, required=True, help="output .npz (lead, partner, aligned, fps, joint_names)"
+    )
     p.add_argument("--joint-map", type=Path, help="JSON joint map for a BVH skeleton dany does not know")
     add_model_options(p)
 
@@ -69,7 +82,12 @@ def run(args: argparse.Namespace) -> int:
     bar = tqdm(total=-(-len(take) // model.cfg.unit_frames), desc="generating", unit="unit", leave=False)
     started = time.perf_counter()
     partner, aligned, results = generate(
-        model, take.lead, take.music, controls, seed=args.seed, device=args.device,
+        model,
+        take.lead,
+        take.music,
+        controls,
+        seed=args.seed,
+        device=args.device,
         progress=lambda k, n: bar.update(1),
     )
     bar.close()

@@ -23,7 +23,9 @@ TINY = ModelConfig(
 
 def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("stage", choices=[*STAGES, "all"], help="which stage; 'all' runs vqvae, dpgd, dmtd")
-    p.add_argument("--data", type=Path, default=Path("data/cmu_salsa"), help="folder of takes (default %(default)s)")
+    p.add_argument(
+        "--data", type=Path, default=Path("data/cmu_salsa"), help="folder of takes (default %(default)s)"
+    )
     p.add_argument("--run", type=Path, default=Path("runs/default"), help="folder for stage checkpoints")
     p.add_argument("--out", type=Path, help="final model file (default RUN/model.pt)")
     p.add_argument("--held-out", default=",".join(HELD_OUT_CMU), help="comma-separated held-out take names")
