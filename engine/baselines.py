@@ -22,38 +22,26 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from engine.diffusion import ddim_timesteps, inpaint, sample
+from engine.blend import SeamBlender
 from engine.io import Take
 from engine.metrics import canonical_pose
 from engine.model import DanyModel
-from engine.placement import HeadingFilter
-from engine.pose import root_xz, to_model, to_world
+from engine.placement import Placer
+from engine.pose import to_model
 from engine.skeleton import heading, mirror, rotate_y
-from engine.stream import Controls, StreamEngine
+from engine.stream import Controls, StreamEngine, Window
 
 
-def place(model: DanyModel, poses: np.ndarray, lead: np.ndarray) -> np.ndarray:
+def place(model: DanyModel, poses: np.ndarray, lead: np.ndarray, *, unit: int | None = None) -> np.ndarray:
     """Model poses (T, 24, 3) stood where the stream engine stands the partner for this lead.
 
-    Same rule as `StreamEngine._decode_and_place`: the lead's pelvis on the floor plus
-    the placement offset along the causally smoothed lead heading.
+    The engine's own Placer; with `unit`, also its seam blending at every unit join.
     """
-    h = HeadingFilter(model.placement.heading_smoothing_s, model.cfg.fps)(heading(lead))
-    root = root_xz(lead) + model.placement.offset_world(h)
-    return to_world(poses, root).astype(np.float32)
-
-
-def blend_seams(frames: np.ndarray, unit: int) -> np.ndarray:
-    """Fade out each unit's jump from the previous unit's constant-velocity path (the engine's blend)."""
-    out = np.array(frames, dtype=np.float32, copy=True)
-    fade = (1.0 - np.arange(unit) / unit)[:, None, None]
-    for start in range(unit, len(out), unit):
-        if start < 2:
-            continue
-        expected = 2 * out[start - 1] - out[start - 2]
-        block = out[start : start + unit]
-        block -= fade[: len(block)] * (block[0] - expected)
-    return out
+    world = Placer(model.placement, model.cfg.fps)(poses, lead)
+    if unit is None:
+        return world
+    blender = SeamBlender()
+    return np.concatenate([blender(world[k : k + unit]) for k in range(0, len(world), unit)])
 
 
 def lead_target(model: DanyModel, lead: np.ndarray) -> np.ndarray:
@@ -125,7 +113,7 @@ class NearestNeighbour:
         nearest = np.argmin(key_sq[None] - 2.0 * canon @ self.keys.T, axis=1)
         rel = self.values[nearest].reshape(n_units * u, 24, 3)
         poses = rotate_y(rel, heading(lead_p)).astype(np.float32)
-        return blend_seams(place(model, poses, lead_p), u)[: len(lead)]
+        return place(model, poses, lead_p, unit=u)[: len(lead)]
 
 
 @torch.no_grad()
@@ -171,41 +159,11 @@ class AblationEngine(StreamEngine):
         self.without = without
         super().__init__(model, controls, **kw)
 
-    def _generate(self, ctl: Controls, steps: int) -> torch.Tensor:
-        n, lead, aligned, music = self._window()
-        c = lead.shape[-1]
-        past = torch.zeros(1, 2 * n, c, device=self.device)
-        past_mask = torch.zeros(1, 2 * n, dtype=torch.bool, device=self.device)
-        if n > 1:
-            hist = torch.stack(list(self.partner_tokens)[-(n - 1) :])  # (n-1, 2, C)
-            past[:, : n - 1] = hist[:, 0]
-            past[:, n : 2 * n - 1] = hist[:, 1]
-            past_mask[:, : n - 1] = True
-            past_mask[:, n : 2 * n - 1] = True
-        token_aligned = torch.cat([aligned, aligned], dim=1)
-        noise = torch.randn(1, 2 * n, c, generator=self.gen).to(self.device)
-        if self.without == "dmtd":
-            now = torch.zeros_like(past_mask)
-            now[:, n - 1] = now[:, 2 * n - 1] = True
-            known_mask = past_mask | (now & token_aligned)
-            selected = torch.where(past_mask[..., None], past, lead * token_aligned[..., None])
+    def _prefill(self, w: Window, ctl: Controls) -> torch.Tensor | None:
+        return None if self.without == "dpgd" else super()._prefill(w, ctl)
 
-            def dpgd(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-                return self.model.dpgd(x_t, t, selected, known_mask)
-
-            out = sample(
-                inpaint(dpgd, selected, known_mask[..., None]),
-                noise,
-                ddim_timesteps(ctl.dpgd_steps),
-                self.abar,
-            )
-        else:
-            phi = token_aligned[..., None].float()
-            denoise = self._dmtd_denoiser(lead, aligned, music, phi, ctl)
-            out = sample(
-                inpaint(denoise, past, past_mask[..., None]), noise, ddim_timesteps(steps, 1.0), self.abar
-            )
-        return torch.stack([out[0, n - 1], out[0, 2 * n - 1]])
+    def _refine(self, w: Window, prefill: torch.Tensor | None, ctl: Controls, steps: int) -> torch.Tensor:
+        return prefill if self.without == "dmtd" else super()._refine(w, prefill, ctl, steps)
 
 
 def run_engine(

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from engine.io import Take
+from engine.pose import root_xz, to_world
 from engine.skeleton import PELVIS, heading
 
 
@@ -110,3 +111,22 @@ class FootPlanter:
             self.support_xz = root + pose[self.feet[lowest], [0, 2]] if planted else None
             out[t] = root
         return out
+
+
+class Placer:
+    """Stands model poses where the partner goes for a lead, frame by frame and causally:
+    the lead's floor position plus the offset along its smoothed heading, feet planted."""
+
+    def __init__(self, placement: Placement, fps: float) -> None:
+        self.placement = placement
+        self.heading = HeadingFilter(placement.heading_smoothing_s, fps)
+        self.planter = FootPlanter(fps)
+
+    def __call__(self, poses: np.ndarray, lead: np.ndarray) -> np.ndarray:
+        """World joints (T, 24, 3) for model poses (T, 24, 3) beside lead world joints (T, 24, 3)."""
+        target = root_xz(lead) + self.placement.offset_world(self.heading(heading(lead)))
+        return to_world(poses, self.planter(poses, target)).astype(np.float32)
+
+    def reset(self) -> None:
+        self.heading.reset()
+        self.planter.reset()

@@ -16,13 +16,12 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
+from engine.blend import SeamBlender
 from engine.diffusion import cosine_alphas_cumprod, ddim_timesteps, inpaint, q_sample, sample
 from engine.guidance import compose
 from engine.lam import LambdaSchedule
 from engine.model import DanyModel
-from engine.placement import FootPlanter, HeadingFilter
-from engine.pose import root_xz, to_world
-from engine.skeleton import heading
+from engine.placement import Placer
 
 
 @dataclass(frozen=True)
@@ -51,6 +50,22 @@ class Controls:
 
 
 PAPER_CONTROLS = Controls(steps=50, dpgd_steps=10, strength=1.0)
+
+
+@dataclass
+class Window:
+    """A step's view of the sliding window: n units, tokens (1, 2n, C), upper units first."""
+
+    n: int
+    lead: torch.Tensor  # the lead's codes as an aligned partner copies them
+    aligned: torch.Tensor  # (1, n) bool
+    music: torch.Tensor | None  # (1, n, F, D) standardised
+    past: torch.Tensor  # the held partner tokens (zeros for the newest unit)
+    past_mask: torch.Tensor  # (1, 2n) bool: tokens of the held units
+
+    @property
+    def token_aligned(self) -> torch.Tensor:
+        return torch.cat([self.aligned, self.aligned], dim=1)
 
 
 @dataclass
@@ -110,9 +125,8 @@ class StreamEngine:
         self.partner_vectors: deque[torch.Tensor] = deque(maxlen=w)  # (2, C) code vectors
         self.music: deque[np.ndarray | None] = deque(maxlen=w)
         self.aligned: deque[bool] = deque(maxlen=w)
-        self.heading_filter = HeadingFilter(self.model.placement.heading_smoothing_s, self.cfg.fps)
-        self.planter = FootPlanter(self.cfg.fps)
-        self.last_frames: np.ndarray | None = None  # last two emitted frames, for blending
+        self.placer = Placer(self.model.placement, self.cfg.fps)
+        self.blender = SeamBlender()
         self.fallback_steps: int | None = None
 
     # ---- one unit -------------------------------------------------------------------------
@@ -170,8 +184,8 @@ class StreamEngine:
         idx = self.model.encode(window[None])  # (1, n, 2)
         return idx[0, -1].to(self.device)
 
-    def _window(self) -> tuple[int, torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        """Units in the window, lead tokens (1, 2n, C), aligned (1, n), music (1, n, F, D) or None."""
+    def _window(self) -> Window:
+        """The sliding window's inputs for the newest unit."""
         n = len(self.lead_tokens)
         lead = torch.stack(list(self.lead_tokens))  # (n, 2, C)
         lead = lead.transpose(0, 1).reshape(1, 2 * n, -1)
@@ -180,45 +194,47 @@ class StreamEngine:
         if all(m is not None for m in self.music):
             frames = torch.from_numpy(np.concatenate(list(self.music)))[None].to(self.device)
             music = self.model.music_units(frames)
-        return n, lead, aligned, music
-
-    def _generate(self, ctl: Controls, steps: int) -> torch.Tensor:
-        n, lead, aligned, music = self._window()
-        c = lead.shape[-1]
-        past = torch.zeros(1, 2 * n, c, device=self.device)
+        past = torch.zeros_like(lead)
         if n > 1:
             hist = torch.stack(list(self.partner_tokens)[-(n - 1) :])  # (n-1, 2, C)
-            past = past.clone()
             past[:, : n - 1] = hist[:, 0]
             past[:, n : 2 * n - 1] = hist[:, 1]
         past_mask = torch.zeros(1, 2 * n, dtype=torch.bool, device=self.device)
         past_mask[:, : n - 1] = True
         past_mask[:, n : 2 * n - 1] = True
-        token_aligned = torch.cat([aligned, aligned], dim=1)  # (1, 2n)
-        now = torch.zeros_like(past_mask)
-        now[:, n - 1] = now[:, 2 * n - 1] = True
+        return Window(n, lead, aligned, music, past, past_mask)
 
-        # DPGD: fill what is unknown; known = held past units + the lead's codes on an aligned unit.
-        known_mask = past_mask | (now & token_aligned)
-        selected = torch.where(past_mask[..., None], past, lead * token_aligned[..., None])
-        noise = torch.randn(1, 2 * n, c, generator=self.gen).to(self.device)
+    def _generate(self, ctl: Controls, steps: int) -> torch.Tensor:
+        w = self._window()
+        out = self._refine(w, self._prefill(w, ctl), ctl, steps)
+        return torch.stack([out[0, w.n - 1], out[0, 2 * w.n - 1]])
+
+    def _prefill(self, w: Window, ctl: Controls) -> torch.Tensor | None:
+        """DPGD: fill what is unknown; known = the held past units + the lead's codes if aligned."""
+        now = torch.zeros_like(w.past_mask)
+        now[:, w.n - 1] = now[:, 2 * w.n - 1] = True
+        known = w.past_mask | (now & w.token_aligned)
+        selected = torch.where(w.past_mask[..., None], w.past, w.lead * w.token_aligned[..., None])
+        noise = torch.randn(w.lead.shape, generator=self.gen).to(self.device)
 
         def dpgd(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-            return self.model.dpgd(x_t, t, selected, known_mask)
+            return self.model.dpgd(x_t, t, selected, known)
 
-        prefill = sample(
-            inpaint(dpgd, selected, known_mask[..., None]), noise, ddim_timesteps(ctl.dpgd_steps), self.abar
+        return sample(
+            inpaint(dpgd, selected, known[..., None]), noise, ddim_timesteps(ctl.dpgd_steps), self.abar
         )
 
-        # DMTD: noise the pre-generated codes, then denoise under composed guidance.
-        timesteps = ddim_timesteps(steps, ctl.strength)
-        t0 = torch.full((1,), timesteps[0], dtype=torch.long, device=self.device)
-        noise = torch.randn(1, 2 * n, c, generator=self.gen).to(self.device)
-        x = q_sample(prefill, t0, noise, self.abar)
-        phi = token_aligned[..., None].float()
-        denoise = self._dmtd_denoiser(lead, aligned, music, phi, ctl)
-        out = sample(inpaint(denoise, past, past_mask[..., None]), x, timesteps, self.abar)
-        return torch.stack([out[0, n - 1], out[0, 2 * n - 1]])
+    def _refine(self, w: Window, prefill: torch.Tensor | None, ctl: Controls, steps: int) -> torch.Tensor:
+        """DMTD: noise the pre-generated codes (pure noise without them), denoise under guidance."""
+        timesteps = ddim_timesteps(steps, ctl.strength if prefill is not None else 1.0)
+        noise = torch.randn(w.lead.shape, generator=self.gen).to(self.device)
+        x = noise
+        if prefill is not None:
+            t0 = torch.full((1,), timesteps[0], dtype=torch.long, device=self.device)
+            x = q_sample(prefill, t0, noise, self.abar)
+        phi = w.token_aligned[..., None].float()
+        denoise = self._dmtd_denoiser(w.lead, w.aligned, w.music, phi, ctl)
+        return sample(inpaint(denoise, w.past, w.past_mask[..., None]), x, timesteps, self.abar)
 
     def _dmtd_denoiser(self, lead, aligned, music, phi, ctl: Controls):
         dmtd = self.model.dmtd
@@ -267,21 +283,7 @@ class StreamEngine:
         f = self.cfg.unit_frames
         vectors = torch.stack(list(self.partner_vectors))[None]  # (1, n, 2, C)
         poses = self.model.vqvae.decode(vectors)[0, -f:].cpu().numpy()  # (8, 24, 3) model poses
-        h = self.heading_filter(heading(lead_unit))
-        target = root_xz(lead_unit) + self.model.placement.offset_world(h)
-        world = to_world(poses, self.planter(poses, target)).astype(np.float32)
-        world = self._blend(world)
-        self.last_frames = world[-2:].copy()
-        return world
-
-    def _blend(self, frames: np.ndarray) -> np.ndarray:
-        """Fade out the jump between the last emitted frame and this unit's first one."""
-        if self.last_frames is None:
-            return frames
-        expected = 2 * self.last_frames[-1] - self.last_frames[-2]  # constant velocity
-        jump = frames[0] - expected
-        fade = (1.0 - np.arange(len(frames)) / len(frames))[:, None, None]
-        return frames - fade * jump
+        return self.blender(self.placer(poses, lead_unit))
 
     def _adapt(self, compute_ms: float, wanted: int, ran: int) -> None:
         """After a unit over the deadline, run fewer steps; earn them back when there is room."""

@@ -17,12 +17,12 @@ def _batch(takes, frames):
 
 def _improves(params, loss_of, steps=30, lr=3e-3):
     opt = torch.optim.Adam(params, lr=lr)
-    before = float(loss_of()["total"])
+    before = float(loss_of()["total"].detach())
     for _ in range(steps):
         opt.zero_grad()
         loss_of()["total"].backward()
         opt.step()
-    after = float(loss_of()["total"])
+    after = float(loss_of()["total"].detach())
     return before, after
 
 
