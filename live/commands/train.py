@@ -26,8 +26,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--data", type=Path, default=Path("data/cmu_salsa"), help="folder of takes (default %(default)s)"
     )
-    p.add_argument("--run", type=Path, default=Path("runs/default"), help="folder for stage checkpoints")
-    p.add_argument("--out", type=Path, help="final model file (default RUN/model.pt)")
+    p.add_argument("--run-dir", type=Path, default=Path("runs/default"), help="folder for stage checkpoints")
+    p.add_argument("--out", type=Path, help="final model file (default RUN_DIR/model.pt)")
     p.add_argument("--held-out", default=",".join(HELD_OUT_CMU), help="comma-separated held-out take names")
     p.add_argument("--size", choices=["default", "paper", "tiny"], default="default", help="model size")
     p.add_argument("--steps", type=int, help="training steps for every stage (default: per-stage defaults)")
@@ -63,11 +63,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"{len(data.train)} training takes, held out: {names}")
     stages = STAGES if args.stage == "all" else (args.stage,)
     for stage in stages:
-        model = run_stage(stage, data, cfg, args.run, resume=not args.fresh)
+        model = run_stage(stage, data, cfg, args.run_dir, resume=not args.fresh)
         if stage == "vqvae" and distributed.is_main():
             print(vqvae_report(model, data))
     if stages[-1] == "dmtd" and distributed.is_main():
-        out = args.out or args.run / "model.pt"
+        out = args.out or args.run_dir / "model.pt"
         model.save(out, held_out=[t.name for t in data.held_out])
         print(f"wrote {out}")
     distributed.teardown()
