@@ -72,7 +72,9 @@ class UnitStatus:
     compute_ms: float
     lam: float
     dropped_inputs: int
-    mode: str = "normal"  # e.g. normal | fewer_steps | hold
+    # full | fewer-steps (the engine, after a missed deadline) | skipped | error (the live
+    # session, for a unit not computed, the partner holding its pose)
+    mode: str = "full"
 
 
 def encode_status(unit: int, status: UnitStatus) -> bytes:

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import shutil
 import socket
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +17,8 @@ from live.cli import main
 from live.lead_stream import LeadStream, ModelFrame
 from live.osc_in import InputHandler
 
-TAKE = Path(__file__).resolve().parents[1] / "data" / "cmu_salsa" / "take_10.npz"
+ROOT = Path(__file__).resolve().parents[1]
+TAKE = ROOT / "data" / "cmu_salsa" / "take_10.npz"
 pytestmark = pytest.mark.skipif(not TAKE.exists(), reason="CMU takes not converted")
 
 
@@ -108,3 +113,33 @@ def test_user_mistakes_are_one_line(args, message, capsys):
 def test_missing_file_is_one_line(capsys):
     assert main(["replay", "/nonexistent/take.npz"]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+def test_view_shows_the_replay_in_a_window_under_xvfb(rx):
+    """--view: the window on the main thread, the frames still all sent, the end closes it."""
+    if shutil.which("xvfb-run") is None:
+        pytest.skip("xvfb-run not installed (apt-get install xvfb)")
+    port = rx.getsockname()[1]
+    cmd = [sys.executable, "-m", "live.cli", "replay", str(TAKE), "--view", "--duration", "1", "--speed", "4"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    done = subprocess.run(
+        ["xvfb-run", "-a", *cmd, "--osc-out", f"127.0.0.1:{port}"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "sent 120 frames" in done.stderr
+    handler = InputHandler()
+    for dgram in received(rx):
+        handler.handle(dgram)
+    assert [f.frame for f in handler.frames.drain()] == list(range(120))
+
+
+def test_view_without_a_display_is_one_line(monkeypatch, capsys):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert main(["replay", str(TAKE), "--quiet", "--view", "--count", "1", "--osc-out", "127.0.0.1:9"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err and "dany replay: error:" in err

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from engine.skeleton import HEAD, NUM_JOINTS
-from viewer.scene import Camera, Clip, Framer, ViewState
+from viewer.camera import Camera, Framer
+from viewer.scene import Clip, ViewState
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZE = (160, 120)

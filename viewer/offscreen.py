@@ -9,7 +9,8 @@ from pathlib import Path
 import moderngl
 import numpy as np
 
-from viewer.scene import Camera, Clip, Framer, Scene, ViewState, fit_distance, side_yaw
+from viewer.camera import Camera, Framer, fit_distance, side_yaw
+from viewer.scene import Clip, Scene, ViewState
 
 GIF_MAX_FPS = 50.0  # browsers slow down GIF delays under 2/100 s, so faster takes drop frames
 

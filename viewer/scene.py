@@ -2,19 +2,21 @@
 
 A `Scene` owns the GPU resources of one context and draws a `ViewState` into the
 framebuffer that is bound; the event loop, the context and the framebuffer belong
-to the caller (window.py, offscreen.py).
+to the caller (window.py, offscreen.py). The camera lives in camera.py, the text
+overlay in text.py.
 """
 
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 
 import moderngl
 import numpy as np
 
 from engine.skeleton import BONES, HEAD, NUM_JOINTS, PELVIS
+from viewer.camera import Camera
+from viewer.text import TextOverlay
 
 LEAD_COLOR = (1.0, 0.52, 0.12)  # warm: orange
 PARTNER_COLOR = (0.18, 0.48, 1.0)  # cool: blue
@@ -22,7 +24,6 @@ ALIGNED_COLOR = (0.25, 0.95, 0.35)  # green ring under the partner on aligned un
 BACKGROUND = (0.07, 0.07, 0.09)
 FLOOR_COLOR = (0.19, 0.19, 0.22)
 GRID_COLOR = (0.36, 0.36, 0.42)
-TEXT_COLOR = (235, 235, 235)
 
 JOINT_RADIUS = 0.035  # metres
 HEAD_RADIUS = 0.09
@@ -109,151 +110,6 @@ class Clip:
         parts = [self.lead] + ([self.partner] if self.partner is not None else [])
         pts = np.concatenate([p.reshape(-1, 3) for p in parts]).astype(np.float32)
         return pts[np.isfinite(pts).all(axis=1)]
-
-
-def _look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 1.0, 0.0)) -> np.ndarray:
-    f = target - eye
-    f = f / np.linalg.norm(f)
-    s = np.cross(f, up)
-    s = s / max(np.linalg.norm(s), 1e-9)
-    u = np.cross(s, f)
-    m = np.eye(4)
-    m[0, :3], m[1, :3], m[2, :3] = s, u, -f
-    m[:3, 3] = -m[:3, :3] @ eye
-    return m
-
-
-def _perspective(fovy: float, aspect: float, near: float, far: float) -> np.ndarray:
-    t = 1.0 / math.tan(fovy / 2)
-    m = np.zeros((4, 4))
-    m[0, 0], m[1, 1] = t / aspect, t
-    m[2, 2], m[2, 3] = (far + near) / (near - far), 2 * far * near / (near - far)
-    m[3, 2] = -1.0
-    return m
-
-
-@dataclass
-class Camera:
-    """An orbit camera around a target: yaw/pitch in radians, distance in metres."""
-
-    target: tuple[float, float, float] = (0.0, 0.9, 0.0)
-    yaw: float = 0.0  # 0 looks along -z (the camera sits on +z)
-    pitch: float = 0.25
-    distance: float = 4.0
-    fovy: float = math.radians(40)
-
-    def eye(self) -> np.ndarray:
-        """The camera position in world coordinates."""
-        cp = math.cos(self.pitch)
-        offset = np.array([cp * math.sin(self.yaw), math.sin(self.pitch), cp * math.cos(self.yaw)])
-        return np.asarray(self.target, float) + self.distance * offset
-
-    def view(self) -> np.ndarray:
-        """World-to-camera matrix (4, 4), row-major."""
-        return _look_at(self.eye(), np.asarray(self.target, float))
-
-    def projection(self, aspect: float) -> np.ndarray:
-        """Camera-to-clip matrix (4, 4); near/far scale with the distance so depth stays precise."""
-        return _perspective(self.fovy, aspect, 0.02 * self.distance, 20 * self.distance + 30)
-
-    def mvp(self, aspect: float) -> np.ndarray:
-        """World-to-clip matrix (4, 4)."""
-        return self.projection(aspect) @ self.view()
-
-    def project(self, points: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-        """Pixel (column, row) of world points (N, 3) in an image of size (w, h), row 0 at the top."""
-        w, h = size
-        p = np.c_[np.asarray(points, float).reshape(-1, 3), np.ones(len(points))]
-        clip = p @ self.mvp(w / h).T
-        ndc = clip[:, :2] / clip[:, 3:4]
-        return np.c_[(ndc[:, 0] + 1) / 2 * w, (1 - ndc[:, 1]) / 2 * h]
-
-    def orbit(self, d_yaw: float, d_pitch: float) -> None:
-        """Turn around the target; pitch stays between just above the floor and straight down."""
-        self.yaw += d_yaw
-        self.pitch = min(max(self.pitch + d_pitch, -0.1), 1.5)
-
-    def zoom(self, factor: float) -> None:
-        """Move towards (factor < 1) or away from the target."""
-        self.distance = min(max(self.distance * factor, 0.3), 200.0)
-
-    def pan(self, dx: float, dy: float) -> None:
-        """Shift the target in the view plane by (dx, dy) in units of the distance."""
-        v = self.view()
-        right, up = v[0, :3], v[1, :3]
-        t = np.asarray(self.target, float) + self.distance * (dx * right + dy * up)
-        self.target = tuple(float(x) for x in t)
-
-    def frame(self, points: np.ndarray, aspect: float, margin: float = 1.08) -> None:
-        """Aim at the bounding box of points (N, 3) and back off until every point is in view."""
-        if len(points) == 0:
-            return
-        lo, hi = points.min(axis=0), points.max(axis=0)
-        self.target = tuple(float(x) for x in (lo + hi) / 2)
-        v = self.view()
-        rel = points - np.asarray(self.target)
-        # along the camera's right, up and backward axes; a point at depth d - z must satisfy
-        # |x| <= (d - z) tan(half fov x) and likewise for y
-        x, y, z = np.abs(rel @ v[0, :3]), np.abs(rel @ v[1, :3]), rel @ v[2, :3]
-        tan_y = math.tan(self.fovy / 2)
-        need = np.maximum(margin * x / (tan_y * aspect), margin * y / tan_y) + z
-        self.distance = max(float(need.max()), 0.5)
-
-
-def fit_distance(radius: float, fovy: float, aspect: float, margin: float = 1.1) -> float:
-    """Distance at which a sphere of this radius fills the narrower field of view."""
-    half = min(fovy / 2, math.atan(math.tan(fovy / 2) * aspect))
-    return max(margin * max(radius, 0.3) / math.sin(half), 0.5)
-
-
-def side_yaw(lead: np.ndarray, partner: np.ndarray | None) -> float:
-    """Yaw that looks at the couple from the side, so neither dancer hides the other."""
-    if partner is None:
-        return 0.0
-    d = np.nanmean(partner[..., PELVIS, :].reshape(-1, 3) - lead[..., PELVIS, :].reshape(-1, 3), axis=0)
-    if not np.isfinite(d).all() or math.hypot(d[0], d[2]) < 1e-3:
-        return 0.0
-    # the camera sits on the perpendicular of the line between the pelvises
-    return math.atan2(d[2], -d[0])
-
-
-class Framer:
-    """Follows the couple: the target eases towards their centre, the radius grows at once.
-
-    Growing at once and shrinking slowly keeps both dancers in view without the
-    camera pumping in and out with every step.
-    """
-
-    def __init__(self, *, smoothing_s: float = 0.5, shrink_s: float = 2.0):
-        self.smoothing_s = smoothing_s
-        self.shrink_s = shrink_s
-        self.center: np.ndarray | None = None
-        self.radius = 0.0
-
-    def update(self, points: np.ndarray, dt: float) -> tuple[np.ndarray, float] | None:
-        """Feed this frame's joints; returns the smoothed (centre, radius), or None before any."""
-        if len(points):
-            lo, hi = points.min(axis=0), points.max(axis=0)
-            center, radius = (lo + hi) / 2, float(np.linalg.norm(hi - lo)) / 2
-            if self.center is None:
-                self.center, self.radius = center, radius
-            else:
-                a = 1.0 - math.exp(-dt / self.smoothing_s)
-                self.center = self.center + a * (center - self.center)
-                lag = float(np.linalg.norm(center - self.center))
-                b = 1.0 - math.exp(-dt / self.shrink_s)
-                self.radius = max(radius + lag, self.radius + b * (radius + lag - self.radius))
-        if self.center is None:
-            return None
-        return self.center, self.radius
-
-    def apply(self, camera: Camera, aspect: float, *, fit: bool = True) -> None:
-        """Point the camera at the current centre; with fit, set the distance too."""
-        if self.center is None:
-            return
-        camera.target = tuple(float(x) for x in self.center)
-        if fit:
-            camera.distance = fit_distance(self.radius, camera.fovy, aspect)
 
 
 def _on_sphere(theta: float, phi: float) -> tuple[float, float, float]:
@@ -380,136 +236,11 @@ void main() {
     f_color = u_color;
 }
 """
-
-_TEXT_VERT = """
-#version 330
-uniform vec2 u_size;  // viewport in pixels
-in vec2 in_pos;  // pixels from the top left
-in vec2 in_uv;
-in vec4 in_color;
-out vec2 v_uv;
-out vec4 v_color;
-void main() {
-    v_uv = in_uv;
-    v_color = in_color;
-    gl_Position = vec4(2.0 * in_pos.x / u_size.x - 1.0, 1.0 - 2.0 * in_pos.y / u_size.y, 0.0, 1.0);
-}
-"""
-
-_TEXT_FRAG = """
-#version 330
-uniform sampler2D u_atlas;  // glyph coverage in the red channel
-in vec2 v_uv;
-in vec4 v_color;
-out vec4 f_color;
-void main() {
-    f_color = vec4(v_color.rgb, v_color.a * texture(u_atlas, v_uv).r);
-}
-"""
-
 MAX_DANCERS = 2
 
 
 def _stack(rows: list[np.ndarray], width: int) -> np.ndarray:
     return np.concatenate(rows).astype(np.float32) if rows else np.zeros((0, width), np.float32)
-
-
-GLYPHS = "".join(chr(c) for c in range(32, 127)) + "λ·"
-MAX_TEXT_CHARS = 256
-
-
-def _quad(x0, y0, x1, y1, u0, u1, color) -> list[tuple]:
-    """Two triangles of a screen rectangle with its atlas columns u0..u1."""
-    a, b, c, d = (x0, y0, u0, 0), (x1, y0, u1, 0), (x1, y1, u1, 1), (x0, y1, u0, 1)
-    return [(*corner, *color) for corner in (a, b, c, a, c, d)]
-
-
-class TextOverlay:
-    """Text from a glyph atlas (matplotlib's DejaVu Sans rasterised by PIL once per size).
-
-    Rasterising a whole string each frame costs milliseconds on a software renderer;
-    an atlas makes a changing frame counter one small buffer write.
-    """
-
-    def __init__(self, ctx: moderngl.Context):
-        self.ctx = ctx
-        self.prog = ctx.program(vertex_shader=_TEXT_VERT, fragment_shader=_TEXT_FRAG)
-        # two triangles per glyph plus the backdrop, 8 floats per vertex
-        self.vbo = ctx.buffer(reserve=(MAX_TEXT_CHARS + 1) * 6 * 8 * 4, dynamic=True)
-        self.vao = ctx.vertex_array(self.prog, [(self.vbo, "2f 2f 4f", "in_pos", "in_uv", "in_color")])
-        self.atlas: moderngl.Texture | None = None
-        self._px = 0
-        self._glyphs: dict[str, tuple[float, float, float]] = {}  # char -> (u0, u1, advance px)
-        self._line_px = 0
-
-    def release(self) -> None:
-        """Free the overlay's GPU resources."""
-        for obj in (self.vao, self.vbo, self.prog, self.atlas):
-            if obj is not None:
-                obj.release()
-        self.atlas = None
-
-    def _build_atlas(self, px: int) -> None:
-        import matplotlib
-        from PIL import Image, ImageDraw, ImageFont
-
-        path = os.path.join(matplotlib.get_data_path(), "fonts", "ttf", "DejaVuSans.ttf")
-        font = ImageFont.truetype(path, px)
-        ascent, descent = font.getmetrics()
-        height = ascent + descent
-        advances = [font.getlength(c) for c in GLYPHS]
-        cells = [int(math.ceil(a)) + 2 for a in advances]
-        # a solid block at the start serves the backdrop
-        width = 4 + sum(cells)
-        image = Image.new("L", (width, height), 0)
-        draw = ImageDraw.Draw(image)
-        draw.rectangle((0, 0, 3, height - 1), fill=255)
-        x = 4
-        self._glyphs = {"\0": (0.5 / width, 3.5 / width, 0.0)}
-        for c, adv, cell in zip(GLYPHS, advances, cells, strict=True):
-            draw.text((x, 0), c, font=font, fill=255)
-            self._glyphs[c] = (x / width, (x + adv) / width, adv)
-            x += cell
-        if self.atlas is not None:
-            self.atlas.release()
-        self.atlas = self.ctx.texture(image.size, 1, image.tobytes(), alignment=1)
-        self.atlas.filter = (moderngl.NEAREST, moderngl.NEAREST)
-        self._px, self._line_px = px, height
-
-    def _quads(self, lines: list[str]) -> np.ndarray:
-        """Vertex rows (x, y, u, v, r, g, b, a): the backdrop first, then every glyph."""
-        pad = self._px // 2
-        step = int(self._line_px * 1.15)
-        fg = (*(c / 255 for c in TEXT_COLOR), 1.0)
-        glyphs, right = [], 0.0
-        for k, line in enumerate(lines):
-            x, y = 2.0 * pad, pad + k * step + pad / 2
-            for c in line[:MAX_TEXT_CHARS]:
-                u0, u1, adv = self._glyphs.get(c, self._glyphs["?"])
-                glyphs += _quad(round(x), y, round(x) + adv, y + self._line_px, u0, u1, fg)
-                x += adv
-            right = max(right, x)
-        u0, u1, _ = self._glyphs["\0"]
-        bottom = pad + len(lines) * step + pad
-        backdrop = _quad(pad, pad, right + pad, bottom, u0, u1, (0.0, 0.0, 0.0, 0.45))
-        return np.asarray(backdrop + glyphs[: MAX_TEXT_CHARS * 6], np.float32)
-
-    def draw(self, lines: list[str], size: tuple[int, int]) -> None:
-        """Draw lines of text at the top left of a viewport of size (w, h)."""
-        if not lines:
-            return
-        px = max(10, size[1] // 36)
-        if px != self._px:
-            self._build_atlas(px)
-        verts = self._quads(lines)
-        self.vbo.write(verts.tobytes())
-        self.prog["u_size"].value = tuple(float(v) for v in size)
-        self.atlas.use(0)
-        self.ctx.enable(moderngl.BLEND)
-        self.ctx.blend_func = moderngl.SRC_ALPHA, moderngl.ONE_MINUS_SRC_ALPHA
-        self.ctx.disable(moderngl.DEPTH_TEST)
-        self.vao.render(moderngl.TRIANGLES, vertices=len(verts))
-        self.ctx.disable(moderngl.BLEND)
 
 
 class Scene:

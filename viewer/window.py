@@ -11,12 +11,16 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import Any, TypeVar
 
 import numpy as np
 
-from viewer.scene import Clip, Framer, Scene, ViewState, side_yaw
+from viewer.camera import Framer, side_yaw
+from viewer.scene import Clip, Scene, ViewState
 
 LAMBDA_STEP = 0.1
+
+T = TypeVar("T")
 
 
 class WindowError(RuntimeError):
@@ -184,8 +188,14 @@ def run_window(
     on_lambda: Callable[[float], None] | None = None,
     max_frames: int | None = None,
     vsync: bool = True,
+    stop: threading.Event | None = None,
+    on_open: Callable[[], None] | None = None,
 ) -> WindowStats:
-    """Open a window and draw `source.latest()` until the user quits (or max_frames are drawn)."""
+    """Open a window and draw `source.latest()` until the user quits (or max_frames are drawn).
+
+    Setting `stop` (from any thread) closes the window too; `on_open` is called once the
+    window is up, before the first frame, so work that needs the window can wait for it.
+    """
     import glfw
     import moderngl
 
@@ -213,11 +223,46 @@ def run_window(
         glfw.set_mouse_button_callback(window, controls.button)
         glfw.set_cursor_pos_callback(window, controls.cursor)
         glfw.set_scroll_callback(window, controls.scroll)
-        _draw_loop(window, ctx, scene, source, controls, stats, max_frames)
+        if on_open is not None:
+            on_open()
+        _draw_loop(window, ctx, scene, source, controls, stats, max_frames, stop)
         scene.release()
     finally:
         glfw.terminate()
     return stats
+
+
+def run_beside_window(work: Callable[[threading.Event], T], source, **window_options) -> T | None:
+    """Run `work(stop)` on a thread while the window draws `source` on the main thread.
+
+    The thread starts once the window is open, so a WindowError (no display) comes
+    before any work is done. Closing the window or Ctrl-C sets `stop`, and work should
+    return soon after; work returning closes the window. Returns work's result (None if
+    it never ran) and re-raises its exception here.
+    """
+    stop, done = threading.Event(), threading.Event()
+    outcome: dict[str, Any] = {}
+
+    def body() -> None:
+        try:
+            outcome["result"] = work(stop)
+        except BaseException as exc:  # handed to the main thread below
+            outcome["error"] = exc
+        finally:
+            done.set()
+
+    thread = threading.Thread(target=body, name="beside-window", daemon=True)
+    try:
+        run_window(source, stop=done, on_open=thread.start, **window_options)
+    except KeyboardInterrupt:
+        pass  # the same orderly end as closing the window
+    finally:
+        stop.set()
+        if thread.ident is not None:
+            thread.join()
+    if "error" in outcome:
+        raise outcome["error"]
+    return outcome.get("result")
 
 
 def _glfw_error() -> str:
@@ -229,13 +274,13 @@ def _glfw_error() -> str:
     return description or "unknown glfw error"
 
 
-def _draw_loop(window, ctx, scene, source, controls, stats, max_frames) -> None:
+def _draw_loop(window, ctx, scene, source, controls, stats, max_frames, stop=None) -> None:
     import glfw
 
     framer = Framer()
     framed = False
     last = time.perf_counter()
-    while not glfw.window_should_close(window):
+    while not glfw.window_should_close(window) and not (stop is not None and stop.is_set()):
         glfw.poll_events()
         state = source.latest()
         w, h = glfw.get_framebuffer_size(window)

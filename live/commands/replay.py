@@ -5,6 +5,10 @@ on a fixed schedule from the replay's start, so a slow moment catches up instead
 drifting. The time stamped is the slot itself, seconds since the replay start on this
 machine's clock, as a rig stamps capture time: with `--speed 2` the lead simply dances
 twice as fast. The frame counter and the time keep increasing across `--loop`s.
+
+With `--view` the lead being sent is drawn in a window: the window owns the main
+thread and the sending loop runs beside it; closing the window ends the replay like
+Ctrl-C, and the end of the replay closes the window.
 """
 
 from __future__ import annotations
@@ -13,7 +17,9 @@ import argparse
 import math
 import socket
 import sys
+import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +50,7 @@ def configure(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--count", type=int, metavar="N", help="stop after sending N frames")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds of replay")
+    p.add_argument("--view", action="store_true", help="also show the lead being sent in a window")
     p.add_argument("--quiet", action="store_true", help="no progress line")
 
 
@@ -101,8 +108,20 @@ def _frame_budget(args: argparse.Namespace, n_frames: int, period: float) -> int
     return n_total
 
 
-def _send(lead: np.ndarray, period: float, n_total: int | None, targets: list, progress: bool) -> tuple:
-    """Send frames on schedule until n_total or Ctrl-C; (frames sent, send errors, seconds)."""
+def _send(
+    lead: np.ndarray,
+    period: float,
+    n_total: int | None,
+    targets: list,
+    progress: bool,
+    *,
+    stop: threading.Event | None = None,
+    on_frame: Callable[[int, float, np.ndarray], None] | None = None,
+) -> tuple:
+    """Send frames on schedule until n_total, Ctrl-C or `stop`; (frames sent, send errors, seconds).
+
+    on_frame(frame, time, joints) sees every frame as it goes out (the viewer's feed).
+    """
     socks = {info[0]: socket.socket(info[0], socket.SOCK_DGRAM) for info in targets}
     sent, errors = 0, 0
     start = time.monotonic()
@@ -110,14 +129,20 @@ def _send(lead: np.ndarray, period: float, n_total: int | None, targets: list, p
         while n_total is None or sent < n_total:
             slot = sent * period
             delay = start + slot - time.monotonic()
-            if delay > 0:
+            if stop is not None:
+                if stop.wait(max(delay, 0.0)):
+                    break
+            elif delay > 0:
                 time.sleep(delay)
-            dgram = encode_joints(LEAD_ADDRESS, sent, slot, lead[sent % len(lead)])
+            joints = lead[sent % len(lead)]
+            dgram = encode_joints(LEAD_ADDRESS, sent, slot, joints)
             for family, _, _, _, sockaddr in targets:
                 try:
                     socks[family].sendto(dgram, sockaddr)
                 except OSError:  # nobody listening yet, or a full buffer: a rig keeps sending
                     errors += 1
+            if on_frame is not None:
+                on_frame(sent, slot, joints)
             sent += 1
             if progress and sent % max(1, round(1 / period)) == 0:
                 print(f"\rreplay: {sent} frames, {slot:.1f} s", end="", file=sys.stderr, flush=True)
@@ -127,6 +152,32 @@ def _send(lead: np.ndarray, period: float, n_total: int | None, targets: list, p
         for s in socks.values():
             s.close()
     return sent, errors, time.monotonic() - start
+
+
+def _send_in_view(name, lead, period, n_total, targets, progress, music) -> tuple:
+    """`_send` on a thread beside the viewer window, which draws each frame as it goes out."""
+    try:
+        from viewer.window import LiveSource, WindowError, run_beside_window
+    except ImportError as exc:  # the viewer's GL packages are not installed
+        raise UserError(f"--view needs the viewer packages (glfw, moderngl): {exc}") from exc
+
+    source = LiveSource()
+    source.update(num_frames=n_total, note="replay")
+
+    def show(frame: int, t: float, joints: np.ndarray) -> None:
+        source.update(lead=joints, frame=frame, time=t)
+
+    def work(stop: threading.Event) -> tuple:
+        # the music starts with the lead, once the window is up
+        if music is not None:
+            _start_music(music)
+        return _send(lead, period, n_total, targets, progress, stop=stop, on_frame=show)
+
+    try:
+        result = run_beside_window(work, source, title=f"dany: replay {name}")
+    except (WindowError, ImportError) as exc:
+        raise UserError(str(exc)) from exc
+    return result if result is not None else (0, 0, 0.0)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -145,11 +196,15 @@ def run(args: argparse.Namespace) -> int:
         print(f"replay: {head} -> {where}", file=sys.stderr)
     if music is not None and args.speed != 1.0:
         print("replay: music plays at normal speed; --speed changes only the lead", file=sys.stderr)
-    if music is not None and not _start_music(music):
-        music = None
     progress = not args.quiet and sys.stderr.isatty()
+    n_total = _frame_budget(args, len(lead), period)
     try:
-        sent, errors, took = _send(lead, period, _frame_budget(args, len(lead), period), targets, progress)
+        if args.view:
+            sent, errors, took = _send_in_view(name, lead, period, n_total, targets, progress, music)
+        else:
+            if music is not None and not _start_music(music):
+                music = None
+            sent, errors, took = _send(lead, period, n_total, targets, progress)
     finally:
         if music is not None:
             music.close()
