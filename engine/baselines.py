@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from engine import generate
 from engine.blend import SeamBlender
 from engine.io import Take
 from engine.metrics import canonical_pose
@@ -169,22 +170,6 @@ class AblationEngine(StreamEngine):
 def run_engine(
     engine: StreamEngine, lead: np.ndarray, music: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Partner (T, 24, 3) and aligned flags (T,) from any stream engine over a recorded lead.
-
-    As `engine.generate.generate`: the last partial unit holds the lead's last pose, then is trimmed.
-    """
-    f = engine.cfg.unit_frames
-    t = len(lead)
-    n_units = -(-t // f)
-    pad = n_units * f - t
-    lead_p = np.concatenate([lead, np.repeat(lead[-1:], pad, axis=0)]) if pad else lead
-    music_p = None
-    if music is not None:
-        music_p = np.concatenate([music, np.repeat(music[-1:], pad, axis=0)]) if pad else music
-    results = [
-        engine.step(lead_p[k * f : (k + 1) * f], None if music_p is None else music_p[k * f : (k + 1) * f])
-        for k in range(n_units)
-    ]
-    partner = np.concatenate([r.partner for r in results])[:t]
-    aligned = np.repeat([r.aligned for r in results], f)[:t]
+    """Partner (T, 24, 3) and aligned flags (T,) from any stream engine over a recorded lead."""
+    partner, aligned, _ = generate.run_engine(engine, lead, music)
     return partner, aligned

@@ -21,11 +21,23 @@ def generate(
     device: str = "cpu",
     progress: Callable[[int, int], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, list[UnitResult]]:
-    """Partner (T, 24, 3) and per-frame aligned flags (T,) for a lead at the model frame rate.
+    """Partner (T, 24, 3) and per-frame aligned flags (T,) for a lead at the model frame rate."""
+    engine = StreamEngine(model, controls, seed=seed, device=device)
+    return run_engine(engine, lead, music, progress=progress)
+
+
+def run_engine(
+    engine: StreamEngine,
+    lead: np.ndarray,
+    music: np.ndarray | None = None,
+    *,
+    progress: Callable[[int, int], None] | None = None,
+) -> tuple[np.ndarray, np.ndarray, list[UnitResult]]:
+    """Any stream engine over a recorded lead, unit by unit.
 
     The last partial unit is completed by holding the lead's last pose, then trimmed.
     """
-    f = model.cfg.unit_frames
+    f = engine.cfg.unit_frames
     t = len(lead)
     n_units = -(-t // f)
     pad = n_units * f - t
@@ -33,7 +45,6 @@ def generate(
     music_p = None
     if music is not None:
         music_p = np.concatenate([music, np.repeat(music[-1:], pad, axis=0)]) if pad else music
-    engine = StreamEngine(model, controls, seed=seed, device=device)
     results = []
     for k in range(n_units):
         sl = slice(k * f, (k + 1) * f)

@@ -69,6 +69,7 @@ class DanyModel(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.placement = placement or Placement()
+        self.held_out: list[str] | None = None  # takes kept out of training, when known
         c = cfg.vqvae.code_dim
         self.vqvae = PoseVQVAE(cfg.vqvae)
         self.dpgd = DPGD(cfg.denoiser, code_dim=c, window_units=cfg.window_units)
@@ -141,6 +142,8 @@ class DanyModel(nn.Module):
             raise CheckpointError(f"{path}: config does not fit this version of dany ({exc})") from exc
         model = cls(cfg, placement)
         load_state(model, data["state"], path)
+        held_out = data.get("held_out")
+        model.held_out = [str(h) for h in held_out] if held_out is not None else None
         return model.eval()
 
     @classmethod

@@ -7,24 +7,21 @@ import json
 import math
 from pathlib import Path
 
-import torch
 from tqdm import tqdm
 
-from engine.checkpoint import load_checkpoint
 from engine.dataset import load_takes
 from engine.evaluate import METHODS, EvalConfig, evaluate
 from engine.io import Take
-from engine.model import DEFAULT_MODEL, KIND, DanyModel
+from engine.model import DEFAULT_MODEL
 from engine.report import markdown, plot_lambda
-from engine.stream import Controls
 from engine.takemusic import features_for
 from live.cli import UserError
+from live.commands.generate import add_model_options, controls_from, load_model
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "data" / "cmu_salsa"
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--checkpoint", type=Path, help="model file (default: the shipped default model)")
     p.add_argument(
         "--data",
         type=Path,
@@ -51,11 +48,6 @@ def configure(p: argparse.ArgumentParser) -> None:
         help="music file for takes without music (default: percussion on the couple's footwork beat)",
     )
     p.add_argument("--methods", default=",".join(METHODS), help="comma-separated (default: all: %(default)s)")
-    p.add_argument("--steps", type=int, default=4, help="DMTD DDIM steps per unit (default 4)")
-    p.add_argument("--dpgd-steps", type=int, default=2, help="DPGD DDIM steps per unit (default 2)")
-    p.add_argument("--alpha", type=float, default=9.0, help="guidance strength (default 9)")
-    p.add_argument("--chi", type=float, default=0.9, help="joint vs separate conditions (default 0.9)")
-    p.add_argument("--strength", type=float, default=0.8, help="DMTD start noise level (default 0.8)")
     p.add_argument(
         "--max-frames", type=int, default=1200, help="cut takes to this many frames (default 1200)"
     )
@@ -67,9 +59,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--segment-hop", type=int, default=30, help="frames between windows (default 30)")
     p.add_argument("--seed", type=int, default=0, help="first noise seed (default 0)")
-    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
-    p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--out", type=Path, required=True, help="output folder: metrics.json, report.md, PNGs")
+    add_model_options(p, lam=False)
 
 
 def _floats(text: str, what: str) -> tuple[float, ...]:
@@ -95,16 +86,7 @@ def _config(args: argparse.Namespace) -> EvalConfig:
         raise UserError("--max-frames must be at least 16")
     if args.segment_frames < 0 or (args.segment_frames and args.segment_frames < 16) or args.segment_hop < 1:
         raise UserError("--segment-frames must be 0 or at least 16, and --segment-hop at least 1")
-    try:
-        controls = Controls(
-            alpha=args.alpha,
-            chi=args.chi,
-            steps=args.steps,
-            dpgd_steps=args.dpgd_steps,
-            strength=args.strength,
-        )
-    except ValueError as exc:
-        raise UserError(str(exc)) from exc
+    controls = controls_from(args)
     return EvalConfig(
         lambdas=_floats(args.lambdas, "--lambdas"),
         samples=args.samples,
@@ -172,12 +154,8 @@ def run(args: argparse.Namespace) -> int:
     cfg = _config(args)
     if args.music is not None and not args.music.is_file():
         raise UserError(f"--music {args.music}: no such file")
-    torch.set_num_threads(max(1, args.threads))
-    if args.device.startswith("cuda") and not torch.cuda.is_available():
-        raise UserError("--device cuda: no CUDA device here")
-    path = args.checkpoint or DEFAULT_MODEL
-    model = DanyModel.load(args.checkpoint)
-    ckpt_held_out = load_checkpoint(path, KIND).get("held_out")
+    model = load_model(args)
+    ckpt_held_out = model.held_out
     fps = model.cfg.fps
 
     takes = _load_folder(args.data, fps, "--data")
@@ -220,7 +198,7 @@ def run(args: argparse.Namespace) -> int:
     results["settings"].update(
         held_out_note=note,
         music=music,
-        checkpoint=str(path),
+        checkpoint=str(args.checkpoint or DEFAULT_MODEL),
         data=str(args.data),
         train_takes=[t.name for t in train],
     )

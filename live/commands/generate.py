@@ -17,12 +17,13 @@ from engine.takemusic import features_for
 from live.cli import UserError
 
 
-def add_model_options(p: argparse.ArgumentParser) -> None:
-    """Options shared by the commands that run the model."""
+def add_model_options(p: argparse.ArgumentParser, *, lam: bool = True) -> None:
+    """Options shared by the commands that run the model (lam=False: the command sets lambda)."""
     p.add_argument("--checkpoint", type=Path, help="model file (default: the shipped default model)")
-    p.add_argument(
-        "--lambda", dest="lam", type=float, default=0.5, help="share of units aligned (default 0.5)"
-    )
+    if lam:
+        p.add_argument(
+            "--lambda", dest="lam", type=float, default=0.5, help="share of units aligned (default 0.5)"
+        )
     p.add_argument("--alpha", type=float, default=9.0, help="guidance strength (default 9)")
     p.add_argument("--chi", type=float, default=0.9, help="joint vs separate conditions (default 0.9)")
     p.add_argument("--steps", type=int, default=4, help="DMTD DDIM steps per unit, 1..50 (default 4)")
@@ -38,7 +39,7 @@ def add_model_options(p: argparse.ArgumentParser) -> None:
 def controls_from(args: argparse.Namespace) -> Controls:
     try:
         return Controls(
-            lam=args.lam,
+            lam=getattr(args, "lam", 0.5),
             alpha=args.alpha,
             chi=args.chi,
             steps=args.steps,
