@@ -35,6 +35,7 @@ class Controls:
     dpgd_steps: int = 2  # DPGD DDIM steps per unit (the paper uses 10 offline)
     strength: float = 0.8  # how far DMTD noises the pre-generated codes before refining
     guidance: bool = True  # False: one joint-condition pass per step instead of four
+    pin_aligned: bool = True  # aligned units keep the lead's codes exactly (False: as the paper, guided only)
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.lam <= 1.0:
@@ -234,7 +235,11 @@ class StreamEngine:
             x = q_sample(prefill, t0, noise, self.abar)
         phi = w.token_aligned[..., None].float()
         denoise = self._dmtd_denoiser(w.lead, w.aligned, w.music, phi, ctl)
-        return sample(inpaint(denoise, w.past, w.past_mask[..., None]), x, timesteps, self.abar)
+        known, mask = w.past, w.past_mask
+        if ctl.pin_aligned:
+            mask = mask | w.token_aligned  # past aligned units are held already, as generated
+            known = torch.where(w.past_mask[..., None], w.past, w.lead)
+        return sample(inpaint(denoise, known, mask[..., None]), x, timesteps, self.abar)
 
     def _dmtd_denoiser(self, lead, aligned, music, phi, ctl: Controls):
         dmtd = self.model.dmtd

@@ -72,12 +72,12 @@ def test_controls_apply_from_the_next_unit(model, take):
     assert all(engine.step(u).aligned for u in units[2:5])
 
 
-def test_lambda_one_copies_lead_codes_mostly(model, take):
-    engine = StreamEngine(model, Controls(lam=1.0), seed=0)
+def test_aligned_units_keep_the_lead_codes_unless_unpinned(model, take):
+    engine = StreamEngine(model, Controls(lam=0.5), seed=0)
     results = [engine.step(u) for u in _units(take.lead)]
-    # Aligned units are pinned to the lead's codes by DPGD; the tiny model keeps many of them.
-    same = np.mean([r.partner_codes == r.lead_codes for r in results])
-    assert same > 0.3
+    assert all(r.partner_codes == r.lead_codes for r in results if r.aligned)
+    free = StreamEngine(model, Controls(lam=0.5, pin_aligned=False), seed=0)
+    assert all(free.step(u).partner.shape == (8, 24, 3) for u in _units(take.lead)[:3])
 
 
 def test_deadline_fallback_reduces_steps(model, take):

@@ -32,6 +32,11 @@ def add_model_options(p: argparse.ArgumentParser, *, lam: bool = True) -> None:
         "--strength", type=float, default=0.8, help="DMTD start noise level in (0,1] (default 0.8)"
     )
     p.add_argument("--no-guidance", action="store_true", help="one joint-condition pass instead of four")
+    p.add_argument(
+        "--unpinned",
+        action="store_true",
+        help="let DMTD refine aligned units too, as the paper (default: they keep the lead's codes exactly)",
+    )
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1: lowest latency)")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
 
@@ -46,6 +51,7 @@ def controls_from(args: argparse.Namespace) -> Controls:
             dpgd_steps=args.dpgd_steps,
             strength=args.strength,
             guidance=not args.no_guidance,
+            pin_aligned=not getattr(args, "unpinned", False),
         )
     except ValueError as exc:
         raise UserError(str(exc)) from exc
