@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -76,39 +77,48 @@ class FootPlanter:
         self,
         fps: float,
         *,
-        contact_height: float = 0.06,
-        planted_time_s: float = 1.0,
-        swing_time_s: float = 0.15,
+        contact_height: float = 0.04,  # above the recent floor
+        floor_window_s: float = 2.0,
+        planted_time_s: float = 0.5,
+        swing_time_s: float = 0.1,
         feet: tuple[int, ...] = (7, 8, 10, 11),
     ) -> None:
         self.contact_height = contact_height
         self.planted_gain = 1.0 - math.exp(-1.0 / (planted_time_s * fps))
         self.swing_gain = 1.0 - math.exp(-1.0 / (swing_time_s * fps))
         self.feet = list(feet)
+        self.floor_frames = max(1, round(floor_window_s * fps))
         self.reset()
 
     def reset(self) -> None:
         self.root: np.ndarray | None = None
         self.support: int | None = None  # index into feet of the planted joint
         self.support_xz: np.ndarray | None = None
+        self.lows: deque[float] = deque(maxlen=self.floor_frames)
 
     def __call__(self, poses: np.ndarray, target: np.ndarray) -> np.ndarray:
         """Pelvis floor positions (T, 2) for model poses (T, 24, 3) and target positions (T, 2)."""
         out = np.empty((len(poses), 2))
         for t, (pose, goal) in enumerate(zip(poses, target, strict=True)):
             height = pose[self.feet, 1] + pose[PELVIS, 1]  # world heights of the foot joints
-            lowest = int(np.argmin(height))
-            planted = height[lowest] < self.contact_height
+            # Foot joints sit above the floor by a skeleton-dependent amount (ankle and toe markers),
+            # so contact is judged against the lowest foot height of the last few seconds.
+            self.lows.append(float(height.min()))
+            touching = height < min(self.lows) + self.contact_height
+            # Keep the planted joint while it touches (hysteresis), else plant the lowest touching one.
+            support = self.support if self.support is not None and touching[self.support] else None
+            if support is None and touching.any():
+                support = int(np.argmin(np.where(touching, height, np.inf)))
             if self.root is None:
                 root = goal.astype(np.float64)
-            elif planted and self.support == lowest and self.support_xz is not None:
-                root = self.support_xz - pose[self.feet[lowest], [0, 2]]  # the foot stays put
+            elif support is not None and support == self.support and self.support_xz is not None:
+                root = self.support_xz - pose[self.feet[support], [0, 2]]  # the foot stays put
                 root = root + self.planted_gain * (goal - root)
             else:
                 root = self.root + self.swing_gain * (goal - self.root)
             self.root = root
-            self.support = lowest if planted else None
-            self.support_xz = root + pose[self.feet[lowest], [0, 2]] if planted else None
+            self.support = support
+            self.support_xz = root + pose[self.feet[support], [0, 2]] if support is not None else None
             out[t] = root
         return out
 
