@@ -64,35 +64,46 @@ def _sync(device: str) -> None:
         torch.cuda.synchronize()
 
 
-def time_units(
-    model: DanyModel,
-    controls: Controls,
-    lead: np.ndarray,
-    music: np.ndarray | None,
-    *,
-    units: int,
-    warmup: int,
-    max_seconds: float,
-    batch_guidance: bool = True,
-    device: str = "cpu",
-) -> tuple[list[float], int]:
-    """Per-unit compute times (ms) of the stream engine over a looped lead; stops early at max_seconds."""
-    f = model.cfg.unit_frames
-    n = len(lead) // f
-    engine = StreamEngine(model, controls, seed=0, device=device, batch_guidance=batch_guidance)
-    times: list[float] = []
-    started = time.perf_counter()
-    for k in range(warmup + units):
-        i = k % n
-        sl = slice(i * f, (i + 1) * f)
+class UnitTimer:
+    """Times stream-engine units over a looped lead, with the sliding window already full.
+
+    The window is filled once with cheap one-step units, so every timed unit pays for
+    a whole window, as in a long performance; controls then change per measurement.
+    """
+
+    def __init__(self, model: DanyModel, lead: np.ndarray, music: np.ndarray | None, *, device: str = "cpu"):
+        self.engine = StreamEngine(model, Controls(steps=1, dpgd_steps=1), seed=0, device=device)
+        self.lead, self.music, self.device = lead, music, device
+        self.f = model.cfg.unit_frames
+        self.k = 0
+        self.fill_units = model.cfg.window_units
+        for _ in range(self.fill_units):
+            self._step()
+
+    def _step(self) -> float:
+        i = self.k % (len(self.lead) // self.f)
+        sl = slice(i * self.f, (i + 1) * self.f)
+        self.k += 1
         t0 = time.perf_counter()
-        engine.step(lead[sl], None if music is None else music[sl])
-        _sync(device)
-        if k >= warmup:
-            times.append(1000.0 * (time.perf_counter() - t0))
+        self.engine.step(self.lead[sl], None if self.music is None else self.music[sl])
+        _sync(self.device)
+        return 1000.0 * (time.perf_counter() - t0)
+
+    def measure(
+        self, controls: Controls, *, units: int, warmup: int, max_seconds: float, batch_guidance: bool = True
+    ) -> list[float]:
+        """Per-unit compute times (ms) after `warmup` untimed units; stops early at max_seconds."""
+        self.engine.set_controls(**controls.__dict__)
+        self.engine.batch_guidance = batch_guidance
+        for _ in range(warmup):
+            self._step()
+        times: list[float] = []
+        started = time.perf_counter()
+        while len(times) < units:
+            times.append(self._step())
             if time.perf_counter() - started > max_seconds and len(times) >= 5:
                 break
-    return times, warmup
+        return times
 
 
 def compute_rows(
@@ -112,24 +123,23 @@ def compute_rows(
     rows = []
     for name, (model, base) in models.items():
         unit_ms = 1000.0 * model.cfg.unit_frames / model.cfg.fps
+        timer = UnitTimer(model, lead, music, device=device)
         for s in steps:
             for mode in guidance:
                 ctl = Controls(**{**base.__dict__, "steps": s, "guidance": mode != "none"})
                 if progress:
                     progress(f"{name} steps={s} {mode}")
-                times, w = time_units(
-                    model,
+                times = timer.measure(
                     ctl,
-                    lead,
-                    music,
                     units=units,
                     warmup=warmup,
                     max_seconds=max_seconds,
                     batch_guidance=mode != "sequential",
-                    device=device,
                 )
                 p = np.percentile(times, [50, 95, 99])
-                rows.append(ComputeRow(name, s, mode, len(times), w, *map(float, p), unit_ms, tuple(times)))
+                rows.append(
+                    ComputeRow(name, s, mode, len(times), warmup, *map(float, p), unit_ms, tuple(times))
+                )
     return rows
 
 

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from engine.bench import compute_rows, environment, realtime_factor, time_units
+from engine.bench import UnitTimer, compute_rows, environment, realtime_factor
 from engine.io import read_npz
 from engine.model import DEFAULT_MODEL, PAPER_CONFIG, DanyModel
 from engine.stream import PAPER_CONTROLS, Controls
@@ -90,15 +90,8 @@ def run(args: argparse.Namespace) -> int:
     # passes per step, 256-frame (32-unit) windows, paper-size networks.
     paper_model = models.get("paper-size", (None,))[0] or DanyModel(PAPER_CONFIG, model.placement)
     tick("paper configuration")
-    paper_times, _ = time_units(
-        paper_model,
-        PAPER_CONTROLS,
-        take.lead,
-        music,
-        units=min(units, 3 if quick else 20),
-        warmup=1,
-        max_seconds=30 if quick else 120,
-        device=args.device,
+    paper_times = UnitTimer(paper_model, take.lead, music, device=args.device).measure(
+        PAPER_CONTROLS, units=min(units, 3 if quick else 20), warmup=1, max_seconds=30 if quick else 120
     )
     bar.close()
     live_default = next(r for r in rows if r.config == "default" and r.steps == 4 and r.guidance == "batched")
@@ -135,7 +128,10 @@ def run(args: argparse.Namespace) -> int:
             f"{e2e['pacing_jitter_p99_abs_ms']:.1f} ms; {e2e['partner_frames']} frames in order: "
             f"{e2e['in_order']}; dany live peak memory {e2e['live_peak_rss_mb'] or float('nan'):.0f} MB"
         )
-    print("warm-up excluded: 3 units per configuration, 1 for the paper configuration, 16 frames end to end")
+    print(
+        "warm-up excluded: the window filled first, then 3 untimed units per configuration (1 for the "
+        "paper configuration); 16 frames end to end"
+    )
     result = {
         "environment": env,
         "quick": quick,
