@@ -91,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     paper_model = models.get("paper-size", (None,))[0] or DanyModel(PAPER_CONFIG, model.placement)
     tick("paper configuration")
     paper_times = UnitTimer(paper_model, take.lead, music, device=args.device).measure(
-        PAPER_CONTROLS, units=min(units, 3 if quick else 20), warmup=1, max_seconds=30 if quick else 120
+        PAPER_CONTROLS, units=min(units, 1 if quick else 20), warmup=0 if quick else 1, max_seconds=120
     )
     bar.close()
     live_default = next(r for r in rows if r.config == "default" and r.steps == 4 and r.guidance == "batched")
@@ -129,8 +129,8 @@ def run(args: argparse.Namespace) -> int:
             f"{e2e['in_order']}; dany live peak memory {e2e['live_peak_rss_mb'] or float('nan'):.0f} MB"
         )
     print(
-        "warm-up excluded: the window filled first, then 3 untimed units per configuration (1 for the "
-        "paper configuration); 16 frames end to end"
+        "warm-up excluded: the window filled first, then 3 untimed units per configuration (for the "
+        "paper configuration 1, none with --quick); 16 frames end to end"
     )
     result = {
         "environment": env,
