@@ -24,7 +24,7 @@ from engine.skeleton import JOINT_NAMES, NUM_JOINTS
 
 STATURE_M = 1.70  # body height the BVH units are rescaled to when the file is not in metres
 AIST_FPS = 60.0
-MUSIC_DIM = 419
+MUSIC_DIM = 419  # the paper's music features per frame (engine.music.FEATURE_DIM)
 # What np.load raises on a corrupt or truncated file (a broken .npz is a broken zip).
 _LOAD_ERRORS = (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error)
 

@@ -20,6 +20,7 @@ from engine.denoiser import PAPER_DENOISER, DenoiserConfig
 from engine.dmtd import DMTD
 from engine.dpgd import DPGD
 from engine.errors import CheckpointError
+from engine.io import MUSIC_DIM
 from engine.placement import Placement
 from engine.pose import to_model
 from engine.skeleton import mirror, rotate_y
@@ -27,7 +28,6 @@ from engine.vqvae import PAPER_VQVAE, PoseVQVAE, VQVAEConfig
 
 KIND = "dany"
 DEFAULT_MODEL = Path(__file__).parent / "models" / "default.pt"
-MUSIC_DIM = 419
 
 
 @dataclass(frozen=True)
