@@ -90,8 +90,6 @@ class PairWindows(torch.utils.data.Dataset):
         item = {
             "lead": to_model(lead).astype(np.float32),
             "partner": to_model(partner).astype(np.float32),
-            "lead_world": lead.astype(np.float32),
-            "partner_world": partner.astype(np.float32),
             "has_partner": np.asarray(take.partner is not None),
         }
         if take.music is not None:

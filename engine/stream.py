@@ -158,7 +158,7 @@ class StreamEngine:
 
         tokens = self._generate(ctl, steps)  # (2, C) normalised tokens of the new unit
         vectors = self.model.vectors(tokens.reshape(1, 2, -1))[0].reshape(1, 2, -1)  # (1, 2, C)
-        idx = self.model.vqvae.snap(vectors[None])[0, 0]  # (2,)
+        idx = self.model.vqvae.quantize(vectors[None])[0, 0]  # (2,) nearest codes
         snapped = self.model.vqvae.codes(idx[None, None])[0, 0]  # (2, C)
         self.partner_vectors.append(snapped)
         self.partner_tokens.append(self.model.tokens(snapped[None, None])[0].reshape(2, -1))
@@ -242,36 +242,26 @@ class StreamEngine:
         return sample(inpaint(denoise, known, mask[..., None]), x, timesteps, self.abar)
 
     def _dmtd_denoiser(self, lead, aligned, music, phi, ctl: Controls):
+        # Condition tokens do not depend on x_t or t: built once per unit, not once per step.
         dmtd = self.model.dmtd
         if not ctl.guidance:
             keep = torch.zeros(1, dtype=torch.bool, device=self.device)
-            return lambda x_t, t: dmtd(x_t, t, lead, aligned, music, keep, keep | (music is None))
+            cond = dmtd.conditions(lead, aligned, music, keep, keep | (music is None))
+            return lambda x_t, t: dmtd.net(x_t, t, cond=cond)
         # The four condition variants (none, lead, music, both) in one batched pass; without
         # music the music-only and joint variants equal the unconditional and lead ones.
         variants = 4 if music is not None else 2
         drop_lead = torch.tensor([True, False, True, False][:variants], device=self.device)
         drop_music = torch.tensor([True, True, False, False][:variants], device=self.device)
-        lead_b = lead.expand(variants, -1, -1)
-        aligned_b = aligned.expand(variants, -1)
         music_b = music.expand(variants, -1, -1, -1) if music is not None else None
+        cond = dmtd.conditions(
+            lead.expand(variants, -1, -1), aligned.expand(variants, -1), music_b, drop_lead, drop_music
+        )
 
         def forward(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
             if self.batch_guidance:
-                return dmtd(
-                    x_t.expand(variants, -1, -1),
-                    t.expand(variants),
-                    lead_b,
-                    aligned_b,
-                    music_b,
-                    drop_lead,
-                    drop_music,
-                )
-            return torch.cat(
-                [
-                    dmtd(x_t, t, lead, aligned, music, drop_lead[i : i + 1], drop_music[i : i + 1])
-                    for i in range(variants)
-                ]
-            )
+                return dmtd.net(x_t.expand(variants, -1, -1), t.expand(variants), cond=cond)
+            return torch.cat([dmtd.net(x_t, t, cond=cond[i : i + 1]) for i in range(variants)])
 
         def denoise(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
             out = forward(x_t, t)

@@ -54,13 +54,8 @@ def _random_aligned(batch: int, n_units: int, gen: torch.Generator) -> torch.Ten
 
 @torch.no_grad()
 def window_tokens(model: DanyModel, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-    """Tokens of the lead (as an aligned partner would copy it) and of the partner."""
-    if "lead_codes" in batch:  # pre-encoded windows (CodeWindows)
-        return model.tokens(batch["lead_codes"]), model.tokens(batch["partner_codes"])
-    lead = model.lead_as_partner(batch["lead_world"].numpy())
-    lead_idx = model.encode(lead)
-    partner_idx = model.encode(batch["partner"])
-    return model.tokens(model.vqvae.codes(lead_idx)), model.tokens(model.vqvae.codes(partner_idx))
+    """Tokens of the lead (as an aligned partner would copy it) and of the partner (CodeWindows batch)."""
+    return model.tokens(batch["lead_codes"]), model.tokens(batch["partner_codes"])
 
 
 def dpgd_step(model: DanyModel, abar: torch.Tensor):

@@ -216,10 +216,6 @@ class PoseVQVAE(nn.Module):
         """Code vectors (B, N, 2, C) of indices (B, N, 2)."""
         return torch.stack([h.codebook.lookup(indices[:, :, i]) for i, h in enumerate(self.halves)], dim=2)
 
-    def snap(self, vectors: torch.Tensor) -> torch.Tensor:
-        """Indices of the codes nearest to vectors (B, N, 2, C)."""
-        return self.quantize(vectors)
-
     def decode(self, vectors: torch.Tensor) -> torch.Tensor:
         """Poses (B, N*d, 24, 3) from code vectors (B, N, 2, C)."""
         b, n = vectors.shape[:2]

@@ -3,6 +3,7 @@
 import torch
 from conftest import TINY_MODEL, tiny_pipeline
 
+from engine.codepool import CodeWindows
 from engine.dataset import Augment, PairWindows
 from engine.diffusion import cosine_alphas_cumprod
 from engine.model import DanyModel
@@ -38,6 +39,8 @@ def test_a_few_steps_lower_every_loss(tiny_data):
     model.vqvae.eval()
     fit_statistics(model, tiny_data.train)
 
+    codes = CodeWindows(model, tiny_data.train, TINY_MODEL.window_units, rotations=2)
+    batch = torch.utils.data.default_collate([codes[i] for i in range(8)])
     abar = cosine_alphas_cumprod()
     for name, make in (("dpgd", dpgd_step), ("dmtd", dmtd_step)):
         step = make(model, abar)

@@ -59,7 +59,7 @@ def test_shapes_from_poses_to_codes_and_back():
     assert int(idx.min()) >= 0 and int(idx.max()) < 32
     assert vectors.shape == (3, 6, 2, 16)
     assert recon.shape == (3, 48, 24, 3)
-    assert torch.equal(model.snap(vectors), idx)  # code vectors are their own nearest codes
+    assert torch.equal(model.quantize(vectors), idx)  # code vectors are their own nearest codes
 
 
 @pytest.mark.parametrize("frames", [7, 12, 50])
