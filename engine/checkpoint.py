@@ -7,7 +7,7 @@ from typing import Any
 
 import torch
 
-from engine.errors import CheckpointError
+from dany.engine.errors import CheckpointError
 
 FORMAT = "dany-checkpoint-1"
 

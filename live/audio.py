@@ -22,7 +22,7 @@ from types import ModuleType
 
 import numpy as np
 
-from engine.errors import AudioError
+from dany.engine.errors import AudioError
 
 DEFAULT_CAPACITY_S = 10.0
 FILE_BLOCK = 512  # samples per block when a file is fed in real time (~12 ms at 44.1 kHz)

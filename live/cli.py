@@ -6,21 +6,21 @@ import argparse
 import importlib
 import sys
 
-from engine.errors import DanyError
+from dany.engine.errors import DanyError
 
 # subcommand -> (module providing configure(parser) and run(args) -> int, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "data": ("live.commands.data", "import takes (CMU BVH pairs, AIST-M) into dany's .npz pair files"),
-    "train": ("live.commands.train", "train the VQ-VAE, DPGD and DMTD (vqvae|dpgd|dmtd|all)"),
-    "generate": ("live.commands.generate", "generate a partner for a recorded lead, offline"),
-    "live": ("live.commands.live", "dance live: lead over OSC, music from the sound card, partner out"),
-    "replay": ("live.commands.replay", "send a recorded lead over OSC at its real pace, like a mocap rig"),
-    "view": ("live.commands.view", "see the couple dance: window, PNG, video or GIF"),
+    "data": ("dany.live.commands.data", "import takes (CMU BVH pairs, AIST-M) into dany's .npz pair files"),
+    "train": ("dany.live.commands.train", "train the VQ-VAE, DPGD and DMTD (vqvae|dpgd|dmtd|all)"),
+    "generate": ("dany.live.commands.generate", "generate a partner for a recorded lead, offline"),
+    "live": ("dany.live.commands.live", "dance live: lead over OSC, music from the sound card, partner out"),
+    "replay": ("dany.live.commands.replay", "send a recorded lead over OSC at its real pace, like a mocap rig"),
+    "view": ("dany.live.commands.view", "see the couple dance: window, PNG, video or GIF"),
     "evaluate": (
-        "live.commands.evaluate",
+        "dany.live.commands.evaluate",
         "the paper's metrics, duet metrics, baselines and the lambda study",
     ),
-    "bench": ("live.commands.bench", "latency benchmarks of the stream engine and generation"),
+    "bench": ("dany.live.commands.bench", "latency benchmarks of the stream engine and generation"),
 }
 
 

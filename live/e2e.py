@@ -72,7 +72,7 @@ def end_to_end(
     cmd = [
         sys.executable,
         "-m",
-        "live.cli",
+        "dany.live.cli",
         "live",
         "--osc-in",
         f"127.0.0.1:{live_port}",
@@ -90,7 +90,7 @@ def end_to_end(
     replay_cmd = [
         sys.executable,
         "-m",
-        "live.cli",
+        "dany.live.cli",
         "replay",
         str(take),
         "--osc-out",

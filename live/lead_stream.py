@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from live.osc_in import LeadFrame
+from dany.live.osc_in import LeadFrame
 
 UNIT_FRAMES = 8
 _EPS = 1e-9  # seconds; absorbs rounding when a model time lands exactly on an input frame

@@ -26,7 +26,7 @@ import numpy as np
 from pythonosc.dispatcher import Dispatcher
 from pythonosc.osc_server import BlockingOSCUDPServer
 
-from engine.skeleton import NUM_JOINTS
+from dany.engine.motion.skeleton import NUM_JOINTS
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 9010
@@ -340,7 +340,7 @@ class OscReceiver:
         try:
             self._server = _Server((host, port), _RawDispatcher(self.handler))
         except OSError as exc:
-            from live.cli import UserError
+            from dany.live.cli import UserError
 
             raise UserError(f"cannot listen for OSC on {host}:{port}: {exc.strerror or exc}") from exc
         # A larger kernel buffer absorbs bursts (a rig flushing its queue) while the thread is busy.

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from pythonosc.osc_message_builder import OscMessageBuilder
 
-from engine.skeleton import NUM_JOINTS
+from dany.engine.motion.skeleton import NUM_JOINTS
 
 DEFAULT_OUT_PORT = 9011
 PARTNER_ADDRESS = "/partner/joints"

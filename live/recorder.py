@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from engine.io import Take, save_take
+from dany.engine.motion.files import Take, save_take
 
 
 @dataclass(frozen=True, eq=False)  # arrays inside: compare fields explicitly

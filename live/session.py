@@ -40,12 +40,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from engine.music import MusicConfig, StreamingMusicFeatures
-from engine.stream import StreamEngine
-from live.lead_stream import LeadStream, LeadUnit, ModelFrame, Notice, UnitAssembler
-from live.osc_in import Control, InputHandler
-from live.osc_out import PartnerSender, PartnerUnit, UnitStatus
-from live.recorder import Recorder, UnitRecord
+from dany.engine.music.features import MusicConfig, StreamingMusicFeatures
+from dany.engine.runtime.stream import StreamEngine
+from dany.live.lead_stream import LeadStream, LeadUnit, ModelFrame, Notice, UnitAssembler
+from dany.live.osc_in import Control, InputHandler
+from dany.live.osc_out import PartnerSender, PartnerUnit, UnitStatus
+from dany.live.recorder import Recorder, UnitRecord
 
 log = logging.getLogger("dany.live")
 

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import soundfile
 
-from engine.errors import AudioError
-from live import audio
-from live.audio import FileAudioSource, RingBuffer, make_callback, open_audio
+from dany.engine.errors import AudioError
+from dany.live import audio
+from dany.live.audio import FileAudioSource, RingBuffer, make_callback, open_audio
 
 SR = 8000
 

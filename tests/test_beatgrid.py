@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from engine.beatgrid import beat_grid, render_percussion
+from dany.engine.music.beatgrid import beat_grid, render_percussion
 
 LEFT_FOOT, RIGHT_FOOT = (7, 10), (8, 11)  # ankle, toe
 

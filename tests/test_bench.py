@@ -2,7 +2,7 @@
 
 import json
 
-from live.cli import main
+from dany.live.cli import main
 
 
 def test_quick_json_is_well_formed(tmp_path, tiny_model_path):

@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from engine.bvh import forward_kinematics, parse_bvh, rest_height
-from engine.errors import MotionFormatError
-from engine.io import STATURE_M, load_pair, read_bvh, read_npz
-from engine.skeleton import FEET, HEAD, JOINT_NAMES
+from dany.engine.motion.bvh import forward_kinematics, parse_bvh, rest_height
+from dany.engine.errors import MotionFormatError
+from dany.engine.motion.files import STATURE_M, load_pair, read_bvh, read_npz
+from dany.engine.motion.skeleton import FEET, HEAD, JOINT_NAMES
 
 ROOT = Path(__file__).resolve().parents[1]
 TAKE_10 = ROOT / "data" / "cmu_salsa" / "take_10.npz"

@@ -8,11 +8,11 @@ from pathlib import Path
 import pytest
 import torch
 
-from engine.denoiser import DenoiserConfig
-from engine.model import DanyModel, ModelConfig
-from engine.vqvae import VQVAEConfig
-from live import cli
-from live.cli import COMMANDS, main
+from dany.engine.model.denoiser import DenoiserConfig
+from dany.engine.model.danymodel import DanyModel, ModelConfig
+from dany.engine.model.vqvae import VQVAEConfig
+from dany.live import cli
+from dany.live.cli import COMMANDS, main
 
 SUBCOMMANDS = ("data", "train", "generate", "live", "replay", "view", "evaluate", "bench")
 TINY_MODEL = ModelConfig(
@@ -64,7 +64,7 @@ def test_no_subcommand_prints_help_and_exits_2(capsys):
 
 
 def test_missing_subcommand_module_says_not_built_yet(monkeypatch, capsys):
-    monkeypatch.setitem(COMMANDS, "bench", ("live.commands.no_such_command_module", "latency benchmarks"))
+    monkeypatch.setitem(COMMANDS, "bench", ("dany.live.commands.no_such_command_module", "latency benchmarks"))
     assert main(["bench"]) == 2
     assert one_line_error(capsys) == "dany bench: not built yet"
 
@@ -85,7 +85,7 @@ def test_console_script_points_at_the_cli():
     dany = [ep for ep in scripts if ep.name == "dany"]
     if not dany:
         pytest.skip("dany is not installed")
-    assert dany[0].value == "live.cli:main"
+    assert dany[0].value == "dany.live.cli:main"
 
 
 def test_missing_lead_file_exits_2_with_one_line_and_no_traceback(tmp_path, model_file, monkeypatch, capsys):

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from engine.baselines import (
+from dany.engine.evaluation.baselines import (
     AblationEngine,
     NearestNeighbour,
     copy_lead,
@@ -17,13 +17,13 @@ from engine.baselines import (
     random_walk,
     run_engine,
 )
-from engine.evaluate import METHODS, METRICS, find_run
-from engine.io import Take, save_take
-from engine.metrics import canonical_pose
-from engine.model import DanyModel
-from engine.skeleton import mirror, root_relative
-from engine.stream import Controls
-from live.cli import main
+from dany.engine.evaluation.evaluate import METHODS, METRICS, find_run
+from dany.engine.motion.files import Take, save_take
+from dany.engine.evaluation.metrics import canonical_pose
+from dany.engine.model.danymodel import DanyModel
+from dany.engine.motion.skeleton import mirror, root_relative
+from dany.engine.runtime.stream import Controls
+from dany.live.cli import main
 
 
 def _piece(take: Take, start: int, n: int, name: str) -> Take:

@@ -1,6 +1,6 @@
 import torch
 
-from engine.guidance import compose, guided
+from dany.engine.model.guidance import compose, guided
 
 
 def _preds():

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from engine.errors import MotionFormatError
-from engine.io import (
+from dany.engine.errors import MotionFormatError
+from dany.engine.motion.files import (
     Take,
     find_takes,
     load_take,
@@ -20,8 +20,8 @@ from engine.io import (
     resample,
     save_take,
 )
-from engine.skeleton import JOINT_NAMES
-from live.cli import main
+from dany.engine.motion.skeleton import JOINT_NAMES
+from dany.live.cli import main
 
 AIST_NAME = "gBR_sGR_cAll_d04_d05_d06_mBR2_ch04"
 

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from engine.lam import LambdaSchedule, aligned_tokens, aligned_units
+from dany.engine.model.lam import LambdaSchedule, aligned_tokens, aligned_units
 
 
 @pytest.mark.parametrize("lam", [0.0, 0.2, 0.25, 0.5, 0.6, 0.8, 1.0])

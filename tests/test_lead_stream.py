@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from live.lead_stream import LeadStream, ModelFrame, Notice, units
-from live.osc_in import LeadFrame
+from dany.live.lead_stream import LeadStream, ModelFrame, Notice, units
+from dany.live.osc_in import LeadFrame
 
 MODEL_FPS = 30.0
 VELOCITY = np.linspace(-1.0, 1.0, 72).reshape(24, 3)  # m/s per coordinate

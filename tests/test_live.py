@@ -17,17 +17,17 @@ import pytest
 from pythonosc.osc_message import OscMessage
 from pythonosc.osc_message_builder import OscMessageBuilder
 
-from engine.generate import generate
-from engine.io import load_take
-from engine.model import DanyModel
-from engine.music import MusicConfig, music_features
-from engine.stream import Controls, StreamEngine
-from live.cli import UserError, build_parser
-from live.commands.live import resolve_settings
-from live.osc_in import LEAD_ADDRESS, Control, InputHandler, LeadFrame
-from live.osc_out import encode_joints
-from live.recorder import Recorder
-from live.session import LiveSession, MusicAligner
+from dany.engine.runtime.offline import generate
+from dany.engine.motion.files import load_take
+from dany.engine.model.danymodel import DanyModel
+from dany.engine.music.features import MusicConfig, music_features
+from dany.engine.runtime.stream import Controls, StreamEngine
+from dany.live.cli import UserError, build_parser
+from dany.live.commands.live import resolve_settings
+from dany.live.osc_in import LEAD_ADDRESS, Control, InputHandler, LeadFrame
+from dany.live.osc_out import encode_joints
+from dany.live.recorder import Recorder
+from dany.live.session import LiveSession, MusicAligner
 
 ROOT = Path(__file__).resolve().parents[1]
 TAKE = ROOT / "data" / "cmu_salsa" / "take_10.npz"
@@ -221,7 +221,7 @@ def parse(*argv: str):
 
 
 def test_toml_settings_and_flags_override_them(tmp_path):
-    cfg = tmp_path / "live.toml"
+    cfg = tmp_path / "dany.live.toml"
     cfg.write_text('osc_in = "0.0.0.0:9100"\nlambda = 0.7\nsteps = 6\nquiet = true\naudio = "none"\n')
     args = parse("--config", str(cfg), "--steps", "2")
     assert (args.osc_in, args.lam, args.steps, args.quiet, args.audio) == (
@@ -289,7 +289,7 @@ class LiveProcess:
 
     def __init__(self, port_in: int, port_out: int, *extra: str) -> None:
         env = {**os.environ, "OMP_NUM_THREADS": "1"}
-        cmd = [sys.executable, "-m", "live.cli", "live", "--osc-in", f"127.0.0.1:{port_in}"]
+        cmd = [sys.executable, "-m", "dany", "live", "--osc-in", f"127.0.0.1:{port_in}"]
         cmd += ["--osc-out", f"127.0.0.1:{port_out}", "--audio", "none", "--quiet", *extra]
         self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True)
         self.port_in = port_in

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import linalg
 
-from engine.metrics import (
+from dany.engine.evaluation.metrics import (
     FeatureStats,
     aligned_position_error,
     beat_align_score,
@@ -25,7 +25,7 @@ from engine.metrics import (
     motion_beats,
     quantized_metrics,
 )
-from engine.skeleton import rotate_y
+from dany.engine.motion.skeleton import rotate_y
 
 # A standing T-pose facing +z, metres, SMPL-24 order.
 REST = np.array(
@@ -265,7 +265,7 @@ def test_aligned_position_error_in_mm():
 
 
 def test_geometric_features_match_per_frame_aist_relations():
-    from engine.metrics.features import _J, _LENGTHS, _RELATIONS
+    from dany.engine.evaluation.metrics.features import _J, _LENGTHS, _RELATIONS
 
     motion = dance(12, seed=13, amplitude=0.4) + np.random.default_rng(13).normal(0, 0.02, (12, 24, 3))
     tpf = 1 / 120

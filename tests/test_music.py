@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from engine.errors import AudioError
-from engine.music import (
+from dany.engine.errors import AudioError
+from dany.engine.music.features import (
     BEAT,
     CHROMA,
     FEATURE_DIM,

@@ -10,8 +10,8 @@ import pytest
 from pythonosc.osc_message import OscMessage
 from pythonosc.osc_message_builder import OscMessageBuilder
 
-from live.osc_in import InputHandler, LeadFrame, OscReceiver, Rejected, parse_datagram
-from live.osc_out import (
+from dany.live.osc_in import InputHandler, LeadFrame, OscReceiver, Rejected, parse_datagram
+from dany.live.osc_out import (
     PartnerSender,
     PartnerUnit,
     UnitStatus,
@@ -248,7 +248,7 @@ def test_receiver_over_loopback():
 
 
 def test_receiver_port_in_use_is_a_user_error():
-    from live.cli import UserError
+    from dany.live.cli import UserError
 
     with OscReceiver("127.0.0.1", 0) as rx, pytest.raises(UserError, match="cannot listen"):
         OscReceiver(*rx.address)
@@ -331,7 +331,7 @@ def test_unit_shape_is_checked():
 
 
 def test_status_message_layout():
-    from live.osc_out import encode_status
+    from dany.live.osc_out import encode_status
 
     msg = OscMessage(encode_status(5, UnitStatus(True, 33.0, 0.25, 2, "fewer_steps")))
     assert msg.address == "/engine/status"

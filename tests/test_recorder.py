@@ -8,8 +8,8 @@ import time
 import numpy as np
 import pytest
 
-from engine.io import load_take
-from live.recorder import Recorder, UnitRecord
+from dany.engine.motion.files import load_take
+from dany.live.recorder import Recorder, UnitRecord
 
 F = 8
 
@@ -94,7 +94,7 @@ def test_a_failed_write_is_retried(tmp_path, monkeypatch):
     path = tmp_path / "take.npz"
     rec = Recorder(path, 30.0, interval_s=None)
     rec.add(unit(0))
-    import live.recorder as recorder_module
+    import dany.live.recorder as recorder_module
 
     def full_disk(*args, **kwargs):
         raise OSError(28, "No space left on device")

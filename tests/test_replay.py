@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from engine.io import load_take, resample
-from live.cli import main
-from live.lead_stream import LeadStream, ModelFrame
-from live.osc_in import InputHandler
+from dany.engine.motion.files import load_take, resample
+from dany.live.cli import main
+from dany.live.lead_stream import LeadStream, ModelFrame
+from dany.live.osc_in import InputHandler
 
 ROOT = Path(__file__).resolve().parents[1]
 TAKE = ROOT / "data" / "cmu_salsa" / "take_10.npz"
@@ -120,7 +120,7 @@ def test_view_shows_the_replay_in_a_window_under_xvfb(rx):
     if shutil.which("xvfb-run") is None:
         pytest.skip("xvfb-run not installed (apt-get install xvfb)")
     port = rx.getsockname()[1]
-    cmd = [sys.executable, "-m", "live.cli", "replay", str(TAKE), "--view", "--duration", "1", "--speed", "4"]
+    cmd = [sys.executable, "-m", "dany", "replay", str(TAKE), "--view", "--duration", "1", "--speed", "4"]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     done = subprocess.run(
         ["xvfb-run", "-a", *cmd, "--osc-out", f"127.0.0.1:{port}"],

@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from engine.io import read_npz
-from engine.pose import root_xz, to_model, to_world
-from engine.skeleton import (
+from dany.engine.motion.files import read_npz
+from dany.engine.motion.pose import root_xz, to_model, to_world
+from dany.engine.motion.skeleton import (
     BONES,
     JOINT_NAMES,
     LOWER_BODY,

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 from conftest import CMU
 
-from engine.generate import generate
-from engine.io import read_npz
-from engine.model import DanyModel
-from engine.stream import Controls, StreamEngine
-from engine.takemusic import features_for
+from dany.engine.runtime.offline import generate
+from dany.engine.motion.files import read_npz
+from dany.engine.model.danymodel import DanyModel
+from dany.engine.runtime.stream import Controls, StreamEngine
+from dany.engine.music.takemusic import features_for
 
 
 @pytest.fixture(scope="module")

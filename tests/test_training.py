@@ -3,12 +3,12 @@
 import torch
 from conftest import TINY_MODEL, tiny_pipeline
 
-from engine.codepool import CodeWindows
-from engine.dataset import Augment, PairWindows
-from engine.diffusion import cosine_alphas_cumprod
-from engine.model import DanyModel
-from engine.train_diffusion import dmtd_step, dpgd_step, fit_statistics
-from engine.train_vqvae import vqvae_loss
+from dany.engine.training.codepool import CodeWindows
+from dany.engine.training.dataset import Augment, PairWindows
+from dany.engine.model.diffusion import cosine_alphas_cumprod
+from dany.engine.model.danymodel import DanyModel
+from dany.engine.training.diffusion_stage import dmtd_step, dpgd_step, fit_statistics
+from dany.engine.training.vqvae_stage import vqvae_loss
 
 
 def _batch(takes, frames):
@@ -54,7 +54,7 @@ def test_a_few_steps_lower_every_loss(tiny_data):
 
 
 def test_pipeline_writes_resumable_checkpoints(tmp_path, tiny_data):
-    from engine.pipeline import run_stage
+    from dany.engine.training.pipeline import run_stage
 
     cfg = tiny_pipeline(steps=3)
     run_stage("vqvae", tiny_data, cfg, tmp_path, resume=False)

@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from engine.skeleton import HEAD, NUM_JOINTS
-from viewer.camera import Camera, Framer
-from viewer.scene import Clip, ViewState
+from dany.engine.motion.skeleton import HEAD, NUM_JOINTS
+from dany.viewer.camera import Camera, Framer
+from dany.viewer.scene import Clip, ViewState
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZE = (160, 120)
@@ -62,7 +62,7 @@ def green_mask(img: np.ndarray) -> np.ndarray:
 @pytest.fixture(scope="module")
 def egl():
     """The one headless OpenGL context of these tests."""
-    from viewer.offscreen import egl_context
+    from dany.viewer.offscreen import egl_context
 
     try:
         ctx = egl_context()
@@ -75,7 +75,7 @@ def egl():
 @pytest.fixture
 def off(egl):
     """An offscreen scene without multisampling, so pixel colours are exact."""
-    from viewer.offscreen import Offscreen
+    from dany.viewer.offscreen import Offscreen
 
     with Offscreen(SIZE, ctx=egl, samples=0) as o:
         o.camera.target, o.camera.yaw, o.camera.pitch, o.camera.distance = (0, 0.9, 0.4), 1.5, 0.2, 3.5
@@ -104,7 +104,7 @@ def test_joint_drawn_where_the_camera_projects_it(off):
 
 
 def test_floor_visible_below_the_horizon_and_background_above(off):
-    from viewer.scene import BACKGROUND
+    from dany.viewer.scene import BACKGROUND
 
     img = off.render(ViewState())
     col, row = off.camera.project(np.array([[0.0, 0.0, 0.4]]), SIZE)[0]
@@ -165,7 +165,7 @@ def test_framer_grows_at_once_and_eases_its_centre():
 def test_png_and_gif_exports(egl, tmp_path):
     import imageio.v3 as iio
 
-    from viewer.offscreen import export, write_png
+    from dany.viewer.offscreen import export, write_png
 
     lead, partner = couple()
     t = np.arange(12, dtype=np.float32)
@@ -189,7 +189,7 @@ def test_png_and_gif_exports(egl, tmp_path):
 
 
 def test_gif_delays_keep_the_frame_rate_exactly():
-    from viewer.offscreen import gif_delays_ms
+    from dany.viewer.offscreen import gif_delays_ms
 
     assert gif_delays_ms(6, 30.0) == [30, 40, 30, 30, 40, 30]
     assert sum(gif_delays_ms(300, 30.0)) == 10_000
@@ -209,7 +209,7 @@ def write_take(path: Path, frames: int = 30) -> Path:
 
 
 def test_cli_reports_bad_files_in_one_line(tmp_path, capsys):
-    from live.cli import main
+    from dany.live.cli import main
 
     np.savez(tmp_path / "bad.npz", lead=np.zeros((5, 17, 3), np.float32), fps=30)
     assert main(["view", str(tmp_path / "bad.npz"), "--png", str(tmp_path / "x.png")]) == 2
@@ -225,7 +225,7 @@ def test_cli_reports_bad_files_in_one_line(tmp_path, capsys):
 
 
 def test_file_source_plays_by_the_clock_pauses_and_steps():
-    from viewer.window import FileSource
+    from dany.viewer.window import FileSource
 
     now = [0.0]
     clip = Clip(lead=np.repeat(REST[None], 100, 0), fps=50.0)
@@ -255,7 +255,7 @@ def osc_packet(address: str, *args) -> bytes:
 
 
 def test_osc_source_keeps_the_latest_frames_and_reads_latency():
-    from viewer.osc_source import OscSource
+    from dany.viewer.osc_source import OscSource
 
     now = [100.0]
     src = OscSource("127.0.0.1", 0, clock=lambda: now[0])
@@ -280,7 +280,7 @@ def test_osc_source_keeps_the_latest_frames_and_reads_latency():
 
 
 def test_osc_status_with_unknown_arguments_is_ignored_gracefully():
-    from viewer.osc_source import parse_status
+    from dany.viewer.osc_source import parse_status
 
     assert parse_status(()) == {}
     assert parse_status(("x", 1.5)) == {}
@@ -296,7 +296,7 @@ def test_osc_status_with_unknown_arguments_is_ignored_gracefully():
 def test_osc_source_over_a_real_socket():
     from pythonosc.udp_client import SimpleUDPClient
 
-    from viewer.osc_source import OscSource
+    from dany.viewer.osc_source import OscSource
 
     src = OscSource("127.0.0.1", 0).start()
     try:
@@ -334,7 +334,7 @@ def xdisplay():
 def test_window_opens_draws_frames_and_closes_under_xvfb(xdisplay, tmp_path):
     take = write_take(tmp_path / "take.npz")
     env = {**os.environ, "DISPLAY": xdisplay, "PYTHONPATH": str(ROOT)}
-    cmd = [sys.executable, "-m", "live.cli", "view", str(take), "--size", "160x120", "--max-frames", "6"]
+    cmd = [sys.executable, "-m", "dany", "view", str(take), "--size", "160x120", "--max-frames", "6"]
     done = subprocess.run([*cmd, "--stats"], env=env, capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
     assert "window: median" in done.stdout and "over 5 frames" in done.stdout
@@ -343,7 +343,7 @@ def test_window_opens_draws_frames_and_closes_under_xvfb(xdisplay, tmp_path):
 def test_keys_pause_step_and_change_lambda_only_when_live():
     import glfw
 
-    from viewer.window import FileSource, LiveSource, _Input
+    from dany.viewer.window import FileSource, LiveSource, _Input
 
     class FakeScene:
         camera = Camera()
@@ -369,6 +369,6 @@ def test_keys_pause_step_and_change_lambda_only_when_live():
 
 def test_live_window_over_osc_opens_and_closes_under_xvfb(xdisplay):
     env = {**os.environ, "DISPLAY": xdisplay, "PYTHONPATH": str(ROOT)}
-    cmd = [sys.executable, "-m", "live.cli", "view", "--osc", "127.0.0.1:0", "--size", "160x120"]
+    cmd = [sys.executable, "-m", "dany", "view", "--osc", "127.0.0.1:0", "--size", "160x120"]
     done = subprocess.run([*cmd, "--max-frames", "4"], env=env, capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr

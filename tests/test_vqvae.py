@@ -9,17 +9,17 @@ import numpy as np
 import pytest
 import torch
 
-from engine.checkpoint import load_checkpoint, load_state, save_checkpoint
-from engine.config import ConfigError, from_dict, replace, to_dict
-from engine.denoiser import DenoiserConfig
-from engine.errors import CheckpointError
-from engine.io import read_npz
-from engine.model import DanyModel, ModelConfig
-from engine.placement import Placement
-from engine.pose import to_model
-from engine.train_vqvae import reconstruction_report, train_vqvae
-from engine.training import TrainConfig
-from engine.vqvae import Codebook, PoseVQVAE, VQVAEConfig
+from dany.engine.checkpoint import load_checkpoint, load_state, save_checkpoint
+from dany.engine.config import ConfigError, from_dict, replace, to_dict
+from dany.engine.model.denoiser import DenoiserConfig
+from dany.engine.errors import CheckpointError
+from dany.engine.motion.files import read_npz
+from dany.engine.model.danymodel import DanyModel, ModelConfig
+from dany.engine.motion.placement import Placement
+from dany.engine.motion.pose import to_model
+from dany.engine.training.vqvae_stage import reconstruction_report, train_vqvae
+from dany.engine.training.loop import TrainConfig
+from dany.engine.model.vqvae import Codebook, PoseVQVAE, VQVAEConfig
 
 TAKE_10 = Path(__file__).resolve().parents[1] / "data" / "cmu_salsa" / "take_10.npz"
 

@@ -9,8 +9,8 @@ from pathlib import Path
 import moderngl
 import numpy as np
 
-from viewer.camera import Camera, Framer, fit_distance, side_yaw
-from viewer.scene import Clip, Scene, ViewState
+from dany.viewer.camera import Camera, Framer, fit_distance, side_yaw
+from dany.viewer.scene import Clip, Scene, ViewState
 
 GIF_MAX_FPS = 50.0  # browsers slow down GIF delays under 2/100 s, so faster takes drop frames
 

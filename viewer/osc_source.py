@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from engine.skeleton import NUM_JOINTS
-from viewer.window import LiveSource
+from dany.engine.motion.skeleton import NUM_JOINTS
+from dany.viewer.window import LiveSource
 
 JOINT_FLOATS = NUM_JOINTS * 3
 OFFSET_WINDOW_S = 2.0  # how long a lead-clock offset sample stays in the estimate

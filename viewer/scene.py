@@ -14,9 +14,9 @@ from dataclasses import dataclass
 import moderngl
 import numpy as np
 
-from engine.skeleton import BONES, HEAD, NUM_JOINTS, PELVIS
-from viewer.camera import Camera
-from viewer.text import TextOverlay
+from dany.engine.motion.skeleton import BONES, HEAD, NUM_JOINTS, PELVIS
+from dany.viewer.camera import Camera
+from dany.viewer.text import TextOverlay
 
 LEAD_COLOR = (1.0, 0.52, 0.12)  # warm: orange
 PARTNER_COLOR = (0.18, 0.48, 1.0)  # cool: blue

@@ -15,8 +15,8 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from viewer.camera import Framer, side_yaw
-from viewer.scene import Clip, Scene, ViewState
+from dany.viewer.camera import Framer, side_yaw
+from dany.viewer.scene import Clip, Scene, ViewState
 
 LAMBDA_STEP = 0.1
 

@@ -10,13 +10,13 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from engine.bench import UnitTimer, compute_rows, environment, realtime_factor
-from engine.io import read_npz
-from engine.model import DEFAULT_MODEL, PAPER_CONFIG, DanyModel
-from engine.stream import PAPER_CONTROLS, Controls
-from engine.takemusic import features_for
-from live.cli import UserError
-from live.e2e import end_to_end
+from dany.engine.runtime.bench import UnitTimer, compute_rows, environment, realtime_factor
+from dany.engine.motion.files import read_npz
+from dany.engine.model.danymodel import DEFAULT_MODEL, PAPER_CONFIG, DanyModel
+from dany.engine.runtime.stream import PAPER_CONTROLS, Controls
+from dany.engine.music.takemusic import features_for
+from dany.live.cli import UserError
+from dany.live.e2e import end_to_end
 
 TAKE = Path(__file__).resolve().parents[2] / "data" / "cmu_salsa" / "take_03.npz"
 

@@ -9,14 +9,14 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from engine.dataset import load_takes
-from engine.evaluate import METHODS, EvalConfig, evaluate
-from engine.io import Take
-from engine.model import DEFAULT_MODEL
-from engine.report import markdown, plot_lambda
-from engine.takemusic import features_for
-from live.cli import UserError
-from live.commands.generate import add_model_options, controls_from, load_model
+from dany.engine.training.dataset import load_takes
+from dany.engine.evaluation.evaluate import METHODS, EvalConfig, evaluate
+from dany.engine.motion.files import Take
+from dany.engine.model.danymodel import DEFAULT_MODEL
+from dany.engine.evaluation.report import markdown, plot_lambda
+from dany.engine.music.takemusic import features_for
+from dany.live.cli import UserError
+from dany.live.commands.generate import add_model_options, controls_from, load_model
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "data" / "cmu_salsa"
 

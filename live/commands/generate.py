@@ -9,12 +9,12 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-from engine.generate import generate
-from engine.io import load_take, save_take
-from engine.model import DanyModel
-from engine.stream import Controls
-from engine.takemusic import features_for
-from live.cli import UserError
+from dany.engine.runtime.offline import generate
+from dany.engine.motion.files import load_take, save_take
+from dany.engine.model.danymodel import DanyModel
+from dany.engine.runtime.stream import Controls
+from dany.engine.music.takemusic import features_for
+from dany.live.cli import UserError
 
 
 def add_model_options(p: argparse.ArgumentParser, *, lam: bool = True) -> None:

@@ -26,11 +26,11 @@ from typing import Any
 
 import numpy as np
 
-from live.cli import UserError
-from live.commands.generate import add_model_options, controls_from, load_model
-from live.osc_in import DEFAULT_HOST, DEFAULT_PORT
-from live.osc_out import DEFAULT_OUT_PORT, parse_address, parse_destinations
-from live.recorder import Recorder, UnitRecord
+from dany.live.cli import UserError
+from dany.live.commands.generate import add_model_options, controls_from, load_model
+from dany.live.osc_in import DEFAULT_HOST, DEFAULT_PORT
+from dany.live.osc_out import DEFAULT_OUT_PORT, parse_address, parse_destinations
+from dany.live.recorder import Recorder, UnitRecord
 
 DEFAULT_IN = f"{DEFAULT_HOST}:{DEFAULT_PORT}"
 DEFAULT_OUT = f"{DEFAULT_HOST}:{DEFAULT_OUT_PORT}"
@@ -172,7 +172,7 @@ def _check(args: argparse.Namespace) -> tuple[tuple[str, int], list[tuple[str, i
 
 def _device_rate(device: str | None) -> int:
     """The input device's own sample rate (the session resamples to 24 kHz)."""
-    from live.audio import load_sounddevice
+    from dany.live.audio import load_sounddevice
 
     sd, _ = load_sounddevice()
     if sd is None:
@@ -186,8 +186,8 @@ def _device_rate(device: str | None) -> int:
 
 
 def _open_audio(args: argparse.Namespace):
-    from live.audio import open_audio
-    from live.session import MUSIC_RATE
+    from dany.live.audio import open_audio
+    from dany.live.session import MUSIC_RATE
 
     lead_only = args.music is None and args.audio is not None and args.audio.strip().lower() == "none"
     rate = MUSIC_RATE if args.music is not None or lead_only else _device_rate(args.audio)
@@ -199,8 +199,8 @@ def _open_audio(args: argparse.Namespace):
 
 def _view_source(fps: float, unit_frames: int):
     """A viewer source that plays each unit's frames at the model rate as they come."""
-    from viewer.scene import ViewState
-    from viewer.window import LiveSource
+    from dany.viewer.scene import ViewState
+    from dany.viewer.window import LiveSource
 
     class UnitView(LiveSource):
         def __init__(self) -> None:
@@ -274,8 +274,8 @@ def _wait(session, status: _Status, duration: float | None, quiet: bool) -> None
 def _window(view, receiver, status: _Status, args: argparse.Namespace) -> None:
     import _thread
 
-    from live.osc_in import Control
-    from viewer.window import WindowError, run_window
+    from dany.live.osc_in import Control
+    from dany.viewer.window import WindowError, run_window
 
     stop = threading.Event()
 
@@ -332,10 +332,10 @@ def run(args: argparse.Namespace) -> int:
     controls = controls_from(args)
     logging.basicConfig(level=logging.WARNING, format="live: %(message)s")
 
-    from engine.stream import StreamEngine
-    from live.osc_in import OscReceiver
-    from live.osc_out import PartnerSender
-    from live.session import LiveSession
+    from dany.engine.runtime.stream import StreamEngine
+    from dany.live.osc_in import OscReceiver
+    from dany.live.osc_out import PartnerSender
+    from dany.live.session import LiveSession
 
     model = load_model(args)
     fps, unit_frames = model.cfg.fps, model.cfg.unit_frames

@@ -24,10 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
-from engine.io import load_take, resample
-from live.cli import UserError
-from live.osc_in import DEFAULT_PORT, LEAD_ADDRESS
-from live.osc_out import encode_joints, parse_destinations
+from dany.engine.motion.files import load_take, resample
+from dany.live.cli import UserError
+from dany.live.osc_in import DEFAULT_PORT, LEAD_ADDRESS
+from dany.live.osc_out import encode_joints, parse_destinations
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -83,7 +83,7 @@ def _load_lead(args: argparse.Namespace) -> tuple[np.ndarray, float, str]:
 
 def _open_music(args: argparse.Namespace):
     """The decoded music file, not yet playing (a bad file is the user's error)."""
-    from live.audio import FileAudioSource
+    from dany.live.audio import FileAudioSource
 
     return FileAudioSource(args.music, None, play=True, loop=args.loop, capacity_s=1.0)
 
@@ -157,7 +157,7 @@ def _send(
 def _send_in_view(name, lead, period, n_total, targets, progress, music) -> tuple:
     """`_send` on a thread beside the viewer window, which draws each frame as it goes out."""
     try:
-        from viewer.window import LiveSource, WindowError, run_beside_window
+        from dany.viewer.window import LiveSource, WindowError, run_beside_window
     except ImportError as exc:  # the viewer's GL packages are not installed
         raise UserError(f"--view needs the viewer packages (glfw, moderngl): {exc}") from exc
 

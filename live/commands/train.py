@@ -6,13 +6,13 @@ import argparse
 import dataclasses
 from pathlib import Path
 
-from engine import distributed
-from engine.config import replace
-from engine.denoiser import DenoiserConfig
-from engine.model import PAPER_CONFIG, ModelConfig
-from engine.pipeline import HELD_OUT_CMU, STAGES, PipelineConfig, prepare_data, run_stage, vqvae_report
-from engine.vqvae import VQVAEConfig
-from live.cli import UserError
+from dany.engine.training import distributed
+from dany.engine.config import replace
+from dany.engine.model.denoiser import DenoiserConfig
+from dany.engine.model.danymodel import PAPER_CONFIG, ModelConfig
+from dany.engine.training.pipeline import HELD_OUT_CMU, STAGES, PipelineConfig, prepare_data, run_stage, vqvae_report
+from dany.engine.model.vqvae import VQVAEConfig
+from dany.live.cli import UserError
 
 TINY = ModelConfig(
     window_units=4,

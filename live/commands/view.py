@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from engine.errors import MotionFormatError
-from engine.skeleton import NUM_JOINTS
+from dany.engine.errors import MotionFormatError
+from dany.engine.motion.skeleton import NUM_JOINTS
 
 WINDOW_SIZE = (1280, 720)
 GIF_SIZE = (640, 360)
@@ -38,7 +38,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run `dany view` with parsed args."""
-    from live.cli import UserError
+    from dany.live.cli import UserError
 
     if args.osc is not None:
         if args.file is not None:
@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     if args.max_frames is not None and args.max_frames < 1:
         raise UserError("--max-frames must be at least 1")
     if args.png is not None:
-        from viewer.offscreen import write_png
+        from dany.viewer.offscreen import write_png
 
         write_png(args.png, clip, args.frame, _size(args.size, WINDOW_SIZE))
         print(f"wrote {args.png}")
@@ -63,14 +63,14 @@ def run(args: argparse.Namespace) -> int:
     if args.video is not None or args.gif is not None:
         size = _size(args.size, GIF_SIZE if args.gif else WINDOW_SIZE)
         return _export(args.video or args.gif, clip, size, args)
-    from viewer.window import FileSource
+    from dany.viewer.window import FileSource
 
     return _window(FileSource(clip, start=args.frame), args, title=f"dany: {args.file.name}")
 
 
 def load_clip(path: Path):
     """Read a motion .npz of the contract (lead, optional partner and aligned, fps) into a Clip."""
-    from viewer.scene import Clip
+    from dany.viewer.scene import Clip
 
     if not path.is_file():
         raise MotionFormatError(f"{path}: no such file")
@@ -107,7 +107,7 @@ def _joints(path: Path, key: str, array: np.ndarray) -> np.ndarray:
 
 
 def _size(text: str | None, default: tuple[int, int]) -> tuple[int, int]:
-    from live.cli import UserError
+    from dany.live.cli import UserError
 
     if text is None:
         return default
@@ -119,8 +119,8 @@ def _size(text: str | None, default: tuple[int, int]) -> tuple[int, int]:
 
 
 def _export(path: Path, clip, size: tuple[int, int], args) -> int:
-    from live.cli import UserError
-    from viewer.offscreen import export
+    from dany.live.cli import UserError
+    from dany.viewer.offscreen import export
 
     if path.suffix.lower() not in (".mp4", ".gif", ".mov", ".mkv"):
         raise UserError(f"{path}: unknown video type (use .mp4 or .gif)")
@@ -137,8 +137,8 @@ def _export(path: Path, clip, size: tuple[int, int], args) -> int:
 
 
 def _view_osc(args) -> int:
-    from live.cli import UserError
-    from viewer.osc_source import OscSource, parse_address
+    from dany.live.cli import UserError
+    from dany.viewer.osc_source import OscSource, parse_address
 
     try:
         host, port = parse_address(args.osc)
@@ -165,8 +165,8 @@ def _view_osc(args) -> int:
 
 
 def _window(source, args, *, title: str, on_lambda=None) -> int:
-    from live.cli import UserError
-    from viewer.window import WindowError, run_window
+    from dany.live.cli import UserError
+    from dany.viewer.window import WindowError, run_window
 
     try:
         stats = run_window(

@@ -1,0 +1,1 @@
+"""Evaluation: metrics, baselines, the evaluation runner and its report."""

@@ -1,0 +1,175 @@
+"""Baseline partners run through the same evaluation as DanY.
+
+- copy the lead: the lead's pose as an aligned partner copies it, on every unit
+  (the paper's lower bound);
+- mirror the lead: its left/right mirror image about the lead's own sagittal plane;
+- nearest-neighbour retrieval: for each lead unit, the real partner unit that went
+  with the closest lead unit of the training pairs;
+- random walk over the codebook: random code indices that persist a while, decoded;
+- the paper's Table 5 ablations: DPGD alone (no DMTD) and DMTD from pure noise
+  (no DPGD), as stream-engine variants.
+
+Every baseline returns world joints (T, 24, 3) at the model frame rate, placed
+where the generated partner would stand (the model's placement), so duet metrics
+compare like with like.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from dany.engine.runtime import offline
+from dany.engine.motion.blend import SeamBlender
+from dany.engine.motion.files import Take
+from dany.engine.evaluation.metrics import canonical_pose
+from dany.engine.model.danymodel import DanyModel
+from dany.engine.motion.placement import Placer
+from dany.engine.motion.pose import to_model
+from dany.engine.motion.skeleton import heading, mirror, rotate_y
+from dany.engine.runtime.stream import Controls, StreamEngine, Window
+
+
+def place(model: DanyModel, poses: np.ndarray, lead: np.ndarray, *, unit: int | None = None) -> np.ndarray:
+    """Model poses (T, 24, 3) stood where the stream engine stands the partner for this lead.
+
+    The engine's own Placer; with `unit`, also its seam blending at every unit join.
+    """
+    world = Placer(model.placement, model.cfg.fps)(poses, lead)
+    if unit is None:
+        return world
+    blender = SeamBlender()
+    return np.concatenate([blender(world[k : k + unit]) for k in range(0, len(world), unit)])
+
+
+def lead_target(model: DanyModel, lead: np.ndarray) -> np.ndarray:
+    """What a partner copying the lead exactly looks like: the lead's aligned-partner pose, placed."""
+    return place(model, model.lead_as_partner(lead), lead)
+
+
+def copy_lead(model: DanyModel, lead: np.ndarray) -> np.ndarray:
+    """The lead copied on every unit (lambda = 1 done perfectly): the paper's lower bound.
+
+    Its single-dancer metrics equal the raw lead's: the pose is only turned about
+    the pelvis (kinetic and geometric features do not see that).
+    """
+    return lead_target(model, lead)
+
+
+def mirror_lead(model: DanyModel, lead: np.ndarray) -> np.ndarray:
+    """The lead's left/right mirror image about its own sagittal plane, turned and placed like a copy.
+
+    Mirroring in the lead's heading frame (not the world's x) keeps the image facing
+    the way the lead faces, so the placement turns it towards the lead like a copy.
+    """
+    h = heading(lead)
+    canon = rotate_y(to_model(lead), -h)
+    poses = rotate_y(mirror(canon), h + model.placement.relative_heading)
+    return place(model, poses, lead)
+
+
+@dataclass
+class NearestNeighbour:
+    """Retrieval of real partner units from training pairs by the closest lead unit.
+
+    Keys are the training leads' heading-normalised root-relative poses over every
+    8-frame window (all frame offsets); values the partner's model poses over the
+    same window, expressed relative to the training lead's heading.
+    """
+
+    keys: np.ndarray  # (M, F * 72) canonical lead poses
+    values: np.ndarray  # (M, F, 24, 3) partner model poses turned by minus the lead's heading
+    unit: int
+
+    @classmethod
+    def fit(cls, takes: Sequence[Take], unit: int = 8) -> NearestNeighbour:
+        """Index every unit-long window of the pairs among `takes` (solo takes are skipped)."""
+        keys, values = [], []
+        for take in takes:
+            if take.partner is None or len(take) < unit:
+                continue
+            canon = canonical_pose(take.lead.astype(np.float64)).reshape(len(take), -1)
+            rel = rotate_y(to_model(take.partner.astype(np.float64)), -heading(take.lead))
+            for s in range(len(take) - unit + 1):
+                keys.append(canon[s : s + unit].reshape(-1))
+                values.append(rel[s : s + unit])
+        if not keys:
+            raise ValueError(
+                "nearest-neighbour retrieval needs at least one training pair of one unit or more"
+            )
+        return cls(np.stack(keys).astype(np.float32), np.stack(values).astype(np.float32), unit)
+
+    def __call__(self, model: DanyModel, lead: np.ndarray) -> np.ndarray:
+        """The retrieved partner (T, 24, 3) for a lead, unit by unit, seams blended, placed."""
+        u = self.unit
+        n_units = -(-len(lead) // u)
+        pad = n_units * u - len(lead)
+        lead_p = np.concatenate([lead, np.repeat(lead[-1:], pad, axis=0)]) if pad else lead
+        canon = canonical_pose(lead_p.astype(np.float64)).reshape(n_units, -1).astype(np.float32)
+        key_sq = (self.keys**2).sum(1)
+        # |q - k|^2 up to the query's own norm, which does not change the argmin
+        nearest = np.argmin(key_sq[None] - 2.0 * canon @ self.keys.T, axis=1)
+        rel = self.values[nearest].reshape(n_units * u, 24, 3)
+        poses = rotate_y(rel, heading(lead_p)).astype(np.float32)
+        return place(model, poses, lead_p, unit=u)[: len(lead)]
+
+
+@torch.no_grad()
+def random_walk(model: DanyModel, lead: np.ndarray, *, seed: int = 0, stay: float = 0.5) -> np.ndarray:
+    """Random code indices decoded by the VQ-VAE, placed like the partner.
+
+    Each unit keeps the previous unit's code (upper and lower body each on its own)
+    with probability ``stay``, else draws one uniformly from the codebook; so a
+    code lasts 1 / (1 - stay) units on average.
+    """
+    u = model.cfg.unit_frames
+    n_units = -(-len(lead) // u)
+    rng = np.random.default_rng(seed)
+    k = model.cfg.vqvae.codebook_size
+    idx = np.empty((n_units, 2), dtype=np.int64)
+    idx[0] = rng.integers(0, k, 2)
+    for i in range(1, n_units):
+        fresh = rng.integers(0, k, 2)
+        idx[i] = np.where(rng.random(2) < stay, idx[i - 1], fresh)
+    vectors = model.vqvae.codes(torch.from_numpy(idx)[None])
+    poses = model.vqvae.decode(vectors)[0].cpu().numpy()
+    pad = n_units * u - len(lead)
+    lead_p = np.concatenate([lead, np.repeat(lead[-1:], pad, axis=0)]) if pad else lead
+    return place(model, poses, lead_p)[: len(lead)]
+
+
+# ---- ablations of the paper's Table 5 ---------------------------------------------------
+
+
+class AblationEngine(StreamEngine):
+    """The stream engine with one diffusion stage left out.
+
+    ``without="dmtd"``: DPGD's pre-generated codes are the output (then snapped and
+    decoded by `StreamEngine.step`), the paper's "first two stages".
+    ``without="dpgd"``: DMTD starts from pure noise at the top timestep (strength 1),
+    no pre-generation, the paper's "first and third stages".
+    Older partner units stay fixed in both (window continuity), as in the full engine.
+    """
+
+    def __init__(self, model: DanyModel, controls: Controls | None = None, *, without: str, **kw) -> None:
+        if without not in ("dmtd", "dpgd"):
+            raise ValueError(f"without must be 'dmtd' or 'dpgd', got {without!r}")
+        self.without = without
+        super().__init__(model, controls, **kw)
+
+    def _prefill(self, w: Window, ctl: Controls) -> torch.Tensor | None:
+        return None if self.without == "dpgd" else super()._prefill(w, ctl)
+
+    def _refine(self, w: Window, prefill: torch.Tensor | None, ctl: Controls, steps: int) -> torch.Tensor:
+        return prefill if self.without == "dmtd" else super()._refine(w, prefill, ctl, steps)
+
+
+def run_engine(
+    engine: StreamEngine, lead: np.ndarray, music: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Partner (T, 24, 3) and aligned flags (T,) from any stream engine over a recorded lead."""
+    partner, aligned, _ = offline.run_engine(engine, lead, music)
+    return partner, aligned

@@ -1,0 +1,410 @@
+"""The evaluation runner: methods and baselines at each lambda, scored with every metric, as a dict.
+
+A *method* turns a held-out take into partner sequences (one per seed); each
+(method, lambda) is scored per seed on the set of held-out takes and the scores
+are averaged over seeds; GenDiv compares the seeds. The dict this returns is what
+`dany evaluate` writes as metrics.json and what `engine.report` tabulates.
+
+Definitions (all at the model frame rate, on whole takes cut to `max_frames`):
+
+- FID_k, FID_g, Div_k, Div_g: Bailando's definitions (`engine.metrics.motion_features`,
+  Fréchet distance, mean pairwise distance), generated vs the real partners, normalised
+  by the real partners' stats. Bailando uses one 1200-frame sequence per piece; our
+  takes are 10-20 s and few, so each take is cut into `segment_frames` windows every
+  `segment_hop` frames (0: whole takes); zero-spread dimensions get the median std
+  (`floored_stats`).
+- MFID: `engine.metrics.mfid` on heading-normalised poses (``canonical_pose``), so the
+  partner facing the lead does not count as a difference. Its lead half compares
+  with the lead *as an aligned partner copies it* (`engine.baselines.lead_target`).
+- GenDiv: `gen_div` of the seeds' kinetic features per window, normalised like FID_k;
+  0 for deterministic methods.
+- BAS: `beat_align_score` against the music features' beat column.
+- FID_cd, Div_cd: follower-leader unit features vs the real pairs'.
+- BED: beat echo distance lead -> partner, seconds. Foot sliding: share of foot
+  contacts that slide. Aligned error: mean joint error (mm) to the lead target on
+  aligned frames.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from dany.engine.evaluation.baselines import (
+    AblationEngine,
+    NearestNeighbour,
+    copy_lead,
+    lead_target,
+    mirror_lead,
+    random_walk,
+    run_engine,
+)
+from dany.engine.motion.files import Take
+from dany.engine.model.lam import aligned_units
+from dany.engine.evaluation.metrics import (
+    FeatureStats,
+    aligned_position_error,
+    beat_align_score,
+    beat_echo_distance,
+    beat_frames,
+    div_cd,
+    duet_unit_features,
+    fid_cd,
+    foot_sliding_rate,
+    frechet_distance,
+    gen_div,
+    mean_pairwise_distance,
+    mfid,
+    motion_features,
+)
+from dany.engine.evaluation.metrics.beats import BAILANDO_FPS, BAILANDO_SIGMA, BAILANDO_SMOOTH
+from dany.engine.model.danymodel import DanyModel
+from dany.engine.music.features import BEAT
+from dany.engine.runtime.stream import Controls, StreamEngine
+
+BASELINES = ("copy_lead", "mirror_lead", "nn_retrieval", "random_walk")
+ABLATIONS = ("no_dmtd", "no_dpgd")
+METHODS = (*BASELINES, "dany", *ABLATIONS, "real_partner")
+LABELS = {
+    "copy_lead": "Copy lead",
+    "mirror_lead": "Mirror lead",
+    "nn_retrieval": "NN retrieval",
+    "random_walk": "Random walk",
+    "dany": "DanY",
+    "no_dmtd": "DanY w/o DMTD",
+    "no_dpgd": "DanY w/o DPGD",
+    "real_partner": "Real partner (reference)",
+}
+METRICS = (
+    "mfid",
+    "mfid_lead",
+    "mfid_partner",
+    "fid_k",
+    "fid_g",
+    "div_k",
+    "div_g",
+    "gen_div",
+    "bas",
+    "fid_cd",
+    "div_cd",
+    "bed_s",
+    "foot_sliding",
+    "aligned_error_mm",
+)
+DETERMINISTIC = ("copy_lead", "mirror_lead", "nn_retrieval", "real_partner")
+LAMBDA_FREE = (*BASELINES, "real_partner")  # their output does not depend on lambda, only the mask does
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """What to run: lambdas, seeds, methods and the sampler settings."""
+
+    lambdas: tuple[float, ...] = (0.0, 0.2, 0.5, 0.6, 0.8, 1.0)
+    samples: int = 3  # seeds per stochastic method (GenDiv needs 2 or more)
+    methods: tuple[str, ...] = METHODS
+    controls: Controls = field(default_factory=Controls)
+    table_lambda: float = 0.5  # the paper's Table 3
+    ablation_lambda: float = 0.6  # the paper's Table 5
+    max_frames: int = 1200  # Bailando cuts every sequence to 1200 frames
+    segment_frames: int = 120  # FID_k/g, Div, GenDiv on windows this long (0: whole takes, as Bailando)
+    segment_hop: int = 30
+    walk_stay: float = 0.5  # random walk: chance a unit keeps the previous code
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        unknown = sorted(set(self.methods) - set(METHODS))
+        if unknown:
+            raise ValueError(f"unknown methods {', '.join(unknown)} (choose from {', '.join(METHODS)})")
+        if self.samples < 1:
+            raise ValueError("samples must be at least 1")
+        bad = [lam for lam in self.lambdas if not 0.0 <= lam <= 1.0]
+        if bad or not self.lambdas:
+            raise ValueError(f"lambdas must be one or more values in [0, 1], got {list(self.lambdas)}")
+
+    def lambdas_for(self, method: str) -> list[float]:
+        """The lambdas a method runs at: ablations at the ablation lambda only, DanY also at both tables'."""
+        if method in ABLATIONS:
+            wanted: set[float] = {self.ablation_lambda}
+        elif method == "dany":
+            wanted = {*self.lambdas, self.table_lambda, self.ablation_lambda}
+        else:
+            wanted = {*self.lambdas, self.table_lambda}
+        return sorted(wanted)
+
+
+Partners = list[tuple[np.ndarray, np.ndarray]]  # per take: (partner (T,24,3), aligned (T,))
+Progress = Callable[[int, int, str], None]
+
+
+def _schedule_mask(n_frames: int, lam: float, unit: int) -> np.ndarray:
+    """Per-frame aligned flags of the stream's lambda rule (what an engine run would mark)."""
+    return np.repeat(aligned_units(-(-n_frames // unit), lam), unit)[:n_frames]
+
+
+class Runner:
+    """Produces partners for each (method, lambda, seed) on the held-out takes."""
+
+    def __init__(
+        self,
+        model: DanyModel,
+        takes: Sequence[Take],
+        train: Sequence[Take],
+        cfg: EvalConfig,
+        device: str = "cpu",
+    ) -> None:
+        self.model, self.takes, self.cfg, self.device = model, list(takes), cfg, device
+        self.unit = model.cfg.unit_frames
+        self._nn = NearestNeighbour.fit(train, self.unit) if "nn_retrieval" in cfg.methods else None
+        self._cache: dict[tuple[str, int], list[np.ndarray]] = {}
+
+    def seeds(self, method: str) -> list[int]:
+        n = 1 if method in DETERMINISTIC else self.cfg.samples
+        return [self.cfg.seed + i for i in range(n)]
+
+    def run(self, method: str, lam: float, seed: int) -> Partners:
+        """Partners and aligned masks for every held-out take."""
+        if method in LAMBDA_FREE:
+            key = (method, seed)
+            if key not in self._cache:
+                self._cache[key] = [self._free(method, take, seed) for take in self.takes]
+            return [(p, _schedule_mask(len(p), lam, self.unit)) for p in self._cache[key]]
+        controls = Controls(**{**asdict(self.cfg.controls), "lam": lam})
+        out = []
+        for take in self.takes:
+            if method == "dany":
+                engine = StreamEngine(self.model, controls, seed=seed, device=self.device)
+            else:
+                engine = AblationEngine(
+                    self.model, controls, without=method.removeprefix("no_"), seed=seed, device=self.device
+                )
+            out.append(run_engine(engine, take.lead, take.music))
+        return out
+
+    def _free(self, method: str, take: Take, seed: int) -> np.ndarray:
+        if method == "copy_lead":
+            return copy_lead(self.model, take.lead)
+        if method == "mirror_lead":
+            return mirror_lead(self.model, take.lead)
+        if method == "nn_retrieval":
+            assert self._nn is not None
+            return self._nn(self.model, take.lead)
+        if method == "random_walk":
+            return random_walk(self.model, take.lead, seed=seed, stay=self.cfg.walk_stay)
+        assert take.partner is not None
+        return take.partner
+
+
+def segments(sequences: Sequence[np.ndarray], length: int, hop: int) -> list[np.ndarray]:
+    """Windows of `length` frames every `hop` frames of each sequence; length 0: the sequences whole.
+
+    A sequence shorter than `length` gives itself whole.
+    """
+    if length <= 0:
+        return list(sequences)
+    out = []
+    for seq in sequences:
+        starts = range(0, len(seq) - length + 1, max(1, hop)) if len(seq) >= length else [0]
+        out += [seq[s : s + length] for s in starts]
+    return out
+
+
+def floored_stats(real: np.ndarray) -> FeatureStats:
+    """Bailando's normalisation (the real set's mean and std); zero-spread dimensions get the median std.
+
+    Some geometric features never fire in the real partners (8 of 32 on the CMU
+    salsa partners); Bailando divides them by 1e-10, so one generated frame that
+    fires one makes FID_g astronomical. Giving them the median spread of the other
+    dimensions counts such a difference like one in a typical feature instead.
+    """
+    stats = FeatureStats.fit(real)
+    spread = stats.std > 1e-8
+    if spread.all() or not spread.any():
+        return stats
+    std = np.where(spread, stats.std, np.median(stats.std[spread]))
+    return FeatureStats(stats.mean, std)
+
+
+class Scorer:
+    """Every metric of one set of partners (one per held-out take) against the real pairs."""
+
+    def __init__(self, model: DanyModel, takes: Sequence[Take], segment: int = 0, hop: int = 1) -> None:
+        self.fps = model.cfg.fps
+        self.unit = model.cfg.unit_frames
+        self.segment, self.hop = segment, hop
+        self.takes = list(takes)
+        self.leads = [t.lead for t in takes]
+        self.partners = [t.partner for t in takes]
+        self.targets = [lead_target(model, t.lead) for t in takes]
+        self.beats = [
+            beat_frames(t.music[:, BEAT]) if t.music is not None else np.zeros(0, int) for t in takes
+        ]
+        self.real_k, self.real_g = motion_features(segments(self.partners, segment, hop), self.fps)
+        self.stats_k, self.stats_g = floored_stats(self.real_k), floored_stats(self.real_g)
+        real_units = np.concatenate(
+            [duet_unit_features(l, p, self.unit) for l, p in zip(self.leads, self.partners, strict=True)]
+        )
+        self.duet_stats = FeatureStats.fit(real_units)
+
+    def sequence_metrics(self, gens: Sequence[np.ndarray]) -> dict[str, float]:
+        """FID_k, FID_g, Div_k, Div_g of the generated segments against the real partners' segments."""
+        gen_k, gen_g = motion_features(segments(gens, self.segment, self.hop), self.fps)
+        out: dict[str, float] = {}
+        for name, real, gen, stats in (
+            ("k", self.real_k, gen_k, self.stats_k),
+            ("g", self.real_g, gen_g, self.stats_g),
+        ):
+            if len(real) < 2 or len(gen) < 2:  # a Fréchet distance needs two samples a side
+                out[f"fid_{name}"] = out[f"div_{name}"] = math.nan
+                continue
+            out[f"fid_{name}"] = frechet_distance(stats.apply(gen), stats.apply(real))
+            out[f"div_{name}"] = mean_pairwise_distance(stats.apply(gen))
+        return out
+
+    def score(self, partners: Partners) -> dict[str, float]:
+        """One value per metric (NaN where undefined, e.g. aligned error at lambda 0)."""
+        gens = [p for p, _ in partners]
+        masks = [m for _, m in partners]
+        out: dict[str, float] = {}
+        m = mfid(
+            gens, self.targets, self.partners, masks, feature="canonical_pose", fps=self.fps, unit=self.unit
+        )
+        out.update(mfid=m.mfid, mfid_lead=m.fid_lead, mfid_partner=m.fid_partner)
+        out.update(self.sequence_metrics(gens))
+        out["bas"] = _nanmean(
+            [beat_align_score(g, b, self.fps) for g, b in zip(gens, self.beats, strict=True)]
+        )
+        out["fid_cd"] = fid_cd(self.leads, gens, self.partners, unit=self.unit)
+        out["div_cd"] = div_cd(self.leads, gens, stats=self.duet_stats, unit=self.unit)
+        out["bed_s"] = _nanmean(
+            [beat_echo_distance(l, g, self.fps) for l, g in zip(self.leads, gens, strict=True)]
+        )
+        out["foot_sliding"] = _nanmean([foot_sliding_rate(g, self.fps) for g in gens])
+        out["aligned_error_mm"] = aligned_position_error(gens, self.targets, masks)
+        return out
+
+    def gen_div(self, samples: Sequence[Partners]) -> float:
+        """GenDiv over seeds: per window, the seeds' kinetic features (scaled as FID_k); 0 for one seed."""
+        if len(samples) < 2:
+            return 0.0
+        per_seed = [segments([p for p, _ in s], self.segment, self.hop) for s in samples]
+        groups = [list(g) for g in zip(*per_seed, strict=True)]
+        return gen_div(groups, self.fps, feature="kinetic", stats=self.stats_k)
+
+
+def _nanmean(values: Sequence[float]) -> float:
+    finite = [v for v in values if not math.isnan(v)]
+    return float(np.mean(finite)) if finite else float("nan")
+
+
+def _summary(per_seed: list[dict[str, float]]) -> tuple[dict[str, float], dict[str, float]]:
+    """Mean and standard deviation over seeds of each metric (NaN-aware)."""
+    mean, std = {}, {}
+    for k in per_seed[0]:
+        vals = np.array([d[k] for d in per_seed], dtype=np.float64)
+        ok = vals[~np.isnan(vals)]
+        mean[k] = float(ok.mean()) if len(ok) else float("nan")
+        std[k] = float(ok.std()) if len(ok) else float("nan")
+    return mean, std
+
+
+def cut(takes: Sequence[Take], max_frames: int) -> list[Take]:
+    """Takes trimmed to their first max_frames frames (Bailando's 1200)."""
+    out = []
+    for t in takes:
+        sl = slice(0, max_frames)
+        out.append(
+            Take(
+                t.name,
+                t.lead[sl],
+                t.fps,
+                None if t.partner is None else t.partner[sl],
+                None if t.music is None else t.music[sl],
+            )
+        )
+    return out
+
+
+def evaluate(
+    model: DanyModel,
+    takes: Sequence[Take],
+    train: Sequence[Take],
+    cfg: EvalConfig | None = None,
+    *,
+    device: str = "cpu",
+    progress: Progress | None = None,
+) -> dict:
+    """Score every configured method at its lambdas on the held-out `takes`.
+
+    `takes` need partners (the real partner is the reference) and music features
+    (for the guidance and the beat score); `train` are the training pairs the
+    nearest-neighbour baseline retrieves from. Returns a JSON-ready dict:
+    ``settings`` (frame rate, BAS sigma, takes, ...) and ``runs``, a list of
+    {method, label, lambda, samples, metrics, std}.
+    """
+    cfg = cfg or EvalConfig()
+    if not takes:
+        raise ValueError("no held-out takes to evaluate on")
+    missing = [t.name for t in takes if t.partner is None]
+    if missing:
+        raise ValueError(f"held-out takes need a real partner to compare with: {', '.join(missing)}")
+    takes = cut(takes, cfg.max_frames)
+    runner = Runner(model, takes, train, cfg, device)
+    scorer = Scorer(model, takes, cfg.segment_frames, cfg.segment_hop)
+    jobs = [(m, lam, s) for m in cfg.methods for lam in cfg.lambdas_for(m) for s in runner.seeds(m)]
+    outputs: dict[tuple[str, float], list[Partners]] = {}
+    for i, (method, lam, seed) in enumerate(jobs):
+        if progress is not None:
+            progress(i, len(jobs), f"{method} lambda={lam:g} seed={seed}")
+        outputs.setdefault((method, lam), []).append(runner.run(method, lam, seed))
+    if progress is not None:
+        progress(len(jobs), len(jobs), "scoring")
+    runs = []
+    for (method, lam), samples in outputs.items():
+        mean, std = _summary([scorer.score(s) for s in samples])
+        mean["gen_div"], std["gen_div"] = scorer.gen_div(samples), 0.0
+        runs.append(
+            {
+                "method": method,
+                "label": LABELS[method],
+                "lambda": lam,
+                "samples": len(samples),
+                "metrics": {k: mean[k] for k in METRICS},
+                "std": {k: std[k] for k in METRICS},
+            }
+        )
+    return {"settings": _settings(model, takes, cfg), "runs": runs}
+
+
+def _settings(model: DanyModel, takes: Sequence[Take], cfg: EvalConfig) -> dict:
+    fps = model.cfg.fps
+    return {
+        "fps": fps,
+        "unit_frames": model.cfg.unit_frames,
+        "bas_sigma_frames": BAILANDO_SIGMA * fps / BAILANDO_FPS,
+        "bas_sigma_s": BAILANDO_SIGMA / BAILANDO_FPS,
+        "beat_smoothing_frames": BAILANDO_SMOOTH * fps / BAILANDO_FPS,
+        "held_out": [t.name for t in takes],
+        "frames": {t.name: len(t) for t in takes},
+        "max_frames": cfg.max_frames,
+        "segment_frames": cfg.segment_frames,
+        "segment_hop": cfg.segment_hop,
+        "samples": cfg.samples,
+        "lambdas": list(cfg.lambdas),
+        "table_lambda": cfg.table_lambda,
+        "ablation_lambda": cfg.ablation_lambda,
+        "controls": asdict(cfg.controls),
+        "walk_stay": cfg.walk_stay,
+        "mfid_feature": "canonical_pose",
+        "metrics": list(METRICS),
+    }
+
+
+def find_run(results: dict, method: str, lam: float) -> dict | None:
+    """The run of `method` at `lam` in an `evaluate` result, or None."""
+    for run in results["runs"]:
+        if run["method"] == method and abs(run["lambda"] - lam) < 1e-9:
+            return run
+    return None

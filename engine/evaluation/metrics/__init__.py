@@ -1,0 +1,60 @@
+"""Evaluation metrics: Bailando/AIST++ features, FID and diversity, beat alignment, duet metrics.
+
+Every function takes joint positions (T, 24, 3) in metres, y up, SMPL-24 order,
+and states its exact definition and parameters in its docstring.
+"""
+
+from dany.engine.evaluation.metrics.beats import beat_align_score, beat_frames, motion_beats, motion_speed
+from dany.engine.evaluation.metrics.duet import (
+    MfidResult,
+    aligned_position_error,
+    beat_echo_distance,
+    div_cd,
+    duet_frame_features,
+    duet_unit_features,
+    fid_cd,
+    foot_sliding_rate,
+    mfid,
+)
+from dany.engine.evaluation.metrics.features import (
+    canonical_pose,
+    frame_acceleration,
+    geometric_features,
+    kinetic_features,
+    zero_start,
+)
+from dany.engine.evaluation.metrics.fid import (
+    FeatureStats,
+    frechet_distance,
+    gen_div,
+    mean_pairwise_distance,
+    motion_features,
+    quantized_metrics,
+)
+
+__all__ = [
+    "FeatureStats",
+    "MfidResult",
+    "aligned_position_error",
+    "beat_align_score",
+    "beat_echo_distance",
+    "beat_frames",
+    "canonical_pose",
+    "div_cd",
+    "duet_frame_features",
+    "duet_unit_features",
+    "fid_cd",
+    "foot_sliding_rate",
+    "frame_acceleration",
+    "frechet_distance",
+    "gen_div",
+    "geometric_features",
+    "kinetic_features",
+    "mean_pairwise_distance",
+    "mfid",
+    "motion_beats",
+    "motion_features",
+    "motion_speed",
+    "quantized_metrics",
+    "zero_start",
+]

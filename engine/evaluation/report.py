@@ -1,0 +1,186 @@
+"""The evaluation report: Markdown tables shaped like the paper's Tables 3-5, and PNG plots against lambda."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+from dany.engine.evaluation.evaluate import ABLATIONS, BASELINES, LABELS, find_run
+
+# (key, column header) of every metric, in table order; arrows say which way is better
+COLUMNS = (
+    ("mfid", "MFID ↓"),
+    ("gen_div", "GenDiv ↑"),
+    ("bas", "BAS ↑"),
+    ("fid_k", "FID_k ↓"),
+    ("fid_g", "FID_g ↓"),
+    ("div_k", "Div_k"),
+    ("div_g", "Div_g"),
+    ("fid_cd", "FID_cd ↓"),
+    ("div_cd", "Div_cd"),
+    ("bed_s", "BED (s) ↓"),
+    ("foot_sliding", "Foot slide"),
+    ("aligned_error_mm", "Aligned err (mm) ↓"),
+)
+LAMBDA_COLUMNS = (("mfid_lead", "FID lead half"), ("mfid_partner", "FID partner half"))
+PLOTTED = ("mfid", "gen_div", "bas", "fid_k", "fid_g", "fid_cd", "bed_s", "foot_sliding", "aligned_error_mm")
+
+
+def _fmt(value: float | None) -> str:
+    if not _number(value):
+        return "-"
+    mag = abs(value)
+    if mag >= 100:
+        return f"{value:.1f}"
+    if mag >= 1:
+        return f"{value:.2f}"
+    return f"{value:.3f}"
+
+
+def _number(value: float | None) -> bool:
+    """A metric that has a value (undefined ones are NaN in memory, null in metrics.json)."""
+    return value is not None and not math.isnan(value)
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return lines
+
+
+def _row(
+    label: str, run: dict | None, columns: Sequence[tuple[str, str]], blank: Sequence[str] = ()
+) -> list[str]:
+    metrics = run["metrics"] if run else {}
+    return [label] + ["-" if k in blank else _fmt(metrics.get(k)) for k, _ in columns]
+
+
+def table3(results: dict) -> list[str]:
+    """Methods at the table lambda (paper Table 3): baselines, DanY and the real partner for reference."""
+    lam = results["settings"]["table_lambda"]
+    rows = [
+        _row(LABELS[m], r, COLUMNS)
+        for m in (*BASELINES, "dany", "real_partner")
+        if (r := find_run(results, m, lam))
+    ]
+    return [
+        f"### Table 3: methods at lambda = {lam:g}",
+        "",
+        *_table(["Method", *(h for _, h in COLUMNS)], rows),
+    ]
+
+
+def table4(results: dict) -> list[str]:
+    """The lambda study (paper Table 4): DanY at each lambda, with the lead (copied) as the lower bound."""
+    lambdas = sorted({r["lambda"] for r in results["runs"] if r["method"] == "dany"})
+    cols = (*COLUMNS[:3], *LAMBDA_COLUMNS, *COLUMNS[3:])
+    rows = [_row(f"{lam:g}", find_run(results, "dany", lam), cols) for lam in lambdas]
+    lower = find_run(results, "copy_lead", results["settings"]["table_lambda"])
+    if lower:
+        # The lower bound is the lead itself: MFID and its halves depend on the lambda mask, so none given.
+        rows.append(
+            _row(
+                "Lower bound (lead)",
+                lower,
+                cols,
+                blank=("mfid", "mfid_lead", "mfid_partner", "aligned_error_mm"),
+            )
+        )
+    return ["### Table 4: DanY against lambda", "", *_table(["lambda", *(h for _, h in cols)], rows)]
+
+
+def table5(results: dict) -> list[str]:
+    """The ablation (paper Table 5) at the ablation lambda: w/o DMTD, w/o DPGD, full."""
+    lam = results["settings"]["ablation_lambda"]
+    rows = []
+    for i, m in enumerate((*ABLATIONS, "dany"), start=1):
+        run = find_run(results, m, lam)
+        if run:
+            rows.append([f"({i})", *_row(LABELS[m], run, COLUMNS)])
+    return [
+        f"### Table 5: ablation at lambda = {lam:g}",
+        "",
+        *_table(["", "Method", *(h for _, h in COLUMNS)], rows),
+    ]
+
+
+def settings_text(results: dict) -> list[str]:
+    """What was evaluated and how: takes, frame rate, sigma, samples, sampler."""
+    s = results["settings"]
+    frames = ", ".join(f"{n} ({f} frames)" for n, f in s["frames"].items())
+    c = s["controls"]
+    lines = [
+        f"Held-out takes: {frames}. {s.get('held_out_note', '')}".rstrip(),
+        f"Frame rate {s['fps']:g} fps; Beat Align Score sigma {s['bas_sigma_frames']:g} frames "
+        f"({1000 * s['bas_sigma_s']:.0f} ms; Bailando's 3 frames at 60 fps), motion-beat smoothing "
+        f"{s['beat_smoothing_frames']:g} frames. Music: {s.get('music', 'from the takes')}.",
+        f"Takes cut to {s['max_frames']} frames as Bailando cuts to 1200; ours are shorter than that. "
+        + (
+            f"FID_k/FID_g/Div/GenDiv use {s['segment_frames']}-frame windows every {s['segment_hop']} frames "
+            f"({s['segment_frames'] / s['fps']:g} s), since a few whole takes give too few samples; "
+            if s["segment_frames"]
+            else "FID_k/FID_g/Div/GenDiv use one feature vector per whole take (few samples: rough); "
+        )
+        + "zero-spread real dimensions are scaled by the median std.",
+        f"{s['samples']} seeds per stochastic method; metrics are means over seeds, GenDiv compares seeds. "
+        f"Sampler: alpha {c['alpha']:g}, chi {c['chi']:g}, {c['steps']} DMTD steps, {c['dpgd_steps']} DPGD "
+        f"steps, strength {c['strength']:g}.",
+        f"MFID on {s['mfid_feature']} frames (heading-normalised), its lead half against the lead as an "
+        "aligned partner copies it; aligned error on aligned frames (NaN at lambda 0).",
+    ]
+    return [f"- {line}" for line in lines]
+
+
+def markdown(results: dict) -> str:
+    """The whole report as Markdown."""
+    parts = [
+        "# dany evaluation",
+        "",
+        *settings_text(results),
+        "",
+        *table3(results),
+        "",
+        *table4(results),
+        "",
+        *table5(results),
+        "",
+    ]
+    if results.get("plots"):
+        parts += ["### Plots against lambda", ""] + [f"![{p}]({p})" for p in results["plots"]] + [""]
+    return "\n".join(parts)
+
+
+def plot_lambda(results: dict, out_dir: str | Path) -> list[str]:
+    """One PNG per metric against lambda, DanY and the baselines; returns the file names."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    names = []
+    titles = dict(COLUMNS)
+    for metric in PLOTTED:
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        for method in ("dany", *BASELINES, "real_partner"):
+            runs = sorted((r for r in results["runs"] if r["method"] == method), key=lambda r: r["lambda"])
+            pts = [(r["lambda"], r["metrics"][metric]) for r in runs if _number(r["metrics"][metric])]
+            if len(pts) >= 1:
+                style = "o-" if method == "dany" else ".--"
+                ax.plot([p[0] for p in pts], [p[1] for p in pts], style, label=LABELS[method])
+        values = [v for line in ax.get_lines() for v in line.get_ydata() if v > 0]
+        if values and max(values) > 100 * min(values):  # a random baseline can sit orders of magnitude off
+            ax.set_yscale("log")
+        ax.set_xlabel("lambda")
+        ax.set_ylabel(titles[metric])
+        ax.set_title(f"{titles[metric]} against lambda")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        name = f"lambda_{metric}.png"
+        fig.savefig(out_dir / name, dpi=100)
+        plt.close(fig)
+        names.append(name)
+    return names

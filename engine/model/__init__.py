@@ -1,0 +1,1 @@
+"""The DanY model: the pose VQ-VAE, the two diffusion networks, sampling, guidance and lambda."""

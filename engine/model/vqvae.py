@@ -1,0 +1,262 @@
+"""3D Pose Collection: a VQ-VAE over 8-frame pose units with upper- and lower-body codebooks.
+
+Convolutions are causal: the code of unit k depends on frames up to the end of
+unit k, and decoded frames of unit k on codes up to k. So a stream encodes and
+decodes unit by unit exactly as offline does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from dany.engine.motion.skeleton import LOWER_BODY, UPPER_BODY
+
+
+@dataclass(frozen=True)
+class VQVAEConfig:
+    codebook_size: int = 256  # K
+    code_dim: int = 64  # C
+    hidden: int = 128
+    res_blocks: int = 2  # dilated residual blocks per scale
+    downsample: int = 8  # d: frames per code unit (a power of two)
+    commitment: float = 0.1  # delta
+    velocity_weight: float = 1.0
+    acceleration_weight: float = 1.0
+    dead_code_after: int = 50  # steps without use before a code is re-seeded
+    ema_decay: float = 0.99  # codebook update by moving averages; 0: by the codebook loss
+
+    def __post_init__(self) -> None:
+        d = self.downsample
+        if d < 1 or d & (d - 1):
+            raise ValueError(f"downsample must be a power of two, got {d}")
+        if self.codebook_size < 2 or self.code_dim < 1:
+            raise ValueError("codebook_size must be >= 2 and code_dim >= 1")
+        if not 0.0 <= self.ema_decay < 1.0:
+            raise ValueError(f"ema_decay must lie in [0, 1), got {self.ema_decay}")
+
+
+PAPER_VQVAE = VQVAEConfig(codebook_size=512, code_dim=512, hidden=512, res_blocks=3)
+
+
+class CausalConv(nn.Conv1d):
+    """Conv1d padded on the left only, so output t sees inputs <= t."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        pad = (self.kernel_size[0] - 1) * self.dilation[0]
+        return super().forward(F.pad(x, (pad, 0)))
+
+
+class ResBlock(nn.Module):
+    def __init__(self, channels: int, dilation: int) -> None:
+        super().__init__()
+        self.conv1 = CausalConv(channels, channels, 3, dilation=dilation)
+        self.conv2 = nn.Conv1d(channels, channels, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x + self.conv2(F.relu(self.conv1(F.relu(x))))
+
+
+def _res_stack(channels: int, blocks: int) -> list[nn.Module]:
+    return [ResBlock(channels, 3**i) for i in range(blocks)]
+
+
+class Encoder(nn.Module):
+    def __init__(self, in_dim: int, cfg: VQVAEConfig) -> None:
+        super().__init__()
+        layers: list[nn.Module] = [CausalConv(in_dim, cfg.hidden, 3)]
+        for _ in range(cfg.downsample.bit_length() - 1):
+            # kernel 2, stride 2: each output summarises two inputs of the same unit
+            layers += [
+                nn.Conv1d(cfg.hidden, cfg.hidden, 2, stride=2),
+                *_res_stack(cfg.hidden, cfg.res_blocks),
+            ]
+        layers += [nn.ReLU(), nn.Conv1d(cfg.hidden, cfg.code_dim, 1)]
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, D, T) -> (B, C, T/d)
+        return self.net(x)
+
+
+class Decoder(nn.Module):
+    def __init__(self, out_dim: int, cfg: VQVAEConfig) -> None:
+        super().__init__()
+        layers: list[nn.Module] = [nn.Conv1d(cfg.code_dim, cfg.hidden, 1)]
+        for _ in range(cfg.downsample.bit_length() - 1):
+            layers += [
+                *_res_stack(cfg.hidden, cfg.res_blocks),
+                nn.Upsample(scale_factor=2, mode="nearest"),
+                CausalConv(cfg.hidden, cfg.hidden, 2),
+            ]
+        layers += [nn.ReLU(), CausalConv(cfg.hidden, out_dim, 3)]
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:  # (B, C, N) -> (B, D, N*d)
+        return self.net(z)
+
+
+class Codebook(nn.Module):
+    """Nearest-code quantisation, straight-through gradients, dead codes re-seeded from the batch.
+
+    With ema_decay > 0 the codes follow moving averages of the latents assigned to them
+    (van den Oord et al.), which tracks the encoder faster than the codebook loss does.
+    """
+
+    def __init__(self, size: int, dim: int, dead_after: int, ema_decay: float = 0.0) -> None:
+        super().__init__()
+        self.embedding = nn.Parameter(torch.randn(size, dim) * 0.1, requires_grad=ema_decay == 0)
+        self.register_buffer("idle", torch.zeros(size, dtype=torch.long))
+        self.register_buffer("seeded", torch.zeros((), dtype=torch.bool))
+        self.register_buffer("ema_count", torch.ones(size))
+        self.register_buffer("ema_sum", torch.zeros(size, dim))
+        self.dead_after = dead_after
+        self.ema_decay = ema_decay
+
+    def indices(self, z: torch.Tensor) -> torch.Tensor:  # (..., C) -> (...)
+        flat = z.reshape(-1, z.shape[-1])
+        dist = (
+            flat.pow(2).sum(1, keepdim=True)
+            - 2 * flat @ self.embedding.t()
+            + self.embedding.pow(2).sum(1)[None]
+        )
+        return dist.argmin(1).reshape(z.shape[:-1])
+
+    def lookup(self, idx: torch.Tensor) -> torch.Tensor:
+        return F.embedding(idx, self.embedding)
+
+    def forward(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """z (B, N, C) -> quantised (straight-through), indices, and the code vectors."""
+        if self.training and not self.seeded:
+            self._seed(z.detach())
+        idx = self.indices(z)
+        if self.training and self.ema_decay > 0:
+            self._ema(z.detach(), idx)
+        q = self.lookup(idx)
+        if self.training:
+            self._revive(z.detach(), idx)
+        return z + (q - z).detach(), idx, q
+
+    @torch.no_grad()
+    def _ema(self, z: torch.Tensor, idx: torch.Tensor) -> None:
+        flat = z.reshape(-1, z.shape[-1])
+        onehot = F.one_hot(idx.reshape(-1), len(self.embedding)).type_as(flat)
+        d = self.ema_decay
+        self.ema_count.mul_(d).add_(onehot.sum(0), alpha=1 - d)
+        self.ema_sum.mul_(d).add_(onehot.t() @ flat, alpha=1 - d)
+        n = self.ema_count.sum()
+        count = (self.ema_count + 1e-5) / (n + len(self.embedding) * 1e-5) * n  # Laplace smoothing
+        self.embedding.data.copy_(self.ema_sum / count[:, None])
+
+    @torch.no_grad()
+    def _seed(self, z: torch.Tensor) -> None:
+        # Every code starts at a latent of the first batch, so none starts out of reach.
+        flat = z.reshape(-1, z.shape[-1])
+        pick = torch.randint(0, len(flat), (len(self.embedding),), device=z.device)
+        self.embedding.data.copy_(flat[pick] + 0.01 * torch.randn_like(flat[pick]))
+        self.ema_sum.copy_(self.embedding.data)
+        self.ema_count.fill_(1.0)
+        self.seeded.fill_(True)
+
+    @torch.no_grad()
+    def _revive(self, z: torch.Tensor, idx: torch.Tensor) -> None:
+        used = torch.zeros_like(self.idle, dtype=torch.bool)
+        used[idx.reshape(-1)] = True
+        self.idle.add_(1).masked_fill_(used, 0)
+        dead = (self.idle > self.dead_after).nonzero().squeeze(1)
+        if len(dead):
+            flat = z.reshape(-1, z.shape[-1])
+            pick = torch.randint(0, len(flat), (len(dead),), device=z.device)
+            self.embedding.data[dead] = flat[pick] + 0.01 * torch.randn_like(flat[pick])
+            self.ema_sum[dead] = self.embedding.data[dead]
+            self.ema_count[dead] = 1.0
+            self.idle[dead] = 0
+
+
+class HalfVQVAE(nn.Module):
+    def __init__(self, joints: tuple[int, ...], cfg: VQVAEConfig) -> None:
+        super().__init__()
+        self.joints = list(joints)
+        dim = 3 * len(joints)
+        self.encoder = Encoder(dim, cfg)
+        self.decoder = Decoder(dim, cfg)
+        self.codebook = Codebook(cfg.codebook_size, cfg.code_dim, cfg.dead_code_after, cfg.ema_decay)
+
+
+class PoseVQVAE(nn.Module):
+    """Two half-body VQ-VAEs; poses (B, T, 24, 3) <-> codes (B, N, 2) indices or (B, N, 2, C) vectors."""
+
+    def __init__(self, cfg: VQVAEConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.upper = HalfVQVAE(UPPER_BODY, cfg)
+        self.lower = HalfVQVAE(LOWER_BODY, cfg)
+
+    @property
+    def halves(self) -> tuple[HalfVQVAE, HalfVQVAE]:
+        return self.upper, self.lower
+
+    def _frames_in(self, poses: torch.Tensor, half: HalfVQVAE) -> torch.Tensor:
+        x = poses[:, :, half.joints]  # (B, T, J, 3)
+        return x.flatten(2).transpose(1, 2)  # (B, 3J, T)
+
+    def encode(self, poses: torch.Tensor) -> torch.Tensor:
+        """Continuous latents (B, N, 2, C) before quantisation; T must be a multiple of d."""
+        if poses.shape[1] % self.cfg.downsample:
+            raise ValueError(f"{poses.shape[1]} frames is not a multiple of {self.cfg.downsample}")
+        return torch.stack([h.encoder(self._frames_in(poses, h)).transpose(1, 2) for h in self.halves], dim=2)
+
+    def quantize(self, latents: torch.Tensor) -> torch.Tensor:
+        """Nearest-code indices (B, N, 2) of latents (B, N, 2, C)."""
+        return torch.stack([h.codebook.indices(latents[:, :, i]) for i, h in enumerate(self.halves)], dim=2)
+
+    def codes(self, indices: torch.Tensor) -> torch.Tensor:
+        """Code vectors (B, N, 2, C) of indices (B, N, 2)."""
+        return torch.stack([h.codebook.lookup(indices[:, :, i]) for i, h in enumerate(self.halves)], dim=2)
+
+    def decode(self, vectors: torch.Tensor) -> torch.Tensor:
+        """Poses (B, N*d, 24, 3) from code vectors (B, N, 2, C)."""
+        b, n = vectors.shape[:2]
+        out = vectors.new_zeros(b, n * self.cfg.downsample, 24, 3)
+        for i, h in enumerate(self.halves):
+            y = h.decoder(vectors[:, :, i].transpose(1, 2))  # (B, 3J, T)
+            out[:, :, h.joints] = y.transpose(1, 2).reshape(b, -1, len(h.joints), 3)
+        return out
+
+    def forward(self, poses: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Reconstruction and losses for training (paper eq. 2)."""
+        lat = self.encode(poses)
+        quant, idx, q = [], [], []
+        for i, h in enumerate(self.halves):
+            st, ix, qv = h.codebook(lat[:, :, i])
+            quant.append(st)
+            idx.append(ix)
+            q.append(qv)
+        quant_t, q_t = torch.stack(quant, 2), torch.stack(q, 2)
+        recon = self.decode(quant_t)
+        losses = reconstruction_losses(recon, poses, self.cfg)
+        losses["codebook"] = F.mse_loss(q_t, lat.detach())
+        losses["commitment"] = F.mse_loss(lat, q_t.detach())
+        losses["total"] = (
+            losses["position"]
+            + self.cfg.velocity_weight * losses["velocity"]
+            + self.cfg.acceleration_weight * losses["acceleration"]
+            + (losses["codebook"] if self.cfg.ema_decay == 0 else 0.0)
+            + self.cfg.commitment * losses["commitment"]
+        )
+        losses["indices"] = torch.stack(idx, 2)
+        return recon, losses
+
+
+def reconstruction_losses(
+    recon: torch.Tensor, target: torch.Tensor, cfg: VQVAEConfig
+) -> dict[str, torch.Tensor]:
+    """L1 on positions, velocities and accelerations (per frame differences)."""
+    vel_r, vel_t = recon.diff(dim=1), target.diff(dim=1)
+    return {
+        "position": F.l1_loss(recon, target),
+        "velocity": F.l1_loss(vel_r, vel_t),
+        "acceleration": F.l1_loss(vel_r.diff(dim=1), vel_t.diff(dim=1)),
+    }

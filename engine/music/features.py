@@ -1,0 +1,298 @@
+"""The paper's 419-d music features, one row per motion frame, offline and streaming.
+
+Layout per frame: MFCC 20 | chroma 12 | onset strength 1 | onset peak 1 |
+tempogram 384 | beat 1. Every feature is causal, so a live engine and an offline
+run see the same numbers:
+
+- Motion frame t owns audio [t*hop, (t+1)*hop) with hop = sample_rate / fps, and
+  its spectrum is the n_fft window that *ends* at (t+1)*hop (zeros before the
+  start). Frame t is complete as soon as its last sample has arrived.
+- One power STFT feeds everything: a log-mel spectrogram gives MFCC (librosa's
+  DCT) and onset strength (mean positive log-mel difference to the previous
+  frame, librosa's spectral flux with lag 1); chroma is librosa's chroma_stft
+  filter bank on the same STFT with tuning fixed at 0. The paper names the CQT
+  chroma; chroma_stft is used because the CQT's long low-octave windows and
+  centred multirate frames do not stream, and its cost would dominate a unit.
+- The tempogram row of frame t is librosa's tempogram (Hann window, max-norm)
+  of the trailing 384 onset-strength frames ending at t.
+- Onset peak: frame t is an onset when its strength is the largest of the last
+  `peak_window_s`, exceeds their mean by `peak_delta` times the largest strength
+  in the tempogram window, and no onset was marked in the last `peak_wait_s`.
+  There is no look-ahead, so the mark lands on the frame where the flux first
+  peaks, not later.
+- Beat: a phase-locked flywheel. The period is the peak of the frame's
+  tempogram row over [min_bpm, max_bpm] under librosa's log-normal tempo prior,
+  refined to a fraction of a frame. An onset within `beat_tolerance` of a period
+  after the last beat is the next beat (and sets the phase); with no such onset
+  the beat is marked where the period runs out, and an onset arriving within the
+  tolerance just after such a coasted beat moves the phase to it without a new
+  mark. After `max_coast_beats` coasted beats in a row the tracker waits for an
+  onset again. There are no beats until the tempogram has a period.
+
+The offline function runs the streaming extractor over the whole signal, so the
+two agree to float rounding from frame 0, whatever the chunk sizes.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import librosa
+import numpy as np
+import scipy.sparse
+import soundfile as sf
+import soxr
+
+from dany.engine.errors import AudioError
+
+N_MFCC = 20
+N_CHROMA = 12
+TEMPOGRAM_FRAMES = 384
+FEATURE_DIM = N_MFCC + N_CHROMA + 1 + 1 + TEMPOGRAM_FRAMES + 1  # 419
+
+MFCC = slice(0, 20)
+CHROMA = slice(20, 32)
+ONSET_STRENGTH = 32
+ONSET_PEAK = 33
+TEMPOGRAM = slice(34, 418)
+BEAT = 418
+
+_OFFLINE_BLOCK_FRAMES = 1024  # frames per block offline: bounds the STFT matrix to ~16 MB
+
+
+@dataclass(frozen=True)
+class MusicConfig:
+    """Audio rate, motion frame rate and the analysis settings of the 419-d features.
+
+    sample_rate must be a multiple of fps so one hop is exactly one motion frame;
+    24000 Hz suits 24, 25, 30 and 60 fps (hops 1000, 960, 800, 400).
+    """
+
+    sample_rate: int = 24000
+    fps: int = 30
+    n_fft: int = 2048
+    n_mels: int = 128
+    db_floor: float = -80.0  # log-mel floor (dB re 1.0): digital silence then reads as quiet, not -inf
+    tempogram_window: str = "hann"
+    peak_window_s: float = 0.1
+    peak_delta: float = 0.07
+    peak_wait_s: float = 0.1
+    min_bpm: float = 40.0
+    max_bpm: float = 240.0
+    start_bpm: float = 120.0
+    beat_tolerance: float = 0.2  # fraction of a period
+    max_coast_beats: int = 8
+
+    def __post_init__(self) -> None:
+        if self.fps <= 0 or self.sample_rate <= 0 or self.sample_rate % self.fps:
+            raise ValueError(f"sample_rate {self.sample_rate} must be a positive multiple of fps {self.fps}")
+        if self.n_fft < self.hop:
+            raise ValueError(f"n_fft {self.n_fft} is shorter than one hop ({self.hop} samples)")
+        if not 0 < self.min_bpm < self.max_bpm:
+            raise ValueError(f"need 0 < min_bpm < max_bpm, got {self.min_bpm}, {self.max_bpm}")
+        if 60.0 * self.fps / self.min_bpm >= TEMPOGRAM_FRAMES:
+            raise ValueError(f"min_bpm {self.min_bpm} needs a longer lag than the tempogram holds")
+
+    @property
+    def hop(self) -> int:
+        """Audio samples per motion frame."""
+        return self.sample_rate // self.fps
+
+
+def load_audio(path: str | Path, sample_rate: int) -> np.ndarray:
+    """Mono float32 samples of an audio file (wav, ogg, flac, mp3, ...) at sample_rate."""
+    path = Path(path)
+    if not path.is_file():
+        raise AudioError(f"{path}: no such file")
+    try:
+        data, rate = sf.read(path, dtype="float32", always_2d=True)
+        audio = data.mean(axis=1)
+    except sf.LibsndfileError:
+        # Formats libsndfile lacks (m4a, ...) go through librosa's audioread fallback.
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                audio, rate = librosa.load(path, sr=None, mono=True)
+        except Exception as exc:  # audioread and its backends raise many unrelated types
+            raise AudioError(f"{path}: cannot decode audio ({exc})") from exc
+    if audio.size == 0:
+        raise AudioError(f"{path}: no audio samples")
+    if rate != sample_rate:
+        audio = soxr.resample(audio, rate, sample_rate, quality="HQ")
+    return np.ascontiguousarray(audio, dtype=np.float32)
+
+
+def music_features(audio: np.ndarray, config: MusicConfig, n_frames: int | None = None) -> np.ndarray:
+    """Features (T, 419) float32 of mono audio at config.sample_rate, one row per motion frame.
+
+    T is ceil(len(audio) / hop) unless n_frames is given; the audio is zero-padded
+    or cut to T frames first.
+    """
+    audio = np.asarray(audio, dtype=np.float32).reshape(-1)
+    hop = config.hop
+    if n_frames is None:
+        n_frames = math.ceil(len(audio) / hop)
+    if n_frames < 0:
+        raise ValueError(f"n_frames must be >= 0, got {n_frames}")
+    padded = np.zeros(n_frames * hop, dtype=np.float32)
+    m = min(len(audio), len(padded))
+    padded[:m] = audio[:m]
+    stream = StreamingMusicFeatures(config)
+    block = _OFFLINE_BLOCK_FRAMES * hop
+    parts = [stream.push(padded[i : i + block]) for i in range(0, len(padded), block)]
+    return np.concatenate(parts) if parts else np.zeros((0, FEATURE_DIM), np.float32)
+
+
+@functools.lru_cache(maxsize=8)
+def _bases(
+    sample_rate: int, n_fft: int, n_mels: int, tempogram_window: str
+) -> tuple[np.ndarray, scipy.sparse.csr_matrix, np.ndarray, np.ndarray]:
+    """STFT window, mel and chroma filter banks (transposed) and tempogram window, built once."""
+    # float64 throughout: a float32 basis against float64 spectra takes numpy's slow
+    # mixed-type matmul path. The mel bank is sparse (each bin feeds at most two
+    # bands), and a sparse product also keeps BLAS worker threads out of the unit:
+    # on a busy laptop their wake-ups cost tens of ms for a 1 ms product.
+    fft_window = librosa.filters.get_window("hann", n_fft, fftbins=True).astype(np.float64)
+    mel = librosa.filters.mel(sr=sample_rate, n_fft=n_fft, n_mels=n_mels)
+    chroma = librosa.filters.chroma(sr=sample_rate, n_fft=n_fft, tuning=0.0)
+    tg_window = librosa.filters.get_window(tempogram_window, TEMPOGRAM_FRAMES, fftbins=True)
+    return (
+        fft_window,
+        scipy.sparse.csr_matrix(mel.astype(np.float64)),  # (n_mels, n_fft/2+1)
+        np.ascontiguousarray(chroma.T, dtype=np.float64),  # (n_fft/2+1, 12)
+        np.asarray(tg_window, dtype=np.float64),
+    )
+
+
+class StreamingMusicFeatures:
+    """Causal 419-d features from audio pushed in chunks of any size.
+
+    State is bounded: under n_fft samples of audio, the last log-mel frame, the
+    last 384 onset strengths and the beat tracker's phase.
+    """
+
+    def __init__(self, config: MusicConfig) -> None:
+        self.config = config
+        c = config
+        self._fft_window, self._mel_basis, self._chroma_basis, self._tg_window = _bases(
+            c.sample_rate, c.n_fft, c.n_mels, c.tempogram_window
+        )
+        lags = np.arange(TEMPOGRAM_FRAMES)
+        bpm = np.divide(60.0 * c.fps, lags, out=np.full(TEMPOGRAM_FRAMES, np.inf), where=lags > 0)
+        in_range = (bpm >= c.min_bpm) & (bpm <= c.max_bpm)
+        # librosa.feature.tempo's prior: log-normal around start_bpm, one octave wide.
+        self._tempo_prior = np.where(in_range, np.exp(-0.5 * np.log2(bpm / c.start_bpm) ** 2), 0.0)
+        self._peak_frames = max(1, round(c.peak_window_s * c.fps))
+        self._wait_frames = round(c.peak_wait_s * c.fps)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget all audio, as if the stream started now."""
+        c = self.config
+        self._audio = np.zeros(c.n_fft - c.hop)  # the zeros before the stream's first sample
+        self._prev_logmel: np.ndarray | None = None
+        self._onsets = np.zeros(TEMPOGRAM_FRAMES - 1)  # trailing onset strengths
+        self._frame = 0  # index of the next frame to emit
+        self._last_peak = -(10**9)
+        self._last_beat: float | None = None
+        self._coasted = 0  # coasted beats since the last onset-locked one
+
+    @property
+    def frames_out(self) -> int:
+        """How many feature frames have been returned since the start or reset."""
+        return self._frame
+
+    def push(self, samples: np.ndarray) -> np.ndarray:
+        """Add mono samples at config.sample_rate; return the (k, 419) frames now complete."""
+        c = self.config
+        samples = np.asarray(samples, dtype=np.float64).reshape(-1)
+        buf = np.concatenate([self._audio, samples])
+        k = (len(buf) - (c.n_fft - c.hop)) // c.hop
+        if k <= 0:
+            self._audio = buf
+            return np.zeros((0, FEATURE_DIM), np.float32)
+        frames = np.lib.stride_tricks.sliding_window_view(buf[: c.n_fft - c.hop + k * c.hop], c.n_fft)
+        frames = frames[:: c.hop]  # (k, n_fft), frame i ends at the (i+1)-th new hop boundary
+        self._audio = buf[k * c.hop :]
+        power = np.abs(np.fft.rfft(frames * self._fft_window, axis=-1)) ** 2  # (k, n_fft/2+1)
+
+        logmel = np.maximum(10.0 * np.log10(np.maximum((self._mel_basis @ power.T).T, 1e-10)), c.db_floor)
+        mfcc = librosa.feature.mfcc(S=logmel.T, n_mfcc=N_MFCC).T  # (k, 20)
+        chroma = librosa.util.normalize(power @ self._chroma_basis, norm=np.inf, axis=-1)  # (k, 12)
+        prev = np.concatenate([logmel[:1] if self._prev_logmel is None else self._prev_logmel, logmel[:-1]])
+        self._prev_logmel = logmel[-1:]
+        onset = np.maximum(0.0, logmel - prev).mean(axis=-1)  # (k,)
+
+        history = np.concatenate([self._onsets, onset])  # (383 + k,)
+        self._onsets = history[k:]
+        windows = np.lib.stride_tricks.sliding_window_view(history, TEMPOGRAM_FRAMES)  # (k, 384)
+        tempogram = librosa.autocorrelate(windows * self._tg_window, axis=-1)
+        tempogram = librosa.util.normalize(tempogram, norm=np.inf, axis=-1)  # (k, 384)
+
+        peaks = np.zeros(k)
+        beats = np.zeros(k)
+        for i in range(k):
+            peaks[i] = self._is_onset(windows[i])
+            beats[i] = self._beat(tempogram[i], bool(peaks[i]))
+            self._frame += 1
+
+        out = np.concatenate(
+            [mfcc, chroma, onset[:, None], peaks[:, None], tempogram, beats[:, None]], axis=-1
+        )
+        return out.astype(np.float32)
+
+    def _is_onset(self, window: np.ndarray) -> bool:
+        """Causal peak pick on the trailing onset strengths `window` (384,), newest last."""
+        x = window[-1]
+        recent = window[-self._peak_frames - 1 : -1]
+        scale = window.max()
+        if scale <= 0 or x < recent.max() or x < recent.mean() + self.config.peak_delta * scale:
+            return False
+        if self._frame - self._last_peak <= self._wait_frames:
+            return False
+        self._last_peak = self._frame
+        return True
+
+    def _period(self, tempogram_row: np.ndarray) -> float | None:
+        """Beat period in frames from one tempogram row, or None when it shows no pulse."""
+        score = tempogram_row * self._tempo_prior
+        lag = int(np.argmax(score))
+        if score[lag] <= 0:
+            return None
+        if 0 < lag < TEMPOGRAM_FRAMES - 1:
+            # A parabola through the lag's neighbours places the peak between frames.
+            a, b, d = tempogram_row[lag - 1 : lag + 2]
+            denom = a - 2 * b + d
+            if denom < 0:
+                return lag + 0.5 * (a - d) / denom
+        return float(lag)
+
+    def _beat(self, tempogram_row: np.ndarray, onset: bool) -> bool:
+        """Advance the beat tracker by one frame; True when this frame is a beat."""
+        t = float(self._frame)
+        period = self._period(tempogram_row)
+        if period is None or self._last_beat is None:
+            self._last_beat = t if onset else self._last_beat
+            self._coasted = 0
+            return False
+        since = t - self._last_beat
+        tol = self.config.beat_tolerance * period
+        if onset and self._coasted and since <= tol:
+            self._last_beat, self._coasted = t, 0  # late onset after a coasted beat: re-phase only
+            return False
+        if onset and since >= period - tol:
+            self._last_beat, self._coasted = t, 0
+            return True
+        if since >= period:
+            if self._coasted >= self.config.max_coast_beats:
+                self._last_beat, self._coasted = None, 0
+                return False
+            # Whole periods, so a period that shrank while waiting gives one beat, not a burst.
+            self._last_beat += period * math.floor(since / period)
+            self._coasted += 1
+            return True
+        return False

@@ -1,0 +1,1 @@
+"""Running the model: the causal stream engine, its controls, offline generation and compute benchmarks."""

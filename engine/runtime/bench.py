@@ -1,0 +1,169 @@
+"""Compute-time benchmarks of the stream engine and offline generation (no wall-time assertions).
+
+Every figure is a distribution over units measured after a warm-up that is excluded
+and reported; ratios are taken between figures measured in the same run.
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+
+from dany.engine.runtime.offline import generate
+from dany.engine.model.danymodel import DanyModel
+from dany.engine.runtime.stream import Controls, StreamEngine
+
+
+@dataclass(frozen=True)
+class ComputeRow:
+    config: str  # model: "default" or "paper"
+    steps: int  # DMTD steps (DPGD steps in the controls)
+    guidance: str  # "batched" (4 variants in one pass), "sequential" (4 passes) or "none" (1 pass)
+    units: int
+    warmup: int
+    median_ms: float
+    p95_ms: float
+    p99_ms: float
+    unit_ms: float  # the unit's duration: the real-time budget
+    samples_ms: tuple[float, ...] = ()
+
+    @property
+    def budget_share(self) -> float:
+        return self.median_ms / self.unit_ms
+
+    @property
+    def fits(self) -> bool:
+        return self.p99_ms < self.unit_ms
+
+    def as_dict(self) -> dict:
+        return {**asdict(self), "budget_share": self.budget_share, "fits": self.fits}
+
+
+def environment(device: str) -> dict:
+    """What the numbers were measured on."""
+    info = {
+        "device": device,
+        "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+        "cpu": platform.processor() or platform.machine(),
+        "python": platform.python_version(),
+        "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+    }
+    if device.startswith("cuda") and torch.cuda.is_available():
+        info["gpu"] = torch.cuda.get_device_name(0)
+    return info
+
+
+def _sync(device: str) -> None:
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+
+
+class UnitTimer:
+    """Times stream-engine units over a looped lead, with the sliding window already full.
+
+    The window is filled once with cheap one-step units, so every timed unit pays for
+    a whole window, as in a long performance; controls then change per measurement.
+    """
+
+    def __init__(self, model: DanyModel, lead: np.ndarray, music: np.ndarray | None, *, device: str = "cpu"):
+        self.engine = StreamEngine(model, Controls(steps=1, dpgd_steps=1), seed=0, device=device)
+        self.lead, self.music, self.device = lead, music, device
+        self.f = model.cfg.unit_frames
+        self.k = 0
+        self.fill_units = model.cfg.window_units
+        for _ in range(self.fill_units):
+            self._step()
+
+    def _step(self) -> float:
+        i = self.k % (len(self.lead) // self.f)
+        sl = slice(i * self.f, (i + 1) * self.f)
+        self.k += 1
+        t0 = time.perf_counter()
+        self.engine.step(self.lead[sl], None if self.music is None else self.music[sl])
+        _sync(self.device)
+        return 1000.0 * (time.perf_counter() - t0)
+
+    def measure(
+        self, controls: Controls, *, units: int, warmup: int, max_seconds: float, batch_guidance: bool = True
+    ) -> list[float]:
+        """Per-unit compute times (ms) after `warmup` untimed units; stops early at max_seconds."""
+        self.engine.set_controls(**controls.__dict__)
+        self.engine.batch_guidance = batch_guidance
+        for _ in range(warmup):
+            self._step()
+        times: list[float] = []
+        started = time.perf_counter()
+        while len(times) < units:
+            times.append(self._step())
+            if time.perf_counter() - started > max_seconds and len(times) >= 5:
+                break
+        return times
+
+
+def compute_rows(
+    models: dict[str, tuple[DanyModel, Controls]],
+    steps: Sequence[int],
+    guidance: Sequence[str],
+    lead: np.ndarray,
+    music: np.ndarray | None,
+    *,
+    units: int,
+    warmup: int,
+    max_seconds: float,
+    device: str = "cpu",
+    progress: Callable[[str], None] | None = None,
+) -> list[ComputeRow]:
+    """One row per (model, steps, guidance mode)."""
+    rows = []
+    for name, (model, base) in models.items():
+        unit_ms = 1000.0 * model.cfg.unit_frames / model.cfg.fps
+        timer = UnitTimer(model, lead, music, device=device)
+        for s in steps:
+            for mode in guidance:
+                ctl = Controls(**{**base.__dict__, "steps": s, "guidance": mode != "none"})
+                if progress:
+                    progress(f"{name} steps={s} {mode}")
+                times = timer.measure(
+                    ctl,
+                    units=units,
+                    warmup=warmup,
+                    max_seconds=max_seconds,
+                    batch_guidance=mode != "sequential",
+                )
+                p = np.percentile(times, [50, 95, 99])
+                rows.append(
+                    ComputeRow(name, s, mode, len(times), warmup, *map(float, p), unit_ms, tuple(times))
+                )
+    return rows
+
+
+def realtime_factor(
+    model: DanyModel,
+    lead: np.ndarray,
+    music: np.ndarray | None,
+    controls: Controls,
+    *,
+    runs: int,
+    device: str,
+) -> dict:
+    """Offline generation speed: seconds of motion per second of compute (median of runs)."""
+    seconds = len(lead) / model.cfg.fps
+    took = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        generate(model, lead, music, controls, device=device)
+        took.append(time.perf_counter() - t0)
+    med = float(np.median(took))
+    return {
+        "motion_s": seconds,
+        "runs": runs,
+        "median_s": med,
+        "realtime_factor": seconds / med,
+        "seconds_per_minute": 60.0 * med / seconds,
+    }

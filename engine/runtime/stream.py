@@ -1,0 +1,290 @@
+"""StreamEngine: the partner, one code unit at a time, causally.
+
+Each step takes one complete unit of lead frames (and its music features, if any):
+encode the lead unit, decide aligned or not (the streaming lambda rule), pre-fill
+with DPGD and refine with DMTD under composed guidance over a sliding window whose
+older partner units are held fixed, decode, place the partner and blend the unit
+boundary. Offline generation runs this same engine over a recorded lead.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+
+from dany.engine.motion.blend import SeamBlender
+from dany.engine.model.diffusion import cosine_alphas_cumprod, ddim_timesteps, inpaint, q_sample, sample
+from dany.engine.model.guidance import compose
+from dany.engine.model.lam import LambdaSchedule
+from dany.engine.model.danymodel import DanyModel
+from dany.engine.motion.placement import Placer
+
+
+@dataclass(frozen=True)
+class Controls:
+    """What the user can change while dancing; a change applies from the next unit."""
+
+    lam: float = 0.5  # share of units aligned with the lead
+    alpha: float = 9.0  # guidance strength
+    chi: float = 0.9  # joint (lead and music) versus separate conditions
+    steps: int = 4  # DMTD DDIM steps per unit
+    dpgd_steps: int = 2  # DPGD DDIM steps per unit (the paper uses 10 offline)
+    strength: float = 0.8  # how far DMTD noises the pre-generated codes before refining
+    guidance: bool = True  # False: one joint-condition pass per step instead of four
+    pin_aligned: bool = True  # aligned units keep the lead's codes exactly (False: as the paper, guided only)
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.lam <= 1.0:
+            raise ValueError(f"lambda must lie in [0, 1], got {self.lam}")
+        if not 0.0 <= self.chi <= 1.0:
+            raise ValueError(f"chi must lie in [0, 1], got {self.chi}")
+        if self.alpha < 0:
+            raise ValueError(f"alpha must be >= 0, got {self.alpha}")
+        if not 1 <= self.steps <= 50 or not 1 <= self.dpgd_steps <= 50:
+            raise ValueError("steps and dpgd_steps must lie in 1..50")
+        if not 0.0 < self.strength <= 1.0:
+            raise ValueError(f"strength must lie in (0, 1], got {self.strength}")
+
+
+PAPER_CONTROLS = Controls(steps=50, dpgd_steps=10, strength=1.0)
+
+
+@dataclass
+class Window:
+    """A step's view of the sliding window: n units, tokens (1, 2n, C), upper units first."""
+
+    n: int
+    lead: torch.Tensor  # the lead's codes as an aligned partner copies them
+    aligned: torch.Tensor  # (1, n) bool
+    music: torch.Tensor | None  # (1, n, F, D) standardised
+    past: torch.Tensor  # the held partner tokens (zeros for the newest unit)
+    past_mask: torch.Tensor  # (1, 2n) bool: tokens of the held units
+
+    @property
+    def token_aligned(self) -> torch.Tensor:
+        return torch.cat([self.aligned, self.aligned], dim=1)
+
+
+@dataclass
+class UnitResult:
+    index: int
+    partner: np.ndarray  # (8, 24, 3) world joints
+    aligned: bool
+    compute_ms: float
+    steps: int  # DMTD steps actually run
+    mode: str  # "full", or "fewer-steps" after a missed deadline
+    partner_codes: tuple[int, int]  # (upper, lower) code indices of the unit
+    lead_codes: tuple[int, int]
+
+
+class StreamEngine:
+    """Causal partner generation over a sliding window of the last W units."""
+
+    def __init__(
+        self,
+        model: DanyModel,
+        controls: Controls | None = None,
+        *,
+        seed: int = 0,
+        deadline_ms: float | None = None,
+        device: str | torch.device = "cpu",
+        batch_guidance: bool = True,
+    ) -> None:
+        self.batch_guidance = batch_guidance  # False: one forward per condition variant (benchmarks)
+        self.model = model.eval().to(device)
+        self.device = torch.device(device)
+        self.cfg = model.cfg
+        self.controls = controls or Controls()
+        self._pending: Controls | None = None
+        self.unit_ms = 1000.0 * self.cfg.unit_frames / self.cfg.fps
+        self.deadline_ms = deadline_ms  # None: never fall back (offline)
+        self.seed = seed
+        self.abar = cosine_alphas_cumprod().to(self.device)
+        self.reset()
+
+    # ---- controls -------------------------------------------------------------------------
+    def set_controls(self, **changes) -> Controls:
+        """Validate and queue control changes; they take effect at the next unit."""
+        base = self._pending or self.controls
+        self._pending = replace(base, **changes)
+        return self._pending
+
+    def reset(self) -> None:
+        """Forget the dance so far (a new piece): history, lambda phase, noise seed."""
+        w = self.cfg.window_units
+        f = self.cfg.unit_frames
+        self.index = 0
+        self.schedule = LambdaSchedule()
+        self.gen = torch.Generator(device="cpu").manual_seed(self.seed)
+        self.lead_frames: deque[np.ndarray] = deque(maxlen=w * f)
+        self.lead_tokens: deque[torch.Tensor] = deque(maxlen=w)  # (2, C) per unit
+        self.partner_tokens: deque[torch.Tensor] = deque(maxlen=w)
+        self.partner_vectors: deque[torch.Tensor] = deque(maxlen=w)  # (2, C) code vectors
+        self.music: deque[np.ndarray | None] = deque(maxlen=w)
+        self.aligned: deque[bool] = deque(maxlen=w)
+        self.placer = Placer(self.model.placement, self.cfg.fps)
+        self.blender = SeamBlender()
+        self.fallback_steps: int | None = None
+
+    # ---- one unit -------------------------------------------------------------------------
+    @torch.no_grad()
+    def step(self, lead_unit: np.ndarray, music_unit: np.ndarray | None = None) -> UnitResult:
+        """Partner frames for one complete unit of lead frames (8, 24, 3) in world metres."""
+        f = self.cfg.unit_frames
+        lead_unit = np.asarray(lead_unit, dtype=np.float32)
+        if lead_unit.shape != (f, 24, 3):
+            raise ValueError(f"a lead unit is ({f}, 24, 3), got {lead_unit.shape}")
+        if music_unit is not None and music_unit.shape != (f, self.cfg.music_dim):
+            raise ValueError(f"a music unit is ({f}, {self.cfg.music_dim}), got {music_unit.shape}")
+        started = time.perf_counter()
+        if self._pending is not None:
+            self.controls, self._pending = self._pending, None
+        ctl = self.controls
+        steps, mode = ctl.steps, "full"
+        if self.fallback_steps is not None and self.fallback_steps < steps:
+            steps, mode = self.fallback_steps, "fewer-steps"
+
+        aligned = self.schedule.next(ctl.lam)
+        lead_idx = self._encode_lead(lead_unit)
+        self.lead_tokens.append(
+            self.model.tokens(self.model.vqvae.codes(lead_idx[None, None]))[0].reshape(2, -1)
+        )
+        self.music.append(None if music_unit is None else np.asarray(music_unit, dtype=np.float32))
+        self.aligned.append(aligned)
+
+        tokens = self._generate(ctl, steps)  # (2, C) normalised tokens of the new unit
+        vectors = self.model.vectors(tokens.reshape(1, 2, -1))[0].reshape(1, 2, -1)  # (1, 2, C)
+        idx = self.model.vqvae.quantize(vectors[None])[0, 0]  # (2,) nearest codes
+        snapped = self.model.vqvae.codes(idx[None, None])[0, 0]  # (2, C)
+        self.partner_vectors.append(snapped)
+        self.partner_tokens.append(self.model.tokens(snapped[None, None])[0].reshape(2, -1))
+
+        partner = self._decode_and_place(lead_unit)
+        compute_ms = 1000.0 * (time.perf_counter() - started)
+        self._adapt(compute_ms, ctl.steps, steps)
+        result = UnitResult(
+            self.index,
+            partner,
+            aligned,
+            compute_ms,
+            steps,
+            mode,
+            (int(idx[0]), int(idx[1])),
+            (int(lead_idx[0]), int(lead_idx[1])),
+        )
+        self.index += 1
+        return result
+
+    def _encode_lead(self, lead_unit: np.ndarray) -> torch.Tensor:
+        self.lead_frames.extend(lead_unit)
+        window = self.model.lead_as_partner(np.stack(self.lead_frames))
+        idx = self.model.encode(window[None])  # (1, n, 2)
+        return idx[0, -1].to(self.device)
+
+    def _window(self) -> Window:
+        """The sliding window's inputs for the newest unit."""
+        n = len(self.lead_tokens)
+        lead = torch.stack(list(self.lead_tokens))  # (n, 2, C)
+        lead = lead.transpose(0, 1).reshape(1, 2 * n, -1)
+        aligned = torch.tensor(list(self.aligned), device=self.device)[None]
+        music = None
+        if all(m is not None for m in self.music):
+            frames = torch.from_numpy(np.concatenate(list(self.music)))[None].to(self.device)
+            music = self.model.music_units(frames)
+        past = torch.zeros_like(lead)
+        if n > 1:
+            hist = torch.stack(list(self.partner_tokens)[-(n - 1) :])  # (n-1, 2, C)
+            past[:, : n - 1] = hist[:, 0]
+            past[:, n : 2 * n - 1] = hist[:, 1]
+        past_mask = torch.zeros(1, 2 * n, dtype=torch.bool, device=self.device)
+        past_mask[:, : n - 1] = True
+        past_mask[:, n : 2 * n - 1] = True
+        return Window(n, lead, aligned, music, past, past_mask)
+
+    def _generate(self, ctl: Controls, steps: int) -> torch.Tensor:
+        w = self._window()
+        out = self._refine(w, self._prefill(w, ctl), ctl, steps)
+        return torch.stack([out[0, w.n - 1], out[0, 2 * w.n - 1]])
+
+    def _prefill(self, w: Window, ctl: Controls) -> torch.Tensor | None:
+        """DPGD: fill what is unknown; known = the held past units + the lead's codes if aligned."""
+        now = torch.zeros_like(w.past_mask)
+        now[:, w.n - 1] = now[:, 2 * w.n - 1] = True
+        known = w.past_mask | (now & w.token_aligned)
+        selected = torch.where(w.past_mask[..., None], w.past, w.lead * w.token_aligned[..., None])
+        noise = torch.randn(w.lead.shape, generator=self.gen).to(self.device)
+
+        def dpgd(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+            return self.model.dpgd(x_t, t, selected, known)
+
+        return sample(
+            inpaint(dpgd, selected, known[..., None]), noise, ddim_timesteps(ctl.dpgd_steps), self.abar
+        )
+
+    def _refine(self, w: Window, prefill: torch.Tensor | None, ctl: Controls, steps: int) -> torch.Tensor:
+        """DMTD: noise the pre-generated codes (pure noise without them), denoise under guidance."""
+        timesteps = ddim_timesteps(steps, ctl.strength if prefill is not None else 1.0)
+        noise = torch.randn(w.lead.shape, generator=self.gen).to(self.device)
+        x = noise
+        if prefill is not None:
+            t0 = torch.full((1,), timesteps[0], dtype=torch.long, device=self.device)
+            x = q_sample(prefill, t0, noise, self.abar)
+        phi = w.token_aligned[..., None].float()
+        denoise = self._dmtd_denoiser(w.lead, w.aligned, w.music, phi, ctl)
+        known, mask = w.past, w.past_mask
+        if ctl.pin_aligned:
+            mask = mask | w.token_aligned  # past aligned units are held already, as generated
+            known = torch.where(w.past_mask[..., None], w.past, w.lead)
+        return sample(inpaint(denoise, known, mask[..., None]), x, timesteps, self.abar)
+
+    def _dmtd_denoiser(self, lead, aligned, music, phi, ctl: Controls):
+        # Condition tokens do not depend on x_t or t: built once per unit, not once per step.
+        dmtd = self.model.dmtd
+        if not ctl.guidance:
+            keep = torch.zeros(1, dtype=torch.bool, device=self.device)
+            cond = dmtd.conditions(lead, aligned, music, keep, keep | (music is None))
+            return lambda x_t, t: dmtd.net(x_t, t, cond=cond)
+        # The four condition variants (none, lead, music, both) in one batched pass; without
+        # music the music-only and joint variants equal the unconditional and lead ones.
+        variants = 4 if music is not None else 2
+        drop_lead = torch.tensor([True, False, True, False][:variants], device=self.device)
+        drop_music = torch.tensor([True, True, False, False][:variants], device=self.device)
+        music_b = music.expand(variants, -1, -1, -1) if music is not None else None
+        cond = dmtd.conditions(
+            lead.expand(variants, -1, -1), aligned.expand(variants, -1), music_b, drop_lead, drop_music
+        )
+
+        def forward(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+            if self.batch_guidance:
+                return dmtd.net(x_t.expand(variants, -1, -1), t.expand(variants), cond=cond)
+            return torch.cat([dmtd.net(x_t, t, cond=cond[i : i + 1]) for i in range(variants)])
+
+        def denoise(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+            out = forward(x_t, t)
+            if variants == 4:
+                u, l, m, lm = out.split(1)
+            else:
+                u, l = out.split(1)
+                m, lm = u, l
+            return compose(u, l, m, lm, phi, ctl.alpha, ctl.chi)
+
+        return denoise
+
+    def _decode_and_place(self, lead_unit: np.ndarray) -> np.ndarray:
+        f = self.cfg.unit_frames
+        vectors = torch.stack(list(self.partner_vectors))[None]  # (1, n, 2, C)
+        poses = self.model.vqvae.decode(vectors)[0, -f:].cpu().numpy()  # (8, 24, 3) model poses
+        return self.blender(self.placer(poses, lead_unit))
+
+    def _adapt(self, compute_ms: float, wanted: int, ran: int) -> None:
+        """After a unit over the deadline, run fewer steps; earn them back when there is room."""
+        if self.deadline_ms is None:
+            return
+        if compute_ms > self.deadline_ms:
+            self.fallback_steps = max(1, ran // 2)
+        elif self.fallback_steps is not None and compute_ms < 0.5 * self.deadline_ms:
+            self.fallback_steps = None if ran * 2 >= wanted else ran * 2

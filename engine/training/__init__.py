@@ -1,0 +1,1 @@
+"""Training: pair data, code windows, the shared loop and the three stages."""

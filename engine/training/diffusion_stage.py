@@ -1,0 +1,127 @@
+"""Training DPGD and DMTD on windows of pair data, with the VQ-VAE frozen."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dany.engine.training.codepool import CodeWindows
+from dany.engine.model.diffusion import TRAIN_STEPS, cosine_alphas_cumprod, q_sample
+from dany.engine.model.dmtd import dmtd_loss
+from dany.engine.model.dpgd import dpgd_loss
+from dany.engine.motion.files import Take
+from dany.engine.model.lam import aligned_units
+from dany.engine.model.danymodel import DanyModel
+from dany.engine.motion.pose import to_model
+from dany.engine.training.loop import TrainConfig, fit
+
+# Classifier-free condition dropout (paper fig. 4): none, lead only, music only, both.
+CONDITION_P = (0.1, 0.2, 0.2, 0.5)
+PAST_KNOWN_P = 0.5  # share of DPGD windows whose older units are known, as in a stream
+
+
+@torch.no_grad()
+def fit_statistics(model: DanyModel, takes: Sequence[Take]) -> None:
+    """Code and music normalisation from the training takes (VQ-VAE already trained)."""
+    d = model.cfg.unit_frames
+    vecs = []
+    for take in takes:
+        for joints in [take.lead] + ([take.partner] if take.partner is not None else []):
+            n = len(joints) // d * d
+            idx = model.encode(to_model(joints[:n])[None])
+            vecs.append(model.vqvae.codes(idx)[0])  # (N, 2, C)
+    v = torch.cat(vecs)
+    model.code_mean.copy_(v.mean(0))
+    model.code_std.copy_((v - v.mean(0)).pow(2).mean(dim=(0, 2)).sqrt().clamp(min=1e-6))
+    music = [t.music for t in takes if t.music is not None]
+    if music:
+        m = torch.from_numpy(np.concatenate(music))
+        model.music_mean.copy_(m.mean(0))
+        model.music_std.copy_(m.std(0).clamp(min=1e-3))
+
+
+def _random_aligned(batch: int, n_units: int, gen: torch.Generator) -> torch.Tensor:
+    """Aligned units (B, N) for a random lambda and phase per window."""
+    lam = torch.rand(batch, generator=gen).numpy()
+    start = torch.randint(0, 64, (batch,), generator=gen).numpy()
+    return torch.from_numpy(
+        np.stack([aligned_units(n_units, float(l), int(s)) for l, s in zip(lam, start, strict=True)])
+    )
+
+
+@torch.no_grad()
+def window_tokens(model: DanyModel, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Tokens of the lead (as an aligned partner would copy it) and of the partner (CodeWindows batch)."""
+    return model.tokens(batch["lead_codes"]), model.tokens(batch["partner_codes"])
+
+
+def dpgd_step(model: DanyModel, abar: torch.Tensor):
+    def loss(model: DanyModel, batch: dict[str, torch.Tensor], gen: torch.Generator):
+        _, partner = window_tokens(model, batch)  # a single dancer's codes
+        b, n2, _ = partner.shape
+        n = n2 // 2
+        units = _random_aligned(b, n, gen)
+        past = torch.rand(b, generator=gen) < PAST_KNOWN_P
+        units[past, : n - 1] = True
+        mask = torch.cat([units, units], dim=1)
+        selected = partner * mask[..., None]
+        t = torch.randint(0, TRAIN_STEPS, (b,), generator=gen)
+        x_t = q_sample(selected, t, torch.randn(selected.shape, generator=gen), abar)
+        out = model.dpgd(x_t, t, selected, mask)
+        return dpgd_loss(out, partner, mask, model.token_codebooks().detach(), model.cfg.gamma)
+
+    return loss
+
+
+def dmtd_step(model: DanyModel, abar: torch.Tensor):
+    def loss(model: DanyModel, batch: dict[str, torch.Tensor], gen: torch.Generator):
+        lead, partner = window_tokens(model, batch)
+        b, n2, _ = lead.shape
+        n = n2 // 2
+        aligned = _random_aligned(b, n, gen)
+        mask = torch.cat([aligned, aligned], dim=1)
+        target = torch.where(mask[..., None], lead, partner)
+        t = torch.randint(0, TRAIN_STEPS, (b,), generator=gen)
+        x_t = q_sample(target, t, torch.randn(target.shape, generator=gen), abar)
+        variant = torch.multinomial(torch.tensor(CONDITION_P), b, replacement=True, generator=gen)
+        drop_lead = (variant == 0) | (variant == 2)
+        drop_music = (variant == 0) | (variant == 1)
+        music = model.music_units(batch["music"]) if "music" in batch else None
+        out = model.dmtd(x_t, t, lead, aligned, music, drop_lead, drop_music)
+        return dmtd_loss(out, lead, partner, mask, model.cfg.tau)
+
+    return loss
+
+
+def train_stage(
+    model: DanyModel,
+    stage: str,
+    takes: Sequence[Take],
+    train: TrainConfig,
+    checkpoint: Path,
+    *,
+    resume: bool = True,
+) -> dict[str, float]:
+    """Train the "dpgd" or "dmtd" part of model in place; other parts stay frozen."""
+    if stage not in ("dpgd", "dmtd"):
+        raise ValueError(f"unknown stage {stage!r}")
+    abar = cosine_alphas_cumprod()
+    for name, p in model.named_parameters():
+        p.requires_grad_(name.startswith(stage + "."))
+    model.vqvae.eval()
+    data = CodeWindows(model, takes, model.cfg.window_units)
+    step = dpgd_step(model, abar) if stage == "dpgd" else dmtd_step(model, abar)
+    return fit(
+        model,
+        step,
+        data,
+        train,
+        kind=stage,
+        checkpoint=checkpoint,
+        payload=lambda _m: model.payload(),
+        resume=resume,
+        desc=stage,
+    )

@@ -1,0 +1,85 @@
+"""Training and held-out evaluation of the pose VQ-VAE."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dany.engine.config import to_dict
+from dany.engine.training.dataset import Augment, PairWindows
+from dany.engine.motion.files import Take
+from dany.engine.motion.pose import to_model
+from dany.engine.training.loop import TrainConfig, fit
+from dany.engine.model.vqvae import PoseVQVAE, VQVAEConfig
+
+KIND = "vqvae"
+
+
+def vqvae_loss(model: torch.nn.Module, batch: dict[str, torch.Tensor], gen: torch.Generator):
+    # Lead and partner are both single-dancer material for the codebook.
+    poses = torch.cat([batch["lead"], batch["partner"][batch["has_partner"]]])
+    _, losses = model(poses)
+    return losses
+
+
+def train_vqvae(
+    takes: Sequence[Take],
+    cfg: VQVAEConfig,
+    train: TrainConfig,
+    checkpoint: Path,
+    *,
+    window_units: int = 8,
+    resume: bool = True,
+) -> PoseVQVAE:
+    model = PoseVQVAE(cfg)
+    data = PairWindows(takes, window_units * cfg.downsample, augment=Augment())
+    fit(
+        model,
+        vqvae_loss,
+        data,
+        train,
+        kind=KIND,
+        checkpoint=checkpoint,
+        payload=lambda m: {"config": to_dict(cfg), "state": m.state_dict()},
+        resume=resume,
+        desc="vqvae",
+    )
+    return model
+
+
+@dataclass(frozen=True)
+class ReconReport:
+    mpjpe_mm: float  # mean per-joint position error, root-relative, held-out takes
+    usage_upper: float  # share of upper-body codes used on the held-out takes
+    usage_lower: float
+    frames: int
+
+    def __str__(self) -> str:
+        return (
+            f"held-out reconstruction: {self.mpjpe_mm:.1f} mm MPJPE over {self.frames} frames; "
+            f"codebook usage upper {self.usage_upper:.0%}, lower {self.usage_lower:.0%}"
+        )
+
+
+@torch.no_grad()
+def reconstruction_report(model: PoseVQVAE, takes: Sequence[Take]) -> ReconReport:
+    """Held-out MPJPE (mm) of encode -> quantise -> decode, and codebook usage."""
+    model.eval()
+    d = model.cfg.downsample
+    errors, used_u, used_l, frames = [], set(), set(), 0
+    for take in takes:
+        for joints in [take.lead] + ([take.partner] if take.partner is not None else []):
+            n = len(joints) // d * d
+            poses = torch.from_numpy(to_model(joints[:n]))[None]
+            idx = model.quantize(model.encode(poses))
+            recon = model.decode(model.codes(idx))
+            errors.append((recon - poses).norm(dim=-1).mean(dim=-1)[0].numpy())
+            used_u.update(idx[0, :, 0].tolist())
+            used_l.update(idx[0, :, 1].tolist())
+            frames += n
+    k = model.cfg.codebook_size
+    return ReconReport(float(np.concatenate(errors).mean() * 1000), len(used_u) / k, len(used_l) / k, frames)
