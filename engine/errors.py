@@ -15,3 +15,7 @@ class AudioError(DanyError):
 
 class CheckpointError(DanyError):
     """A checkpoint that is corrupt, of another kind, or does not fit its config."""
+
+
+class UserError(DanyError):
+    """A mistake in how a command was called (an option, a path); printed as one line, exit status 2."""

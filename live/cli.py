@@ -14,7 +14,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("dany.live.commands.train", "train the VQ-VAE, DPGD and DMTD (vqvae|dpgd|dmtd|all)"),
     "generate": ("dany.live.commands.generate", "generate a partner for a recorded lead, offline"),
     "live": ("dany.live.commands.live", "dance live: lead over OSC, music from the sound card, partner out"),
-    "replay": ("dany.live.commands.replay", "send a recorded lead over OSC at its real pace, like a mocap rig"),
+    "replay": (
+        "dany.live.commands.replay",
+        "send a recorded lead over OSC at its real pace, like a mocap rig",
+    ),
     "view": ("dany.live.commands.view", "see the couple dance: window, PNG, video or GIF"),
     "evaluate": (
         "dany.live.commands.evaluate",
@@ -22,10 +25,6 @@ COMMANDS: dict[str, tuple[str, str]] = {
     ),
     "bench": ("dany.live.commands.bench", "latency benchmarks of the stream engine and generation"),
 }
-
-
-class UserError(DanyError):
-    """A mistake the user can fix; printed as one line, exit status 2."""
 
 
 def _load(name: str):

@@ -27,6 +27,7 @@ from pythonosc.dispatcher import Dispatcher
 from pythonosc.osc_server import BlockingOSCUDPServer
 
 from dany.engine.motion.skeleton import NUM_JOINTS
+from dany.engine.runtime.controls import LIVE_KNOBS
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 9010
@@ -35,13 +36,6 @@ MAX_COORD_M = 20.0  # no performer stands 20 m from the capture origin; larger m
 MAX_BUNDLE_DEPTH = 4  # nested bundles deeper than this are rejected, not recursed into
 
 # Control name -> (low, high, type); values outside are clamped and the clamp is counted.
-CONTROL_RANGES: dict[str, tuple[float, float, type]] = {
-    "lambda": (0.0, 1.0, float),
-    "alpha": (0.0, 20.0, float),
-    "chi": (0.0, 1.0, float),
-    "steps": (1, 50, int),
-}
-
 # Why a message was rejected; every rejected message is counted under exactly one.
 REASONS = ("undecodable", "unknown_address", "arity", "types", "non_finite", "out_of_range")
 
@@ -137,12 +131,8 @@ def _parse_control(name: str, dgram: bytes, tags: str, offset: int) -> Control |
     requested = float(args[0])
     if not math.isfinite(requested):
         return Rejected("non_finite", f"/ctl/{name} {requested}")
-    low, high, kind = CONTROL_RANGES[name]
-    value = min(max(requested, low), high)
-    clamped = value != requested
-    if kind is int:
-        value = int(round(value))
-    return Control(name, value, requested, clamped)
+    value = LIVE_KNOBS[name].clamp(requested)
+    return Control(name, value, requested, value != requested)
 
 
 def parse_message(dgram: bytes, arrival: float | None = None, source=None) -> Event | Rejected | None:
@@ -160,7 +150,7 @@ def parse_message(dgram: bytes, arrival: float | None = None, source=None) -> Ev
         return Rejected("undecodable", str(exc))
     if address == LEAD_ADDRESS:
         return _parse_lead(dgram, tags, offset, arrival, source)
-    if address.startswith("/ctl/") and (address[5:] in CONTROL_RANGES or address[5:] == "reset"):
+    if address.startswith("/ctl/") and (address[5:] in LIVE_KNOBS or address[5:] == "reset"):
         return _parse_control(address[5:], dgram, tags, offset)
     return Rejected("unknown_address", address[:64])
 
@@ -340,7 +330,7 @@ class OscReceiver:
         try:
             self._server = _Server((host, port), _RawDispatcher(self.handler))
         except OSError as exc:
-            from dany.live.cli import UserError
+            from dany.engine.errors import UserError
 
             raise UserError(f"cannot listen for OSC on {host}:{port}: {exc.strerror or exc}") from exc
         # A larger kernel buffer absorbs bursts (a rig flushing its queue) while the thread is busy.

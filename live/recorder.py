@@ -24,7 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from dany.engine.motion.files import Take, save_take
+from dany.engine.motion.files import save_take
+from dany.engine.motion.take import Take
 
 
 @dataclass(frozen=True, eq=False)  # arrays inside: compare fields explicitly

@@ -41,6 +41,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dany.engine.music.features import MusicConfig, StreamingMusicFeatures
+from dany.engine.music.layout import SAMPLE_RATE
+from dany.engine.runtime.controls import LIVE_KNOBS
 from dany.engine.runtime.stream import StreamEngine
 from dany.live.lead_stream import LeadStream, LeadUnit, ModelFrame, Notice, UnitAssembler
 from dany.live.osc_in import Control, InputHandler
@@ -50,7 +52,6 @@ from dany.live.recorder import Recorder, UnitRecord
 log = logging.getLogger("dany.live")
 
 POLL_S = 0.02  # engine thread wake-up without frames: stop detection and controls
-MUSIC_RATE = 24000  # what the feature extractor analyses
 LOGGED_ERRORS = 3  # unit errors logged with a traceback; later ones are only counted
 
 
@@ -59,14 +60,14 @@ class MusicAligner:
 
     def __init__(self, source, fps: float, unit_frames: int = 8, history_units: int = 8) -> None:
         self.source = source
-        self.config = MusicConfig(sample_rate=MUSIC_RATE, fps=int(round(fps)))
+        self.config = MusicConfig(sample_rate=SAMPLE_RATE, fps=int(round(fps)))
         self.unit_frames = unit_frames
         self.features = StreamingMusicFeatures(self.config)
         self._resampler = None
-        if int(source.sample_rate) != MUSIC_RATE:
+        if int(source.sample_rate) != SAMPLE_RATE:
             import soxr
 
-            self._resampler = soxr.ResampleStream(int(source.sample_rate), MUSIC_RATE, 1, dtype="float32")
+            self._resampler = soxr.ResampleStream(int(source.sample_rate), SAMPLE_RATE, 1, dtype="float32")
         silence = StreamingMusicFeatures(self.config).push(np.zeros(unit_frames * self.config.hop))
         self.silence = silence[-1]  # (419,)
         self._capacity = history_units * unit_frames
@@ -237,8 +238,7 @@ class LiveSession:
                     self.stats.resets += 1
                     self._note("reset", "controls")
                 else:
-                    name = "lam" if ctl.name == "lambda" else ctl.name
-                    self.engine.set_controls(**{name: ctl.value})
+                    self.engine.set_controls(**{LIVE_KNOBS[ctl.name].field: ctl.value})
                     if ctl.clamped:
                         self._note("clamped", f"/ctl/{ctl.name} {ctl.requested:g} -> {ctl.value:g}")
             except ValueError as exc:

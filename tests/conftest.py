@@ -7,11 +7,11 @@ from pathlib import Path
 import pytest
 import torch
 
-from dany.engine.model.denoiser import DenoiserConfig
 from dany.engine.model.danymodel import ModelConfig
-from dany.engine.training.pipeline import PipelineConfig, prepare_data, run_stage
-from dany.engine.training.loop import TrainConfig
+from dany.engine.model.denoiser import DenoiserConfig
 from dany.engine.model.vqvae import VQVAEConfig
+from dany.engine.training.loop import TrainConfig
+from dany.engine.training.pipeline import PipelineConfig, prepare_data, run_stage
 
 ROOT = Path(__file__).resolve().parent.parent
 CMU = ROOT / "data" / "cmu_salsa"

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dany.engine.motion.bvh import forward_kinematics, parse_bvh, rest_height
 from dany.engine.errors import MotionFormatError
+from dany.engine.motion.bvh import forward_kinematics, parse_bvh, rest_height
 from dany.engine.motion.files import STATURE_M, load_pair, read_bvh, read_npz
 from dany.engine.motion.skeleton import FEET, HEAD, JOINT_NAMES
 

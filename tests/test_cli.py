@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from dany.engine.model.denoiser import DenoiserConfig
 from dany.engine.model.danymodel import DanyModel, ModelConfig
+from dany.engine.model.denoiser import DenoiserConfig
 from dany.engine.model.vqvae import VQVAEConfig
 from dany.live import cli
 from dany.live.cli import COMMANDS, main
@@ -64,7 +64,9 @@ def test_no_subcommand_prints_help_and_exits_2(capsys):
 
 
 def test_missing_subcommand_module_says_not_built_yet(monkeypatch, capsys):
-    monkeypatch.setitem(COMMANDS, "bench", ("dany.live.commands.no_such_command_module", "latency benchmarks"))
+    monkeypatch.setitem(
+        COMMANDS, "bench", ("dany.live.commands.no_such_command_module", "latency benchmarks")
+    )
     assert main(["bench"]) == 2
     assert one_line_error(capsys) == "dany bench: not built yet"
 

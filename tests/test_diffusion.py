@@ -1,6 +1,13 @@
 import torch
 
-from dany.engine.model.diffusion import cosine_alphas_cumprod, ddim_step, ddim_timesteps, inpaint, q_sample, sample
+from dany.engine.model.diffusion import (
+    cosine_alphas_cumprod,
+    ddim_step,
+    ddim_timesteps,
+    inpaint,
+    q_sample,
+    sample,
+)
 
 
 def toy(x, t):

@@ -18,11 +18,12 @@ from dany.engine.evaluation.baselines import (
     run_engine,
 )
 from dany.engine.evaluation.evaluate import METHODS, METRICS, find_run
-from dany.engine.motion.files import Take, save_take
 from dany.engine.evaluation.metrics import canonical_pose
 from dany.engine.model.danymodel import DanyModel
+from dany.engine.motion.files import save_take
 from dany.engine.motion.skeleton import mirror, root_relative
-from dany.engine.runtime.stream import Controls
+from dany.engine.motion.take import Take
+from dany.engine.runtime.controls import Controls
 from dany.live.cli import main
 
 

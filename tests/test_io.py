@@ -11,7 +11,6 @@ import pytest
 
 from dany.engine.errors import MotionFormatError
 from dany.engine.motion.files import (
-    Take,
     find_takes,
     load_take,
     read_aist_m,
@@ -21,6 +20,7 @@ from dany.engine.motion.files import (
     save_take,
 )
 from dany.engine.motion.skeleton import JOINT_NAMES
+from dany.engine.motion.take import Take
 from dany.live.cli import main
 
 AIST_NAME = "gBR_sGR_cAll_d04_d05_d06_mBR2_ch04"

@@ -17,12 +17,14 @@ import pytest
 from pythonosc.osc_message import OscMessage
 from pythonosc.osc_message_builder import OscMessageBuilder
 
-from dany.engine.runtime.offline import generate
-from dany.engine.motion.files import load_take
+from dany.engine.errors import UserError
 from dany.engine.model.danymodel import DanyModel
+from dany.engine.motion.files import load_take
 from dany.engine.music.features import MusicConfig, music_features
-from dany.engine.runtime.stream import Controls, StreamEngine
-from dany.live.cli import UserError, build_parser
+from dany.engine.runtime.controls import Controls
+from dany.engine.runtime.offline import generate
+from dany.engine.runtime.stream import StreamEngine
+from dany.live.cli import build_parser
 from dany.live.commands.live import resolve_settings
 from dany.live.osc_in import LEAD_ADDRESS, Control, InputHandler, LeadFrame
 from dany.live.osc_out import encode_joints

@@ -7,17 +7,12 @@ import pytest
 
 from dany.engine.errors import AudioError
 from dany.engine.music.features import (
-    BEAT,
-    CHROMA,
-    FEATURE_DIM,
-    MFCC,
-    ONSET_PEAK,
-    TEMPOGRAM,
     MusicConfig,
     StreamingMusicFeatures,
     load_audio,
     music_features,
 )
+from dany.engine.music.layout import BEAT, CHROMA, MFCC, MUSIC_DIM, ONSET_PEAK, TEMPOGRAM
 
 KICK_MP3 = "/work/shared/data/music/808kick120bpm.mp3"
 CONFIG = MusicConfig()  # 24 kHz, 30 fps: hop 800
@@ -58,7 +53,7 @@ def stream(audio: np.ndarray, config: MusicConfig, chunks: list[int]) -> np.ndar
 
 def test_shape_and_frame_count(kick: np.ndarray, kick_features: np.ndarray) -> None:
     feats = kick_features
-    assert FEATURE_DIM == 419
+    assert MUSIC_DIM == 419
     assert feats.shape == (int(np.ceil(len(kick) / CONFIG.hop)), 419)  # 10 s at 30 fps: 301 frames
     assert feats.dtype == np.float32 and np.isfinite(feats).all()
     assert music_features(kick, CONFIG, n_frames=100).shape == (100, 419)

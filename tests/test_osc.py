@@ -248,7 +248,7 @@ def test_receiver_over_loopback():
 
 
 def test_receiver_port_in_use_is_a_user_error():
-    from dany.live.cli import UserError
+    from dany.engine.errors import UserError
 
     with OscReceiver("127.0.0.1", 0) as rx, pytest.raises(UserError, match="cannot listen"):
         OscReceiver(*rx.address)

@@ -4,11 +4,12 @@ import numpy as np
 import pytest
 from conftest import CMU
 
-from dany.engine.runtime.offline import generate
-from dany.engine.motion.files import read_npz
 from dany.engine.model.danymodel import DanyModel
-from dany.engine.runtime.stream import Controls, StreamEngine
+from dany.engine.motion.files import read_npz
 from dany.engine.music.takemusic import features_for
+from dany.engine.runtime.controls import Controls
+from dany.engine.runtime.offline import generate
+from dany.engine.runtime.stream import StreamEngine
 
 
 @pytest.fixture(scope="module")

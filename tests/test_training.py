@@ -3,10 +3,10 @@
 import torch
 from conftest import TINY_MODEL, tiny_pipeline
 
+from dany.engine.model.danymodel import DanyModel
+from dany.engine.model.diffusion import cosine_alphas_cumprod
 from dany.engine.training.codepool import CodeWindows
 from dany.engine.training.dataset import Augment, PairWindows
-from dany.engine.model.diffusion import cosine_alphas_cumprod
-from dany.engine.model.danymodel import DanyModel
 from dany.engine.training.diffusion_stage import dmtd_step, dpgd_step, fit_statistics
 from dany.engine.training.vqvae_stage import vqvae_loss
 

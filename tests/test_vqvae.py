@@ -11,15 +11,15 @@ import torch
 
 from dany.engine.checkpoint import load_checkpoint, load_state, save_checkpoint
 from dany.engine.config import ConfigError, from_dict, replace, to_dict
-from dany.engine.model.denoiser import DenoiserConfig
 from dany.engine.errors import CheckpointError
-from dany.engine.motion.files import read_npz
 from dany.engine.model.danymodel import DanyModel, ModelConfig
+from dany.engine.model.denoiser import DenoiserConfig
+from dany.engine.model.vqvae import Codebook, PoseVQVAE, VQVAEConfig
+from dany.engine.motion.files import read_npz
 from dany.engine.motion.placement import Placement
 from dany.engine.motion.pose import to_model
-from dany.engine.training.vqvae_stage import reconstruction_report, train_vqvae
 from dany.engine.training.loop import TrainConfig
-from dany.engine.model.vqvae import Codebook, PoseVQVAE, VQVAEConfig
+from dany.engine.training.vqvae_stage import reconstruction_report, train_vqvae
 
 TAKE_10 = Path(__file__).resolve().parents[1] / "data" / "cmu_salsa" / "take_10.npz"
 

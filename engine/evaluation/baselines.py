@@ -22,15 +22,16 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from dany.engine.runtime import offline
-from dany.engine.motion.blend import SeamBlender
-from dany.engine.motion.files import Take
 from dany.engine.evaluation.metrics import canonical_pose
 from dany.engine.model.danymodel import DanyModel
+from dany.engine.motion.blend import SeamBlender
 from dany.engine.motion.placement import Placer
 from dany.engine.motion.pose import to_model
 from dany.engine.motion.skeleton import heading, mirror, rotate_y
-from dany.engine.runtime.stream import Controls, StreamEngine, Window
+from dany.engine.motion.take import Take
+from dany.engine.runtime import offline
+from dany.engine.runtime.controls import Controls
+from dany.engine.runtime.stream import StreamEngine, Window
 
 
 def place(model: DanyModel, poses: np.ndarray, lead: np.ndarray, *, unit: int | None = None) -> np.ndarray:

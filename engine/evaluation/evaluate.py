@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -42,8 +42,6 @@ from dany.engine.evaluation.baselines import (
     random_walk,
     run_engine,
 )
-from dany.engine.motion.files import Take
-from dany.engine.model.lam import aligned_units
 from dany.engine.evaluation.metrics import (
     FeatureStats,
     aligned_position_error,
@@ -62,8 +60,11 @@ from dany.engine.evaluation.metrics import (
 )
 from dany.engine.evaluation.metrics.beats import BAILANDO_FPS, BAILANDO_SIGMA, BAILANDO_SMOOTH
 from dany.engine.model.danymodel import DanyModel
-from dany.engine.music.features import BEAT
-from dany.engine.runtime.stream import Controls, StreamEngine
+from dany.engine.model.lam import aligned_units
+from dany.engine.motion.take import Take
+from dany.engine.music.layout import BEAT
+from dany.engine.runtime.controls import Controls
+from dany.engine.runtime.stream import StreamEngine
 
 BASELINES = ("copy_lead", "mirror_lead", "nn_retrieval", "random_walk")
 ABLATIONS = ("no_dmtd", "no_dpgd")
@@ -171,7 +172,7 @@ class Runner:
             if key not in self._cache:
                 self._cache[key] = [self._free(method, take, seed) for take in self.takes]
             return [(p, _schedule_mask(len(p), lam, self.unit)) for p in self._cache[key]]
-        controls = Controls(**{**asdict(self.cfg.controls), "lam": lam})
+        controls = replace(self.cfg.controls, lam=lam)
         out = []
         for take in self.takes:
             if method == "dany":

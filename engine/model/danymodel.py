@@ -16,15 +16,15 @@ from torch import nn
 
 from dany.engine.checkpoint import load_checkpoint, load_state, save_checkpoint
 from dany.engine.config import ConfigError, from_dict, to_dict
+from dany.engine.errors import CheckpointError
 from dany.engine.model.denoiser import PAPER_DENOISER, DenoiserConfig
 from dany.engine.model.dmtd import DMTD
 from dany.engine.model.dpgd import DPGD
-from dany.engine.errors import CheckpointError
-from dany.engine.motion.files import MUSIC_DIM
+from dany.engine.model.vqvae import PAPER_VQVAE, PoseVQVAE, VQVAEConfig
 from dany.engine.motion.placement import Placement
 from dany.engine.motion.pose import to_model
 from dany.engine.motion.skeleton import mirror, rotate_y
-from dany.engine.model.vqvae import PAPER_VQVAE, PoseVQVAE, VQVAEConfig
+from dany.engine.music.layout import MUSIC_DIM
 
 KIND = "dany"
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "models" / "default.pt"

@@ -11,41 +11,22 @@ import pickle
 import re
 import zipfile
 import zlib
-from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
 from scipy.signal import resample_poly
 
-from dany.engine.motion.bvh import guess_joint_map, load_joint_map, parse_bvh, rest_height, to_smpl
 from dany.engine.errors import MotionFormatError
+from dany.engine.motion.bvh import guess_joint_map, load_joint_map, parse_bvh, rest_height, to_smpl
 from dany.engine.motion.skeleton import JOINT_NAMES, NUM_JOINTS
+from dany.engine.motion.take import Take
+from dany.engine.music.layout import MUSIC_DIM
 
 STATURE_M = 1.70  # body height the BVH units are rescaled to when the file is not in metres
 AIST_FPS = 60.0
-MUSIC_DIM = 419  # the paper's music features per frame (engine.music.FEATURE_DIM)
 # What np.load raises on a corrupt or truncated file (a broken .npz is a broken zip).
 _LOAD_ERRORS = (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error)
-
-
-@dataclass
-class Take:
-    """One take: a lead and (for pairs) a partner, at one frame rate."""
-
-    name: str
-    lead: np.ndarray  # (T, 24, 3) float32, metres
-    fps: float
-    partner: np.ndarray | None = None  # (T, 24, 3)
-    music: np.ndarray | None = None  # (T, 419) music features, when the take has real music
-    aligned: np.ndarray | None = None  # (T,) bool, in generated output
-
-    def __len__(self) -> int:
-        return int(self.lead.shape[0])
-
-    @property
-    def duration(self) -> float:
-        return len(self) / self.fps
 
 
 def resample(x: np.ndarray, src_fps: float, dst_fps: float) -> np.ndarray:

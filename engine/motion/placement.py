@@ -9,9 +9,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dany.engine.motion.files import Take
 from dany.engine.motion.pose import root_xz, to_world
 from dany.engine.motion.skeleton import PELVIS, heading
+from dany.engine.motion.take import Take
 
 
 @dataclass(frozen=True)

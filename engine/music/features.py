@@ -48,18 +48,7 @@ import soundfile as sf
 import soxr
 
 from dany.engine.errors import AudioError
-
-N_MFCC = 20
-N_CHROMA = 12
-TEMPOGRAM_FRAMES = 384
-FEATURE_DIM = N_MFCC + N_CHROMA + 1 + 1 + TEMPOGRAM_FRAMES + 1  # 419
-
-MFCC = slice(0, 20)
-CHROMA = slice(20, 32)
-ONSET_STRENGTH = 32
-ONSET_PEAK = 33
-TEMPOGRAM = slice(34, 418)
-BEAT = 418
+from dany.engine.music.layout import MUSIC_DIM, N_MFCC, SAMPLE_RATE, TEMPOGRAM_FRAMES
 
 _OFFLINE_BLOCK_FRAMES = 1024  # frames per block offline: bounds the STFT matrix to ~16 MB
 
@@ -72,7 +61,7 @@ class MusicConfig:
     24000 Hz suits 24, 25, 30 and 60 fps (hops 1000, 960, 800, 400).
     """
 
-    sample_rate: int = 24000
+    sample_rate: int = SAMPLE_RATE
     fps: int = 30
     n_fft: int = 2048
     n_mels: int = 128
@@ -144,7 +133,7 @@ def music_features(audio: np.ndarray, config: MusicConfig, n_frames: int | None 
     stream = StreamingMusicFeatures(config)
     block = _OFFLINE_BLOCK_FRAMES * hop
     parts = [stream.push(padded[i : i + block]) for i in range(0, len(padded), block)]
-    return np.concatenate(parts) if parts else np.zeros((0, FEATURE_DIM), np.float32)
+    return np.concatenate(parts) if parts else np.zeros((0, MUSIC_DIM), np.float32)
 
 
 @functools.lru_cache(maxsize=8)
@@ -214,7 +203,7 @@ class StreamingMusicFeatures:
         k = (len(buf) - (c.n_fft - c.hop)) // c.hop
         if k <= 0:
             self._audio = buf
-            return np.zeros((0, FEATURE_DIM), np.float32)
+            return np.zeros((0, MUSIC_DIM), np.float32)
         frames = np.lib.stride_tricks.sliding_window_view(buf[: c.n_fft - c.hop + k * c.hop], c.n_fft)
         frames = frames[:: c.hop]  # (k, n_fft), frame i ends at the (i+1)-th new hop boundary
         self._audio = buf[k * c.hop :]

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dany.engine.motion.take import Take
 from dany.engine.music.beatgrid import beat_grid, render_percussion
-from dany.engine.motion.files import Take
 from dany.engine.music.features import MusicConfig, load_audio, music_features
 
 

@@ -9,14 +9,15 @@ from __future__ import annotations
 import platform
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 import torch
 
-from dany.engine.runtime.offline import generate
 from dany.engine.model.danymodel import DanyModel
-from dany.engine.runtime.stream import Controls, StreamEngine
+from dany.engine.runtime.controls import Controls
+from dany.engine.runtime.offline import generate
+from dany.engine.runtime.stream import StreamEngine
 
 
 @dataclass(frozen=True)
@@ -93,7 +94,7 @@ class UnitTimer:
         self, controls: Controls, *, units: int, warmup: int, max_seconds: float, batch_guidance: bool = True
     ) -> list[float]:
         """Per-unit compute times (ms) after `warmup` untimed units; stops early at max_seconds."""
-        self.engine.set_controls(**controls.__dict__)
+        self.engine.set_controls(controls)
         self.engine.batch_guidance = batch_guidance
         for _ in range(warmup):
             self._step()
@@ -126,7 +127,7 @@ def compute_rows(
         timer = UnitTimer(model, lead, music, device=device)
         for s in steps:
             for mode in guidance:
-                ctl = Controls(**{**base.__dict__, "steps": s, "guidance": mode != "none"})
+                ctl = replace(base, steps=s, guidance=mode != "none")
                 if progress:
                     progress(f"{name} steps={s} {mode}")
                 times = timer.measure(

@@ -6,9 +6,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from dany.engine.motion.files import Take
 from dany.engine.model.danymodel import DanyModel
-from dany.engine.runtime.stream import Controls, StreamEngine, UnitResult
+from dany.engine.motion.take import Take
+from dany.engine.runtime.controls import Controls
+from dany.engine.runtime.stream import StreamEngine, UnitResult
 
 
 def generate(

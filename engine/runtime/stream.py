@@ -16,41 +16,13 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
-from dany.engine.motion.blend import SeamBlender
+from dany.engine.model.danymodel import DanyModel
 from dany.engine.model.diffusion import cosine_alphas_cumprod, ddim_timesteps, inpaint, q_sample, sample
 from dany.engine.model.guidance import compose
 from dany.engine.model.lam import LambdaSchedule
-from dany.engine.model.danymodel import DanyModel
+from dany.engine.motion.blend import SeamBlender
 from dany.engine.motion.placement import Placer
-
-
-@dataclass(frozen=True)
-class Controls:
-    """What the user can change while dancing; a change applies from the next unit."""
-
-    lam: float = 0.5  # share of units aligned with the lead
-    alpha: float = 9.0  # guidance strength
-    chi: float = 0.9  # joint (lead and music) versus separate conditions
-    steps: int = 4  # DMTD DDIM steps per unit
-    dpgd_steps: int = 2  # DPGD DDIM steps per unit (the paper uses 10 offline)
-    strength: float = 0.8  # how far DMTD noises the pre-generated codes before refining
-    guidance: bool = True  # False: one joint-condition pass per step instead of four
-    pin_aligned: bool = True  # aligned units keep the lead's codes exactly (False: as the paper, guided only)
-
-    def __post_init__(self) -> None:
-        if not 0.0 <= self.lam <= 1.0:
-            raise ValueError(f"lambda must lie in [0, 1], got {self.lam}")
-        if not 0.0 <= self.chi <= 1.0:
-            raise ValueError(f"chi must lie in [0, 1], got {self.chi}")
-        if self.alpha < 0:
-            raise ValueError(f"alpha must be >= 0, got {self.alpha}")
-        if not 1 <= self.steps <= 50 or not 1 <= self.dpgd_steps <= 50:
-            raise ValueError("steps and dpgd_steps must lie in 1..50")
-        if not 0.0 < self.strength <= 1.0:
-            raise ValueError(f"strength must lie in (0, 1], got {self.strength}")
-
-
-PAPER_CONTROLS = Controls(steps=50, dpgd_steps=10, strength=1.0)
+from dany.engine.runtime.controls import Controls
 
 
 @dataclass
@@ -107,9 +79,9 @@ class StreamEngine:
         self.reset()
 
     # ---- controls -------------------------------------------------------------------------
-    def set_controls(self, **changes) -> Controls:
-        """Validate and queue control changes; they take effect at the next unit."""
-        base = self._pending or self.controls
+    def set_controls(self, controls: Controls | None = None, /, **changes) -> Controls:
+        """Validate and queue new controls, or changes to them; they take effect at the next unit."""
+        base = controls or self._pending or self.controls
         self._pending = replace(base, **changes)
         return self._pending
 

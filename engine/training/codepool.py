@@ -13,10 +13,10 @@ import numpy as np
 import torch
 
 from dany.engine.errors import DanyError
-from dany.engine.motion.files import Take
 from dany.engine.model.danymodel import DanyModel
 from dany.engine.motion.pose import to_model
 from dany.engine.motion.skeleton import mirror, rotate_y
+from dany.engine.motion.take import Take
 
 
 class CodeWindows(torch.utils.data.Dataset):

@@ -10,9 +10,10 @@ import numpy as np
 import torch
 
 from dany.engine.errors import DanyError
-from dany.engine.motion.files import Take, find_takes, load_pair
+from dany.engine.motion.files import find_takes, load_pair
 from dany.engine.motion.pose import to_model
 from dany.engine.motion.skeleton import mirror, rotate_y
+from dany.engine.motion.take import Take
 
 
 def load_takes(folder: str | Path, fps: float) -> list[Take]:

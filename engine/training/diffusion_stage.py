@@ -8,14 +8,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dany.engine.training.codepool import CodeWindows
+from dany.engine.model.danymodel import DanyModel
 from dany.engine.model.diffusion import TRAIN_STEPS, cosine_alphas_cumprod, q_sample
 from dany.engine.model.dmtd import dmtd_loss
 from dany.engine.model.dpgd import dpgd_loss
-from dany.engine.motion.files import Take
 from dany.engine.model.lam import aligned_units
-from dany.engine.model.danymodel import DanyModel
 from dany.engine.motion.pose import to_model
+from dany.engine.motion.take import Take
+from dany.engine.training.codepool import CodeWindows
 from dany.engine.training.loop import TrainConfig, fit
 
 # Classifier-free condition dropout (paper fig. 4): none, lead only, music only, both.

@@ -11,8 +11,8 @@ from typing import Any
 import torch
 from tqdm import tqdm
 
-from dany.engine.training import distributed
 from dany.engine.checkpoint import load_checkpoint, load_state, save_checkpoint
+from dany.engine.training import distributed
 
 
 @dataclass(frozen=True)

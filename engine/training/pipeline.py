@@ -7,17 +7,17 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from dany.engine.training import distributed
 from dany.engine.checkpoint import load_checkpoint, load_state
-from dany.engine.training.dataset import load_takes, split_by_take
-from dany.engine.motion.files import Take
 from dany.engine.model.danymodel import DanyModel, ModelConfig
 from dany.engine.motion.placement import Placement
+from dany.engine.motion.take import Take
 from dany.engine.music.takemusic import attach_music
+from dany.engine.training import distributed
+from dany.engine.training.dataset import load_takes, split_by_take
 from dany.engine.training.diffusion_stage import fit_statistics, train_stage
+from dany.engine.training.loop import TrainConfig
 from dany.engine.training.vqvae_stage import KIND as VQVAE_KIND
 from dany.engine.training.vqvae_stage import ReconReport, reconstruction_report, train_vqvae
-from dany.engine.training.loop import TrainConfig
 
 STAGES = ("vqvae", "dpgd", "dmtd")
 HELD_OUT_CMU = ("take_03", "take_10")

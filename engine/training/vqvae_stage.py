@@ -10,11 +10,11 @@ import numpy as np
 import torch
 
 from dany.engine.config import to_dict
-from dany.engine.training.dataset import Augment, PairWindows
-from dany.engine.motion.files import Take
-from dany.engine.motion.pose import to_model
-from dany.engine.training.loop import TrainConfig, fit
 from dany.engine.model.vqvae import PoseVQVAE, VQVAEConfig
+from dany.engine.motion.pose import to_model
+from dany.engine.motion.take import Take
+from dany.engine.training.dataset import Augment, PairWindows
+from dany.engine.training.loop import TrainConfig, fit
 
 KIND = "vqvae"
 

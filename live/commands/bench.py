@@ -10,12 +10,12 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from dany.engine.runtime.bench import UnitTimer, compute_rows, environment, realtime_factor
-from dany.engine.motion.files import read_npz
+from dany.engine.errors import UserError
 from dany.engine.model.danymodel import DEFAULT_MODEL, PAPER_CONFIG, DanyModel
-from dany.engine.runtime.stream import PAPER_CONTROLS, Controls
+from dany.engine.motion.files import read_npz
 from dany.engine.music.takemusic import features_for
-from dany.live.cli import UserError
+from dany.engine.runtime.bench import UnitTimer, compute_rows, environment, realtime_factor
+from dany.engine.runtime.controls import PAPER_CONTROLS, Controls
 from dany.live.e2e import end_to_end
 
 TAKE = Path(__file__).resolve().parents[2] / "data" / "cmu_salsa" / "take_03.npz"

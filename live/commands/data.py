@@ -7,8 +7,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from dany.engine.errors import UserError
 from dany.engine.motion.files import find_takes, load_pair, save_take
-from dany.live.cli import UserError
 
 CMU_ACK = (
     "The data used in this project was obtained from mocap.cs.cmu.edu. "

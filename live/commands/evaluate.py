@@ -9,13 +9,13 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from dany.engine.training.dataset import load_takes
+from dany.engine.errors import UserError
 from dany.engine.evaluation.evaluate import METHODS, EvalConfig, evaluate
-from dany.engine.motion.files import Take
-from dany.engine.model.danymodel import DEFAULT_MODEL
 from dany.engine.evaluation.report import markdown, plot_lambda
+from dany.engine.model.danymodel import DEFAULT_MODEL
+from dany.engine.motion.take import Take
 from dany.engine.music.takemusic import features_for
-from dany.live.cli import UserError
+from dany.engine.training.dataset import load_takes
 from dany.live.commands.generate import add_model_options, controls_from, load_model
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "data" / "cmu_salsa"

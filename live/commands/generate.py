@@ -9,28 +9,28 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-from dany.engine.runtime.offline import generate
-from dany.engine.motion.files import load_take, save_take
+from dany.engine.errors import UserError
 from dany.engine.model.danymodel import DanyModel
-from dany.engine.runtime.stream import Controls
+from dany.engine.motion.files import load_take, save_take
 from dany.engine.music.takemusic import features_for
-from dany.live.cli import UserError
+from dany.engine.runtime.controls import KNOBS, Controls
+from dany.engine.runtime.offline import generate
 
 
 def add_model_options(p: argparse.ArgumentParser, *, lam: bool = True) -> None:
     """Options shared by the commands that run the model (lam=False: the command sets lambda)."""
     p.add_argument("--checkpoint", type=Path, help="model file (default: the shipped default model)")
-    if lam:
+    for knob in KNOBS:
+        if knob.field == "lam" and not lam:
+            continue
         p.add_argument(
-            "--lambda", dest="lam", type=float, default=0.5, help="share of units aligned (default 0.5)"
+            f"--{knob.name}",
+            dest=knob.field,
+            type=knob.kind,
+            default=knob.default,
+            metavar="N" if knob.kind is int else "X",
+            help=f"{knob.help}, {knob.range_text} (default {knob.default:g})",
         )
-    p.add_argument("--alpha", type=float, default=9.0, help="guidance strength (default 9)")
-    p.add_argument("--chi", type=float, default=0.9, help="joint vs separate conditions (default 0.9)")
-    p.add_argument("--steps", type=int, default=4, help="DMTD DDIM steps per unit, 1..50 (default 4)")
-    p.add_argument("--dpgd-steps", type=int, default=2, help="DPGD DDIM steps per unit (default 2)")
-    p.add_argument(
-        "--strength", type=float, default=0.8, help="DMTD start noise level in (0,1] (default 0.8)"
-    )
     p.add_argument("--no-guidance", action="store_true", help="one joint-condition pass instead of four")
     p.add_argument(
         "--unpinned",
@@ -42,16 +42,11 @@ def add_model_options(p: argparse.ArgumentParser, *, lam: bool = True) -> None:
 
 
 def controls_from(args: argparse.Namespace) -> Controls:
+    """The Controls the options ask for; a value out of range is a one-line user error."""
+    values = {k.field: getattr(args, k.field) for k in KNOBS if hasattr(args, k.field)}
     try:
         return Controls(
-            lam=getattr(args, "lam", 0.5),
-            alpha=args.alpha,
-            chi=args.chi,
-            steps=args.steps,
-            dpgd_steps=args.dpgd_steps,
-            strength=args.strength,
-            guidance=not args.no_guidance,
-            pin_aligned=not getattr(args, "unpinned", False),
+            **values, guidance=not args.no_guidance, pin_aligned=not getattr(args, "unpinned", False)
         )
     except ValueError as exc:
         raise UserError(str(exc)) from exc

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from dany.live.cli import UserError
+from dany.engine.errors import UserError
 from dany.live.commands.generate import add_model_options, controls_from, load_model
 from dany.live.osc_in import DEFAULT_HOST, DEFAULT_PORT
 from dany.live.osc_out import DEFAULT_OUT_PORT, parse_address, parse_destinations
@@ -186,11 +186,11 @@ def _device_rate(device: str | None) -> int:
 
 
 def _open_audio(args: argparse.Namespace):
+    from dany.engine.music.layout import SAMPLE_RATE
     from dany.live.audio import open_audio
-    from dany.live.session import MUSIC_RATE
 
     lead_only = args.music is None and args.audio is not None and args.audio.strip().lower() == "none"
-    rate = MUSIC_RATE if args.music is not None or lead_only else _device_rate(args.audio)
+    rate = SAMPLE_RATE if args.music is not None or lead_only else _device_rate(args.audio)
     source, note = open_audio(args.audio, args.music, rate, play=args.play)
     if note is not None:
         print(f"live: {note}", file=sys.stderr)

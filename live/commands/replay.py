@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dany.engine.errors import UserError
 from dany.engine.motion.files import load_take, resample
-from dany.live.cli import UserError
 from dany.live.osc_in import DEFAULT_PORT, LEAD_ADDRESS
 from dany.live.osc_out import encode_joints, parse_destinations
 

@@ -6,13 +6,20 @@ import argparse
 import dataclasses
 from pathlib import Path
 
-from dany.engine.training import distributed
 from dany.engine.config import replace
-from dany.engine.model.denoiser import DenoiserConfig
+from dany.engine.errors import UserError
 from dany.engine.model.danymodel import PAPER_CONFIG, ModelConfig
-from dany.engine.training.pipeline import HELD_OUT_CMU, STAGES, PipelineConfig, prepare_data, run_stage, vqvae_report
+from dany.engine.model.denoiser import DenoiserConfig
 from dany.engine.model.vqvae import VQVAEConfig
-from dany.live.cli import UserError
+from dany.engine.training import distributed
+from dany.engine.training.pipeline import (
+    HELD_OUT_CMU,
+    STAGES,
+    PipelineConfig,
+    prepare_data,
+    run_stage,
+    vqvae_report,
+)
 
 TINY = ModelConfig(
     window_units=4,

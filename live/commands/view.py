@@ -38,7 +38,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run `dany view` with parsed args."""
-    from dany.live.cli import UserError
+    from dany.engine.errors import UserError
 
     if args.osc is not None:
         if args.file is not None:
@@ -107,7 +107,7 @@ def _joints(path: Path, key: str, array: np.ndarray) -> np.ndarray:
 
 
 def _size(text: str | None, default: tuple[int, int]) -> tuple[int, int]:
-    from dany.live.cli import UserError
+    from dany.engine.errors import UserError
 
     if text is None:
         return default
@@ -119,7 +119,7 @@ def _size(text: str | None, default: tuple[int, int]) -> tuple[int, int]:
 
 
 def _export(path: Path, clip, size: tuple[int, int], args) -> int:
-    from dany.live.cli import UserError
+    from dany.engine.errors import UserError
     from dany.viewer.offscreen import export
 
     if path.suffix.lower() not in (".mp4", ".gif", ".mov", ".mkv"):
@@ -137,7 +137,7 @@ def _export(path: Path, clip, size: tuple[int, int], args) -> int:
 
 
 def _view_osc(args) -> int:
-    from dany.live.cli import UserError
+    from dany.engine.errors import UserError
     from dany.viewer.osc_source import OscSource, parse_address
 
     try:
@@ -165,7 +165,7 @@ def _view_osc(args) -> int:
 
 
 def _window(source, args, *, title: str, on_lambda=None) -> int:
-    from dany.live.cli import UserError
+    from dany.engine.errors import UserError
     from dany.viewer.window import WindowError, run_window
 
     try:
