@@ -15,7 +15,9 @@ from dany.engine.motion.skeleton import FEET, HEAD, JOINT_NAMES
 
 ROOT = Path(__file__).resolve().parents[1]
 TAKE_10 = ROOT / "data" / "cmu_salsa" / "take_10.npz"
-RAW = Path("/work/shared/data/cmu_salsa")
+DATA = Path(__file__).resolve().parent / "data"
+LEAD_EXCERPT = DATA / "60_10_excerpt.bvh"  # CMU 60_10_scaled.bvh, first 160 frames (tests/data/README.md)
+FOLLOW_EXCERPT = DATA / "61_10_excerpt.bvh"
 
 # hip (root, 6 channels) -> spine -> arm -> End Site; rotations in ZXY order.
 TINY_HIERARCHY = """HIERARCHY
@@ -273,15 +275,16 @@ def test_converted_cmu_take_is_a_human_couple_at_30_fps():
     assert 0.2 < np.median(gap) < 2.0  # a salsa couple stands within arm's reach
 
 
-@pytest.mark.skipif(not (RAW / "60_10_scaled.bvh").exists(), reason="raw CMU BVH not present")
 def test_raw_cmu_bvh_is_recognised_and_matches_the_converted_take():
-    lead, fps = read_bvh(RAW / "60_10_scaled.bvh", fps=30.0)
+    lead, fps = read_bvh(LEAD_EXCERPT, fps=30.0)
     assert fps == 30.0
-    assert parse_bvh(RAW / "60_10_scaled.bvh").fps == 120.0
-    assert len(lead) == -(-1197 * 30 // 120)
+    assert parse_bvh(LEAD_EXCERPT).fps == 120.0
+    assert len(lead) == 160 * 30 // 120
     check_cmu_body(lead)
-    if TAKE_10.exists():
-        pair = load_pair("take_10", RAW / "60_10_scaled.bvh", RAW / "61_10_scaled.bvh", 30.0)
-        converted = read_npz(TAKE_10)
-        np.testing.assert_allclose(pair.lead, converted.lead, atol=1e-5)
-        np.testing.assert_allclose(pair.partner, converted.partner, atol=1e-5)
+    pair = load_pair("take_10", LEAD_EXCERPT, FOLLOW_EXCERPT, 30.0)
+    converted = read_npz(TAKE_10)
+    # Resampling pads both ends along a line fitted to the whole signal: a short excerpt differs
+    # from the whole take for ~10 frames at each end (measured up to 1.7 mm), and agrees between.
+    inner = slice(10, 30)
+    np.testing.assert_allclose(pair.lead[inner], converted.lead[inner], atol=1e-5)
+    np.testing.assert_allclose(pair.partner[inner], converted.partner[inner], atol=1e-5)

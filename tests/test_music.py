@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -14,7 +16,7 @@ from dany.engine.music.features import (
 )
 from dany.engine.music.layout import BEAT, CHROMA, MFCC, MUSIC_DIM, ONSET_PEAK, TEMPOGRAM
 
-KICK_MP3 = "/work/shared/data/music/808kick120bpm.mp3"
+KICK_MP3 = Path(__file__).resolve().parent / "data" / "808kick120bpm.mp3"  # tests/data/README.md
 CONFIG = MusicConfig()  # 24 kHz, 30 fps: hop 800
 TOLERANCE = 1e-4  # measured: ~1e-14 on every column; discrete columns identical
 
