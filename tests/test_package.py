@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import shutil
 import subprocess
 import sys
@@ -86,3 +87,16 @@ def test_the_wheel_holds_only_dany_and_the_default_model(tmp_path: Path) -> None
     assert tops == {"dany", f"dany-{dany.__version__}.dist-info"}
     assert "dany/engine/models/default.pt" in names
     assert "dany/__main__.py" in names and "dany/live/cli.py" in names
+
+
+def test_engine_imports_nothing_from_live_or_viewer() -> None:
+    offenders = []
+    for path in (ROOT / "engine").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            if isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            offenders += [
+                f"{path.relative_to(ROOT)}: {n}" for n in names if n.startswith(("dany.live", "dany.viewer"))
+            ]
+    assert offenders == []
