@@ -20,6 +20,7 @@ from dany.engine.errors import CheckpointError
 from dany.engine.model.denoiser import PAPER_DENOISER, DenoiserConfig
 from dany.engine.model.dmtd import DMTD
 from dany.engine.model.dpgd import DPGD
+from dany.engine.model.tokens import from_tokens, to_tokens
 from dany.engine.model.vqvae import PAPER_VQVAE, PoseVQVAE, VQVAEConfig
 from dany.engine.motion.placement import Placement
 from dany.engine.motion.pose import to_model
@@ -90,14 +91,11 @@ class DanyModel(nn.Module):
     # ---- codes <-> diffusion tokens -------------------------------------------------------
     def tokens(self, vectors: torch.Tensor) -> torch.Tensor:
         """Code vectors (B, N, 2, C) -> normalised tokens (B, 2N, C), upper units first."""
-        z = (vectors - self.code_mean) / self.code_std[:, None]
-        return z.transpose(1, 2).flatten(1, 2)
+        return to_tokens((vectors - self.code_mean) / self.code_std[:, None])
 
     def vectors(self, tokens: torch.Tensor) -> torch.Tensor:
         """Normalised tokens (B, 2N, C) -> code vectors (B, N, 2, C)."""
-        b, n2, c = tokens.shape
-        z = tokens.reshape(b, 2, n2 // 2, c).transpose(1, 2)
-        return z * self.code_std[:, None] + self.code_mean
+        return from_tokens(tokens) * self.code_std[:, None] + self.code_mean
 
     def token_codebooks(self) -> torch.Tensor:
         """Both codebooks in token space (2, K, C)."""

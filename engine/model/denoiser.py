@@ -16,6 +16,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from dany.engine.model.tokens import to_tokens, unit_count
+
 
 @dataclass(frozen=True)
 class DenoiserConfig:
@@ -85,7 +87,7 @@ class Denoiser(nn.Module):
     def token_position(self, n_units: int) -> torch.Tensor:
         """(2N, d) embedding of each token's unit (counted back from the newest) and half."""
         pos = self.pos[self.window_units - n_units :]
-        return torch.cat([pos + self.body_half[0], pos + self.body_half[1]])
+        return to_tokens((pos[:, None] + self.body_half)[None])[0]
 
     def forward(
         self,
@@ -95,9 +97,8 @@ class Denoiser(nn.Module):
         cond: torch.Tensor | None = None,
     ) -> torch.Tensor:
         # x_t (B, 2N, C), t (B,), extra (B, 2N, E), cond (B, M, d)
-        n_units = x_t.shape[1] // 2
         inp = x_t if extra is None else torch.cat([x_t, extra], dim=-1)
-        h = self.inp(inp) + self.token_position(n_units)
+        h = self.inp(inp) + self.token_position(unit_count(x_t))
         temb = self.temb(timestep_embedding(t, self.cfg.dim))
         for block in self.blocks:
             h = block(h, temb, cond)

@@ -6,6 +6,7 @@ import torch
 from torch import nn
 
 from dany.engine.model.denoiser import Denoiser, DenoiserConfig
+from dany.engine.model.tokens import token_mask, unit_count
 
 
 class DMTD(nn.Module):
@@ -36,9 +37,8 @@ class DMTD(nn.Module):
         drop_music: torch.Tensor,
     ) -> torch.Tensor:
         """Condition tokens (B, 3N, d): 2N lead tokens then N music tokens."""
-        b, n2, _ = lead.shape
-        n = n2 // 2
-        tok_mask = torch.cat([aligned, aligned], dim=1)[..., None]  # (B, 2N, 1)
+        b, n = len(lead), unit_count(lead)
+        tok_mask = token_mask(aligned)[..., None]  # (B, 2N, 1)
         lead_tok = torch.where(tok_mask, self.lead_proj(lead), self.masked[0])
         lead_tok = torch.where(drop_lead[:, None, None], self.null[0], lead_tok)
         lead_tok = lead_tok + self.net.token_position(n) + self.kind[0]

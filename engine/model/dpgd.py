@@ -6,6 +6,7 @@ import torch
 from torch import nn
 
 from dany.engine.model.denoiser import Denoiser, DenoiserConfig
+from dany.engine.model.tokens import halves
 
 
 class DPGD(nn.Module):
@@ -28,9 +29,8 @@ def nearest_code_distance(x: torch.Tensor, codebooks: torch.Tensor) -> torch.Ten
 
     x (B, 2N, C) with upper tokens first; codebooks (2, K, C).
     """
-    n = x.shape[1] // 2
     out = []
-    for half, tokens in enumerate((x[:, :n], x[:, n:])):
+    for half, tokens in enumerate(halves(x)):
         d = torch.cdist(tokens, codebooks[half][None].expand(len(tokens), -1, -1)) ** 2
         out.append(d.min(dim=-1).values)
     return torch.cat(out, dim=1)

@@ -20,6 +20,7 @@ from dany.engine.model.danymodel import DanyModel
 from dany.engine.model.diffusion import cosine_alphas_cumprod, ddim_timesteps, inpaint, q_sample, sample
 from dany.engine.model.guidance import compose
 from dany.engine.model.lam import LambdaSchedule
+from dany.engine.model.tokens import history_mask, newest, newest_mask, to_tokens, token_mask
 from dany.engine.motion.blend import SeamBlender
 from dany.engine.motion.placement import Placer
 from dany.engine.runtime.controls import Controls
@@ -38,7 +39,7 @@ class Window:
 
     @property
     def token_aligned(self) -> torch.Tensor:
-        return torch.cat([self.aligned, self.aligned], dim=1)
+        return token_mask(self.aligned)
 
 
 @dataclass
@@ -122,18 +123,16 @@ class StreamEngine:
 
         aligned = self.schedule.next(ctl.lam)
         lead_idx = self._encode_lead(lead_unit)
-        self.lead_tokens.append(
-            self.model.tokens(self.model.vqvae.codes(lead_idx[None, None]))[0].reshape(2, -1)
-        )
+        self.lead_tokens.append(self.model.tokens(self.model.vqvae.codes(lead_idx[None, None]))[0])
         self.music.append(None if music_unit is None else np.asarray(music_unit, dtype=np.float32))
         self.aligned.append(aligned)
 
         tokens = self._generate(ctl, steps)  # (2, C) normalised tokens of the new unit
-        vectors = self.model.vectors(tokens.reshape(1, 2, -1))[0].reshape(1, 2, -1)  # (1, 2, C)
-        idx = self.model.vqvae.quantize(vectors[None])[0, 0]  # (2,) nearest codes
+        vectors = self.model.vectors(tokens[None])  # (1, 1, 2, C): a one-unit window
+        idx = self.model.vqvae.quantize(vectors)[0, 0]  # (2,) nearest codes
         snapped = self.model.vqvae.codes(idx[None, None])[0, 0]  # (2, C)
         self.partner_vectors.append(snapped)
-        self.partner_tokens.append(self.model.tokens(snapped[None, None])[0].reshape(2, -1))
+        self.partner_tokens.append(self.model.tokens(snapped[None, None])[0])
 
         partner = self._decode_and_place(lead_unit)
         compute_ms = 1000.0 * (time.perf_counter() - started)
@@ -160,33 +159,25 @@ class StreamEngine:
     def _window(self) -> Window:
         """The sliding window's inputs for the newest unit."""
         n = len(self.lead_tokens)
-        lead = torch.stack(list(self.lead_tokens))  # (n, 2, C)
-        lead = lead.transpose(0, 1).reshape(1, 2 * n, -1)
+        lead = to_tokens(torch.stack(list(self.lead_tokens))[None])  # (1, 2n, C)
         aligned = torch.tensor(list(self.aligned), device=self.device)[None]
         music = None
         if all(m is not None for m in self.music):
             frames = torch.from_numpy(np.concatenate(list(self.music)))[None].to(self.device)
             music = self.model.music_units(frames)
-        past = torch.zeros_like(lead)
-        if n > 1:
-            hist = torch.stack(list(self.partner_tokens)[-(n - 1) :])  # (n-1, 2, C)
-            past[:, : n - 1] = hist[:, 0]
-            past[:, n : 2 * n - 1] = hist[:, 1]
-        past_mask = torch.zeros(1, 2 * n, dtype=torch.bool, device=self.device)
-        past_mask[:, : n - 1] = True
-        past_mask[:, n : 2 * n - 1] = True
-        return Window(n, lead, aligned, music, past, past_mask)
+        held = list(self.partner_tokens)[-(n - 1) :] if n > 1 else []  # (2, C) per held unit
+        units = torch.stack([*held, torch.zeros_like(self.lead_tokens[-1])])  # zeros for the newest
+        past = to_tokens(units[None])
+        return Window(n, lead, aligned, music, past, history_mask(n, self.device))
 
     def _generate(self, ctl: Controls, steps: int) -> torch.Tensor:
         w = self._window()
         out = self._refine(w, self._prefill(w, ctl), ctl, steps)
-        return torch.stack([out[0, w.n - 1], out[0, 2 * w.n - 1]])
+        return newest(out)[0]
 
     def _prefill(self, w: Window, ctl: Controls) -> torch.Tensor | None:
         """DPGD: fill what is unknown; known = the held past units + the lead's codes if aligned."""
-        now = torch.zeros_like(w.past_mask)
-        now[:, w.n - 1] = now[:, 2 * w.n - 1] = True
-        known = w.past_mask | (now & w.token_aligned)
+        known = w.past_mask | (newest_mask(w.n, self.device) & w.token_aligned)
         selected = torch.where(w.past_mask[..., None], w.past, w.lead * w.token_aligned[..., None])
         noise = torch.randn(w.lead.shape, generator=self.gen).to(self.device)
 

@@ -13,6 +13,7 @@ from dany.engine.model.diffusion import TRAIN_STEPS, cosine_alphas_cumprod, q_sa
 from dany.engine.model.dmtd import dmtd_loss
 from dany.engine.model.dpgd import dpgd_loss
 from dany.engine.model.lam import aligned_units
+from dany.engine.model.tokens import token_mask, unit_count
 from dany.engine.motion.pose import to_model
 from dany.engine.motion.take import Take
 from dany.engine.training.codepool import CodeWindows
@@ -61,12 +62,11 @@ def window_tokens(model: DanyModel, batch: dict[str, torch.Tensor]) -> tuple[tor
 def dpgd_step(model: DanyModel, abar: torch.Tensor):
     def loss(model: DanyModel, batch: dict[str, torch.Tensor], gen: torch.Generator):
         _, partner = window_tokens(model, batch)  # a single dancer's codes
-        b, n2, _ = partner.shape
-        n = n2 // 2
+        b, n = len(partner), unit_count(partner)
         units = _random_aligned(b, n, gen)
         past = torch.rand(b, generator=gen) < PAST_KNOWN_P
-        units[past, : n - 1] = True
-        mask = torch.cat([units, units], dim=1)
+        units[past, : n - 1] = True  # every unit but the newest
+        mask = token_mask(units)
         selected = partner * mask[..., None]
         t = torch.randint(0, TRAIN_STEPS, (b,), generator=gen)
         x_t = q_sample(selected, t, torch.randn(selected.shape, generator=gen), abar)
@@ -79,10 +79,9 @@ def dpgd_step(model: DanyModel, abar: torch.Tensor):
 def dmtd_step(model: DanyModel, abar: torch.Tensor):
     def loss(model: DanyModel, batch: dict[str, torch.Tensor], gen: torch.Generator):
         lead, partner = window_tokens(model, batch)
-        b, n2, _ = lead.shape
-        n = n2 // 2
+        b, n = len(lead), unit_count(lead)
         aligned = _random_aligned(b, n, gen)
-        mask = torch.cat([aligned, aligned], dim=1)
+        mask = token_mask(aligned)
         target = torch.where(mask[..., None], lead, partner)
         t = torch.randint(0, TRAIN_STEPS, (b,), generator=gen)
         x_t = q_sample(target, t, torch.randn(target.shape, generator=gen), abar)
