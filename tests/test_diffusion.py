@@ -1,3 +1,4 @@
+import pytest
 import torch
 
 from dany.engine.model.diffusion import (
@@ -60,3 +61,42 @@ def test_inpainting_keeps_known_tokens():
     out = sample(inpaint(toy, known, mask), torch.randn(1, 4, 2), ddim_timesteps(5), abar)
     assert torch.equal(out[:, :2], known[:, :2])
     assert not torch.allclose(out[:, 2:], known[:, 2:])
+
+
+def toy_x0(x, t):
+    # a fixed deterministic x0 prediction that depends on both x_t and t
+    s = t.view(-1, 1, 1).float() / 1000
+    return torch.tanh(x) * (1 - s) + 0.25 * s
+
+
+def test_ddim_timesteps_exact():
+    assert ddim_timesteps(4) == [999, 749, 500, 250]
+    assert ddim_timesteps(4, strength=0.5) == [499, 374, 250, 125]
+    assert ddim_timesteps(3, strength=0.8) == [799, 533, 266]
+    assert ddim_timesteps(1) == [999]
+    assert ddim_timesteps(1, strength=0.001) == [0]
+
+
+def test_ddim_loop_pinned_numbers():
+    # Pinned from this code and checked against a float64 numpy re-implementation of
+    # the cosine schedule and the DDIM (eta = 0) update; a changed formula moves them.
+    abar = cosine_alphas_cumprod()
+    noise = torch.randn(2, 6, 3, generator=torch.Generator().manual_seed(0))
+    out = sample(toy_x0, noise, ddim_timesteps(4), abar)
+    assert out.sum().item() == pytest.approx(5.774894, abs=1e-4)
+    assert out.abs().mean().item() == pytest.approx(0.350794, abs=1e-4)
+
+
+def test_ddim_inpainting_loop_pinned_numbers():
+    # As the stream engine refines: noise known codes to strength 0.5, denoise with tokens pinned.
+    abar = cosine_alphas_cumprod()
+    noise = torch.randn(2, 6, 3, generator=torch.Generator().manual_seed(0))
+    known = torch.linspace(-1, 1, 36).reshape(2, 6, 3)
+    mask = torch.tensor([True, True, False, True, False, False]).view(1, 6, 1)
+    ts = ddim_timesteps(4, strength=0.5)
+    x = q_sample(known, torch.full((2,), ts[0]), noise, abar)
+    out = sample(inpaint(toy_x0, known, mask), x, ts, abar)
+    pinned = mask.expand_as(out)
+    assert torch.equal(out[pinned], known[pinned])
+    assert out[~pinned].sum().item() == pytest.approx(0.794598, abs=1e-4)
+    assert out[~pinned].abs().mean().item() == pytest.approx(0.317423, abs=1e-4)

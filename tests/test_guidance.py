@@ -1,6 +1,12 @@
+import numpy as np
 import torch
+from conftest import CMU, TINY_MODEL
 
-from dany.engine.model.guidance import compose, guided
+from dany.engine.model.danymodel import DanyModel
+from dany.engine.model.guidance import compose
+from dany.engine.motion.files import read_npz
+from dany.engine.runtime.controls import Controls
+from dany.engine.runtime.stream import StreamEngine
 
 
 def _preds():
@@ -33,17 +39,21 @@ def test_chi_one_is_joint_term_only():
     assert torch.allclose(out, u + 3.0 * (lm - u))
 
 
-def test_batched_wrapper_calls_four_variants_in_one_pass():
-    calls = []
-
-    def forward4(x, t):
-        calls.append(x.shape[0])
-        # a toy denoiser whose four variants differ by a constant: 0, 1, 2, 3
-        return x + torch.arange(4.0).repeat_interleave(x.shape[0] // 4).view(-1, 1, 1)
-
-    x = torch.zeros(1, 2, 2)
-    phi = torch.tensor([1.0, 0.0]).reshape(1, 2, 1)
-    out = guided(forward4, phi, alpha=1.0, chi=0.0)(x, torch.zeros(1, dtype=torch.long))
-    assert calls == [4]
-    # chi=0, alpha=1: aligned token -> l = 1, free token -> m = 2
-    assert torch.allclose(out[0, :, 0], torch.tensor([1.0, 2.0]))
+def test_engine_batched_guidance_equals_sequential():
+    """The four condition variants in one batch give what four single passes give."""
+    torch.manual_seed(0)
+    model = DanyModel(TINY_MODEL).eval()  # random weights: nothing to train
+    f, units = TINY_MODEL.unit_frames, 6
+    lead = read_npz(CMU / "take_10.npz").lead[: units * f]
+    music = np.random.default_rng(0).normal(size=(units * f, TINY_MODEL.music_dim)).astype(np.float32)
+    batches = []
+    model.dmtd.net.register_forward_pre_hook(lambda _m, args: batches.append(args[0].shape[0]))
+    outs = {}
+    for batched in (True, False):
+        engine = StreamEngine(model, Controls(lam=0.5), seed=3, batch_guidance=batched)
+        outs[batched] = [engine.step(lead[k : k + f], music[k : k + f]) for k in range(0, units * f, f)]
+    steps = units * Controls().steps
+    assert batches == [4] * steps + [1] * (4 * steps)  # four variants per pass, then one per pass
+    for a, b in zip(outs[True], outs[False], strict=True):
+        assert a.partner_codes == b.partner_codes
+        np.testing.assert_allclose(a.partner, b.partner, atol=1e-5)

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from dany.engine.model.lam import LambdaSchedule, aligned_tokens, aligned_units
+from dany.engine.model.lam import LambdaSchedule, aligned_units
 
 
 @pytest.mark.parametrize("lam", [0.0, 0.2, 0.25, 0.5, 0.6, 0.8, 1.0])
@@ -40,11 +40,6 @@ def test_stream_share_follows_lambda_changes():
     second = [schedule.next(0.8) for _ in range(50)]
     assert sum(first) == 10
     assert abs(sum(second) - 40) <= 1
-
-
-def test_tokens_are_upper_then_lower():
-    units = np.array([True, False, True])
-    assert aligned_tokens(units).tolist() == [True, False, True, True, False, True]
 
 
 def test_rejects_out_of_range_lambda():

@@ -23,7 +23,6 @@ from dany.engine.evaluation.metrics import (
     mean_pairwise_distance,
     mfid,
     motion_beats,
-    quantized_metrics,
 )
 from dany.engine.motion.skeleton import rotate_y
 
@@ -114,13 +113,6 @@ def test_normalisation_uses_real_stats_by_default():
     real, gen = np.array([[0.0], [2.0]]), np.array([[10.0], [30.0]])
     assert FeatureStats.fit(real).mean[0] == 1.0
     assert FeatureStats.fit(real, gen, source="union").mean[0] == 10.5
-
-
-def test_quantized_metrics_of_a_set_against_itself():
-    seqs = [dance(90, seed=s) for s in range(6)]
-    out = quantized_metrics(seqs, seqs)
-    assert abs(out["fid_k"]) < 1e-6 and abs(out["fid_g"]) < 1e-6
-    assert out["div_k"] == pytest.approx(out["div_k_real"]) and out["div_k"] > 0
 
 
 # --- features ---------------------------------------------------------------------

@@ -77,7 +77,7 @@ class NearestNeighbour:
     """Retrieval of real partner units from training pairs by the closest lead unit.
 
     Keys are the training leads' heading-normalised root-relative poses over every
-    8-frame window (all frame offsets); values the partner's model poses over the
+    unit-long window (all frame offsets); values the partner's model poses over the
     same window, expressed relative to the training lead's heading.
     """
 
@@ -86,8 +86,11 @@ class NearestNeighbour:
     unit: int
 
     @classmethod
-    def fit(cls, takes: Sequence[Take], unit: int = 8) -> NearestNeighbour:
-        """Index every unit-long window of the pairs among `takes` (solo takes are skipped)."""
+    def fit(cls, takes: Sequence[Take], unit: int) -> NearestNeighbour:
+        """Index every `unit`-frame window (the model's cfg.unit_frames) of the pairs among `takes`.
+
+        Solo takes are skipped.
+        """
         keys, values = [], []
         for take in takes:
             if take.partner is None or len(take) < unit:

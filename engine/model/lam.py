@@ -25,11 +25,6 @@ def aligned_units(n_units: int, lam: float, start: int = 0) -> np.ndarray:
     return np.array(flags[start:], dtype=bool)
 
 
-def aligned_tokens(units: np.ndarray) -> np.ndarray:
-    """Per-token mask (2N,) of per-unit flags (N,): the upper then the lower token of each unit."""
-    return np.concatenate([units, units])
-
-
 class LambdaSchedule:
     """The streaming form: call next(lam) once per unit; lambda may change between calls."""
 

@@ -7,7 +7,6 @@ from collections.abc import Callable
 import numpy as np
 
 from dany.engine.model.danymodel import DanyModel
-from dany.engine.motion.take import Take
 from dany.engine.runtime.controls import Controls
 from dany.engine.runtime.stream import StreamEngine, UnitResult
 
@@ -55,9 +54,3 @@ def run_engine(
     partner = np.concatenate([r.partner for r in results])[:t]
     aligned = np.repeat([r.aligned for r in results], f)[:t]
     return partner, aligned, results
-
-
-def generate_take(model: DanyModel, take: Take, controls: Controls | None = None, **kw) -> Take:
-    """A generated take: the lead, the generated partner and the aligned flags."""
-    partner, aligned, _ = generate(model, take.lead, take.music, controls, **kw)
-    return Take(take.name, take.lead, take.fps, partner, take.music, aligned)

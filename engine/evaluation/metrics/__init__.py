@@ -29,7 +29,6 @@ from dany.engine.evaluation.metrics.fid import (
     gen_div,
     mean_pairwise_distance,
     motion_features,
-    quantized_metrics,
 )
 
 __all__ = [
@@ -55,6 +54,5 @@ __all__ = [
     "motion_beats",
     "motion_features",
     "motion_speed",
-    "quantized_metrics",
     "zero_start",
 ]

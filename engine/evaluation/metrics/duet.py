@@ -17,9 +17,10 @@ import numpy as np
 from dany.engine.evaluation.metrics.beats import motion_beats
 from dany.engine.evaluation.metrics.features import canonical_pose, kinetic_features
 from dany.engine.evaluation.metrics.fid import FeatureStats, frechet_distance, mean_pairwise_distance
+from dany.engine.model.vqvae import VQVAEConfig
 from dany.engine.motion.skeleton import FEET, PELVIS, heading, root_relative, rotate_y
 
-UNIT = 8  # frames per code unit (VQ-VAE downsampling)
+UNIT = VQVAEConfig().downsample  # frames per code unit by default; the evaluator passes cfg.unit_frames
 LEFT_HAND, RIGHT_HAND = 22, 23
 
 MfidFeature = Literal["pose", "canonical_pose", "unit_kinetic"]

@@ -103,35 +103,6 @@ def motion_features(
     return kinetic, geometric
 
 
-def quantized_metrics(
-    real: Sequence[np.ndarray],
-    generated: Sequence[np.ndarray],
-    fps: float = 60.0,
-    *,
-    bugged_accel: bool = False,
-    geometric_fps: float | None = None,
-    norm_source: NormSource = "real",
-) -> dict[str, float]:
-    """Bailando's FID_k, FID_g, Div_k, Div_g (and Div of the real set) for two sets of sequences.
-
-    Features per sequence (`motion_features`), normalised with `FeatureStats`
-    fitted on the real set (Bailando's `quantized_metrics`) or, with
-    ``norm_source="union"``, on real and generated together; then
-    FID = `frechet_distance`(generated, real) and Div = `mean_pairwise_distance`.
-    Bailando also cuts each sequence to its first 1200 frames; callers do that.
-    """
-    real_k, real_g = motion_features(real, fps, bugged_accel=bugged_accel, geometric_fps=geometric_fps)
-    gen_k, gen_g = motion_features(generated, fps, bugged_accel=bugged_accel, geometric_fps=geometric_fps)
-    out: dict[str, float] = {}
-    for name, r, g in (("k", real_k, gen_k), ("g", real_g, gen_g)):
-        stats = FeatureStats.fit(r, g, source=norm_source)
-        r, g = stats.apply(r), stats.apply(g)
-        out[f"fid_{name}"] = frechet_distance(g, r)
-        out[f"div_{name}"] = mean_pairwise_distance(g)
-        out[f"div_{name}_real"] = mean_pairwise_distance(r)
-    return out
-
-
 def gen_div(
     groups: Sequence[Sequence[np.ndarray]],
     fps: float = 60.0,
