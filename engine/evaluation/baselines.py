@@ -138,7 +138,7 @@ def random_walk(model: DanyModel, lead: np.ndarray, *, seed: int = 0, stay: floa
     for i in range(1, n_units):
         fresh = rng.integers(0, k, 2)
         idx[i] = np.where(rng.random(2) < stay, idx[i - 1], fresh)
-    vectors = model.vqvae.codes(torch.from_numpy(idx)[None])
+    vectors = model.vqvae.codes(torch.from_numpy(idx)[None].to(model.device))
     poses = model.vqvae.decode(vectors)[0].cpu().numpy()
     pad = n_units * u - len(lead)
     lead_p = np.concatenate([lead, np.repeat(lead[-1:], pad, axis=0)]) if pad else lead

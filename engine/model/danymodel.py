@@ -88,6 +88,11 @@ class DanyModel(nn.Module):
         self.register_buffer("music_mean", torch.zeros(cfg.music_dim))
         self.register_buffer("music_std", torch.ones(cfg.music_dim))
 
+    @property
+    def device(self) -> torch.device:
+        """Where the weights are: every tensor the model is given must be there too."""
+        return self.code_mean.device
+
     # ---- codes <-> diffusion tokens -------------------------------------------------------
     def tokens(self, vectors: torch.Tensor) -> torch.Tensor:
         """Code vectors (B, N, 2, C) -> normalised tokens (B, 2N, C), upper units first."""
@@ -116,8 +121,8 @@ class DanyModel(nn.Module):
 
     @torch.no_grad()
     def encode(self, poses: np.ndarray | torch.Tensor) -> torch.Tensor:
-        """Model poses (B, T, 24, 3) -> code indices (B, N, 2)."""
-        x = torch.as_tensor(poses, dtype=torch.float32)
+        """Model poses (B, T, 24, 3) -> code indices (B, N, 2), on the model's device."""
+        x = torch.as_tensor(poses, dtype=torch.float32, device=self.device)
         return self.vqvae.quantize(self.vqvae.encode(x))
 
     # ---- checkpoints ----------------------------------------------------------------------

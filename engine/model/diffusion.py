@@ -64,7 +64,7 @@ def sample(
     x = x_start
     for i, t in enumerate(timesteps):
         t_prev = timesteps[i + 1] if i + 1 < len(timesteps) else None
-        x0_hat = denoise(x, torch.full((x.shape[0],), t, dtype=torch.long))
+        x0_hat = denoise(x, torch.full((x.shape[0],), t, dtype=torch.long, device=x.device))
         x = ddim_step(x, x0_hat, t, t_prev, abar)
         if callback is not None:
             callback(i, x)
