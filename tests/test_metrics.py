@@ -37,6 +37,8 @@ REST = np.array(
     ]
 )  # fmt: skip
 
+UNIT = 8  # frames per code unit in these fixtures (the model's cfg.unit_frames)
+
 
 def dance(frames: int, seed: int, amplitude: float = 0.1) -> np.ndarray:
     """A smooth random motion: every joint wobbles by a few sines around the rest pose."""
@@ -204,19 +206,19 @@ def test_mfid_uses_aligned_frames_for_lead_and_the_rest_for_partner():
     aligned = (np.arange(480) // 8) % 2 == 0  # every other unit
     right = np.where(aligned[:, None, None], lead, partner)
     swapped = np.where(aligned[:, None, None], partner, lead)
-    good = mfid(right, lead, partner, aligned)
+    good = mfid(right, lead, partner, aligned, unit=UNIT)
     assert good.mfid == pytest.approx(0.0, abs=1e-6)
     assert good.n_lead == good.n_partner == 240
-    bad = mfid(swapped, lead, partner, aligned)
+    bad = mfid(swapped, lead, partner, aligned, unit=UNIT)
     assert bad.mfid > 1.0 and bad.fid_lead > 1.0 and bad.fid_partner > 1.0
-    units = mfid(right, lead, partner, aligned, feature="unit_kinetic")
+    units = mfid(right, lead, partner, aligned, feature="unit_kinetic", unit=UNIT)
     assert units.mfid == pytest.approx(0.0, abs=1e-6) and units.n_lead == 30
-    assert mfid(swapped, lead, partner, aligned, feature="unit_kinetic").mfid > 1.0
+    assert mfid(swapped, lead, partner, aligned, feature="unit_kinetic", unit=UNIT).mfid > 1.0
 
 
 def test_mfid_with_one_empty_half_is_the_other_half():
     lead, partner = dance(160, seed=8), dance(160, seed=9)
-    result = mfid([lead], [lead], [partner], [np.ones(160, bool)])
+    result = mfid([lead], [lead], [partner], [np.ones(160, bool)], unit=UNIT)
     assert np.isnan(result.fid_partner) and result.mfid == result.fid_lead
 
 
@@ -227,16 +229,16 @@ def test_duet_features_of_a_partner_facing_the_lead():
     assert f[0] == pytest.approx(1.0)
     assert f[5] == pytest.approx(0.0, abs=1e-9) and f[6] == pytest.approx(1.0)
     assert f[7] == pytest.approx(-1.0)
-    assert fid_cd(lead, lead + 0.0, lead) == pytest.approx(0.0, abs=1e-6)
+    assert fid_cd(lead, lead + 0.0, lead, unit=UNIT) == pytest.approx(0.0, abs=1e-6)
 
 
 def test_fid_cd_and_div_cd_see_the_partner_placement():
     lead = dance(320, seed=10)
     near = dance(320, seed=11) + np.array([0.0, 0.0, 0.8])
     far = dance(320, seed=11) + np.array([0.0, 0.0, 2.0])
-    assert fid_cd(lead, near, near) == pytest.approx(0.0, abs=1e-6)
-    assert fid_cd(lead, far, near) > 10.0
-    assert div_cd(lead, near) > 0.0
+    assert fid_cd(lead, near, near, unit=UNIT) == pytest.approx(0.0, abs=1e-6)
+    assert fid_cd(lead, far, near, unit=UNIT) > 10.0
+    assert div_cd(lead, near, unit=UNIT) > 0.0
 
 
 def test_foot_sliding_static_and_skating():

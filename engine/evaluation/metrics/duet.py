@@ -17,10 +17,8 @@ import numpy as np
 from dany.engine.evaluation.metrics.beats import motion_beats
 from dany.engine.evaluation.metrics.features import canonical_pose, kinetic_features
 from dany.engine.evaluation.metrics.fid import FeatureStats, frechet_distance, mean_pairwise_distance
-from dany.engine.model.vqvae import VQVAEConfig
 from dany.engine.motion.skeleton import FEET, PELVIS, heading, root_relative, rotate_y
 
-UNIT = VQVAEConfig().downsample  # frames per code unit by default; the evaluator passes cfg.unit_frames
 LEFT_HAND, RIGHT_HAND = 22, 23
 
 MfidFeature = Literal["pose", "canonical_pose", "unit_kinetic"]
@@ -78,7 +76,7 @@ def mfid(
     *,
     feature: MfidFeature = "pose",
     fps: float = 60.0,
-    unit: int = UNIT,
+    unit: int,
     normalize: bool = True,
 ) -> MfidResult:
     """The paper's MFID = 1/2 (FID(gen, lead | N_l) + FID(gen, partner | N_p)).
@@ -159,7 +157,7 @@ def duet_frame_features(lead: np.ndarray, partner: np.ndarray) -> np.ndarray:
     return np.stack(columns, axis=-1)
 
 
-def duet_unit_features(lead: np.ndarray, partner: np.ndarray, unit: int = UNIT) -> np.ndarray:
+def duet_unit_features(lead: np.ndarray, partner: np.ndarray, unit: int) -> np.ndarray:
     """`duet_frame_features` averaged over each whole code unit of ``unit`` frames: (T // unit, 9)."""
     frames = duet_frame_features(lead, partner)
     n = len(frames) // unit
@@ -177,7 +175,7 @@ def fid_cd(
     generated: np.ndarray | Sequence[np.ndarray],
     partner: np.ndarray | Sequence[np.ndarray],
     *,
-    unit: int = UNIT,
+    unit: int,
 ) -> float:
     """FID_cd: Fréchet distance of `duet_unit_features` (lead, generated) vs (lead, real partner).
 
@@ -195,7 +193,7 @@ def div_cd(
     partner: np.ndarray | Sequence[np.ndarray],
     *,
     stats: FeatureStats | None = None,
-    unit: int = UNIT,
+    unit: int,
 ) -> float:
     """Div_cd: mean pairwise distance of standardised `duet_unit_features` over all units of all takes.
 
