@@ -1,10 +1,11 @@
 """Audio in: a sound-card input or a music file, both through one ring-buffer callback.
 
 The PortAudio callback only copies samples into a bounded ring buffer and notes
-overflows (DESIGN.md, "Threads"); feature extraction happens on the engine side, from
-`read_available()`. A music file is decoded up front and fed through the very same
-callback in real time, by a thread or, when playing to the speakers, by the output
-stream's callback so what is heard and what is analysed stay in step.
+overflows (docs/design.md, "Live threads"); feature extraction happens on the engine
+side, from `read_available()`. A music file is decoded up front (by the engine's
+`load_audio`) and fed through the very same callback in real time, by a thread or,
+when playing to the speakers, by the output stream's callback so what is heard and
+what is analysed stay in step.
 
 sounddevice is imported only when a device is needed: without PortAudio the import
 raises OSError, and that must cost one line, not the session.
@@ -14,15 +15,11 @@ from __future__ import annotations
 
 import threading
 import time
-import warnings
 from collections.abc import Callable
-from fractions import Fraction
 from pathlib import Path
 from types import ModuleType
 
 import numpy as np
-
-from dany.engine.errors import AudioError
 
 DEFAULT_CAPACITY_S = 10.0
 FILE_BLOCK = 512  # samples per block when a file is fed in real time (~12 ms at 44.1 kHz)
@@ -107,34 +104,6 @@ def load_sounddevice() -> tuple[ModuleType | None, str | None]:
     return sounddevice, None
 
 
-def decode_audio(path: str | Path, sample_rate: int | None) -> tuple[np.ndarray, int]:
-    """A whole audio file as mono float32 at sample_rate (None: the file's own rate)."""
-    path = Path(path)
-    if not path.exists():
-        raise AudioError(f"{path}: no such file")
-    import soundfile
-
-    try:
-        data, sr = soundfile.read(str(path), dtype="float32", always_2d=True)
-        mono = data.mean(axis=1)
-    except Exception:
-        import librosa  # formats libsndfile cannot read (e.g. some mp3) go through audioread
-
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")  # librosa's "PySoundFile failed" says nothing useful
-                mono, sr = librosa.load(str(path), sr=None, mono=True)
-        except Exception as exc:
-            raise AudioError(f"{path}: cannot read audio ({exc})") from exc
-    if sample_rate is not None and sr != sample_rate:
-        from scipy.signal import resample_poly
-
-        ratio = Fraction(int(sample_rate), int(sr))
-        mono = resample_poly(mono, ratio.numerator, ratio.denominator)
-        sr = sample_rate
-    return np.ascontiguousarray(mono, dtype=np.float32), int(sr)
-
-
 class AudioInput:
     """A sound-card input stream feeding a ring buffer."""
 
@@ -184,7 +153,7 @@ class FileAudioSource:
     def __init__(
         self,
         path: str | Path,
-        sample_rate: int | None,
+        sample_rate: int,
         *,
         play: bool = False,
         loop: bool = False,
@@ -192,9 +161,9 @@ class FileAudioSource:
         block: int = FILE_BLOCK,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
-        self.samples, self.sample_rate = decode_audio(path, sample_rate)
-        if len(self.samples) == 0:
-            raise AudioError(f"{path}: no audio samples")
+        from dany.engine.music.features import load_audio  # librosa: only when a file is played
+
+        self.samples, self.sample_rate = load_audio(path, int(sample_rate)), int(sample_rate)
         self.ring = RingBuffer(int(capacity_s * self.sample_rate))
         self.loop = loop
         self.block = block

@@ -1,4 +1,9 @@
-"""The `dany` command line: one module per subcommand, imported only when used."""
+"""The `dany` command line: one module per subcommand, imported only when used.
+
+`dany --help` lists the subcommands from COMMANDS alone, and `dany CMD ...` imports
+only CMD's module, whose top level and `configure` import nothing heavy (no torch,
+scipy, librosa or moderngl: those wait for `run`), so help and usage errors are quick.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +11,7 @@ import argparse
 import importlib
 import sys
 
+from dany import __version__
 from dany.engine.errors import DanyError
 
 # subcommand -> (module providing configure(parser) and run(args) -> int, one-line help)
@@ -27,38 +33,37 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-def _load(name: str):
-    module_name, _ = COMMANDS[name]
-    try:
-        return importlib.import_module(module_name)
-    except ModuleNotFoundError as exc:
-        if exc.name == module_name:
-            return None
-        raise
+def _chosen(argv: list[str]) -> str | None:
+    """The subcommand argv names: its first argument that is not an option (dany has no option values)."""
+    for arg in argv:
+        if not arg.startswith("-"):
+            return arg
+    return None
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The parser; given argv, only the subcommand it names is configured (and its module imported)."""
     parser = argparse.ArgumentParser(
         prog="dany", description="dany: a live partner dancer (DanY, ACM MM 2023, streaming)."
     )
+    parser.add_argument("--version", action="version", version=f"dany {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name, (_, help_text) in COMMANDS.items():
-        module = _load(name)
+    chosen = None if argv is None else _chosen(argv)
+    for name, (module_name, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
-        if module is not None:
+        if argv is None or name == chosen:
+            module = importlib.import_module(module_name)
             module.configure(p)
-        p.set_defaults(_module=module)
+            p.set_defaults(_module=module)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
-        return 2
-    if args._module is None:
-        print(f"dany {args.command}: not built yet", file=sys.stderr)
         return 2
     try:
         return int(args._module.run(args) or 0)

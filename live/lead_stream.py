@@ -16,14 +16,12 @@ one thread (the engine's) and not locked.
 from __future__ import annotations
 
 import collections
-from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from dany.live.osc_in import LeadFrame
 
-UNIT_FRAMES = 8
 _EPS = 1e-9  # seconds; absorbs rounding when a model time lands exactly on an input frame
 
 
@@ -71,14 +69,19 @@ class _Candidate:
 class LeadStream:
     """Resamples lead frames by timestamp to model_fps, bridging gaps and rejecting disorder."""
 
-    def __init__(self, model_fps: float, *, max_gap: float = 0.5, resync_frames: int = 4) -> None:
+    def __init__(
+        self, model_fps: float, unit_frames: int, *, max_gap: float = 0.5, resync_frames: int = 4
+    ) -> None:
         if model_fps <= 0:
             raise ValueError(f"model_fps must be positive, got {model_fps}")
+        if unit_frames < 1:
+            raise ValueError(f"unit_frames must be at least 1, got {unit_frames}")
         if max_gap <= 0:
             raise ValueError(f"max_gap must be positive, got {max_gap}")
         if resync_frames < 2:
             raise ValueError(f"resync_frames must be at least 2, got {resync_frames}")
         self.model_fps = float(model_fps)
+        self.unit_frames = unit_frames  # the model's cfg.unit_frames: segments end on a unit boundary
         self.max_gap = float(max_gap)
         self.resync_frames = resync_frames
         # accepted | out_of_order | second_sender | stops | sender_changes
@@ -186,7 +189,7 @@ class LeadStream:
         seg = self._seg
         assert seg is not None
         out.append(Notice(kind, self._next_index, detail))
-        while self._next_index % UNIT_FRAMES:
+        while self._next_index % self.unit_frames:
             self._emit(seg, seg.last_joints, out, held=True)
         self._seg = None
         if kind == "stopped":
@@ -229,20 +232,20 @@ class LeadStream:
 
 @dataclass(frozen=True, eq=False)  # arrays inside: compare fields explicitly
 class LeadUnit:
-    """Eight consecutive model frames of lead: one code unit."""
+    """unit_frames consecutive model frames of lead (f, the model's cfg.unit_frames): one code unit."""
 
-    index: int  # unit number: model frames index*8 .. index*8+7
-    frames: np.ndarray  # (8,) int64 model-frame indices
-    times: np.ndarray  # (8,) float64 lead times
-    joints: np.ndarray  # (8, 24, 3) float32
-    held: np.ndarray  # (8,) bool, frames holding the last pose after the lead stopped
+    index: int  # unit number: model frames index*f .. index*f+f-1
+    frames: np.ndarray  # (f,) int64 model-frame indices
+    times: np.ndarray  # (f,) float64 lead times
+    joints: np.ndarray  # (f, 24, 3) float32
+    held: np.ndarray  # (f,) bool, frames holding the last pose after the lead stopped
     segment: int
 
 
 class UnitAssembler:
-    """Collects model frames into units; a unit is complete after its 8th frame."""
+    """Collects model frames into units; a unit is complete after its last (unit_frames-th) frame."""
 
-    def __init__(self, unit_frames: int = UNIT_FRAMES) -> None:
+    def __init__(self, unit_frames: int) -> None:
         self.unit_frames = unit_frames
         self._frames: list[ModelFrame] = []
 
@@ -266,13 +269,3 @@ class UnitAssembler:
             held=np.array([f.held for f in fs], dtype=bool),
             segment=fs[0].segment,
         )
-
-
-def units(items: Iterable[Output], unit_frames: int = UNIT_FRAMES) -> Iterator[LeadUnit]:
-    """The complete units in a sequence of model frames (notices are skipped)."""
-    assembler = UnitAssembler(unit_frames)
-    for item in items:
-        if isinstance(item, ModelFrame):
-            unit = assembler.add(item)
-            if unit is not None:
-                yield unit

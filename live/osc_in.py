@@ -2,7 +2,10 @@
 
 The parser is a plain function from datagram bytes to typed events, so it is tested
 without sockets. The receiver is a blocking python-osc UDP server on one thread whose
-only work is parsing and putting events into bounded queues (DESIGN.md, "Threads").
+only work is parsing and putting events into bounded queues. The same strict pieces
+(`osc_messages`, `read_header`, `parse_joints`, `parse_status`, `RawDispatcher`,
+`OscServer`) read dany's own output in the viewer, so a malformed `/partner/joints` or
+`/engine/status` is rejected there exactly as a malformed lead frame is here.
 
 The payload is decoded here rather than by `pythonosc.osc_message.OscMessage`, which
 zero-pads truncated floats (a cut-off datagram would pass as a frame with a wrong
@@ -19,6 +22,7 @@ import socket
 import struct
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Generic, TypeVar
 
@@ -28,10 +32,9 @@ from pythonosc.osc_server import BlockingOSCUDPServer
 
 from dany.engine.motion.skeleton import NUM_JOINTS
 from dany.engine.runtime.controls import LIVE_KNOBS
+from dany.engine.runtime.unit import UnitResult
+from dany.live.addresses import DEFAULT_HOST, DEFAULT_PORT, LEAD_ADDRESS
 
-DEFAULT_HOST = "127.0.0.1"
-DEFAULT_PORT = 9010
-LEAD_ADDRESS = "/lead/joints"
 MAX_COORD_M = 20.0  # no performer stands 20 m from the capture origin; larger means garbage
 MAX_BUNDLE_DEPTH = 4  # nested bundles deeper than this are rejected, not recursed into
 
@@ -40,11 +43,12 @@ MAX_BUNDLE_DEPTH = 4  # nested bundles deeper than this are rejected, not recurs
 REASONS = ("undecodable", "unknown_address", "arity", "types", "non_finite", "out_of_range")
 
 _NUMERIC = {"i": "i", "h": "q", "f": "f", "d": "d"}  # OSC type tag -> struct code (big-endian)
+_BOOLS = {"T": True, "F": False}  # OSC true/false: a type tag, no payload
 
 
 @dataclass(frozen=True, eq=False)  # arrays inside: compare fields explicitly
 class LeadFrame:
-    """One lead pose as sent: the sender's frame counter, capture time and joints."""
+    """One pose as sent (`/lead/joints`, or `/partner/joints` in the viewer): frame counter, time, joints."""
 
     frame: int
     time: float  # seconds on the sender's clock
@@ -86,16 +90,40 @@ def _read_string(dgram: bytes, start: int) -> tuple[str, int]:
 
 
 def _decode_args(dgram: bytes, tags: str, offset: int) -> tuple | Rejected:
-    """Numeric arguments for `tags`, requiring the payload to be exactly as long as declared."""
-    if any(t not in _NUMERIC for t in tags):
-        return Rejected("types", f"type tags ',{tags}'")
-    fmt = ">" + "".join(_NUMERIC[t] for t in tags)
-    if struct.calcsize(fmt) != len(dgram) - offset:
+    """Arguments for `tags` (numbers, strings, T/F), requiring the payload to be exactly as long as declared."""
+    if all(t in _NUMERIC for t in tags):  # the common case, a frame: one struct call
+        fmt = ">" + "".join(_NUMERIC[t] for t in tags)
+        if struct.calcsize(fmt) != len(dgram) - offset:
+            return Rejected("undecodable", "payload length does not match the type tags")
+        return struct.unpack_from(fmt, dgram, offset)
+    args: list = []
+    pos = offset
+    for t in tags:
+        if t in _NUMERIC:
+            code = ">" + _NUMERIC[t]
+            if pos + struct.calcsize(code) > len(dgram):
+                return Rejected("undecodable", "payload length does not match the type tags")
+            args.append(struct.unpack_from(code, dgram, pos)[0])
+            pos += struct.calcsize(code)
+        elif t == "s":
+            try:
+                value, pos = _read_string(dgram, pos)
+            except (ValueError, UnicodeDecodeError) as exc:
+                return Rejected("undecodable", f"string argument: {exc}")
+            args.append(value)
+        elif t in _BOOLS:
+            args.append(_BOOLS[t])
+        else:
+            return Rejected("types", f"type tags ',{tags}'")
+    if pos != len(dgram):
         return Rejected("undecodable", "payload length does not match the type tags")
-    return struct.unpack_from(fmt, dgram, offset)
+    return tuple(args)
 
 
-def _parse_lead(dgram: bytes, tags: str, offset: int, arrival: float | None, source) -> LeadFrame | Rejected:
+def parse_joints(
+    dgram: bytes, tags: str, offset: int, arrival: float | None = None, source=None
+) -> LeadFrame | Rejected:
+    """A joints message's arguments (`/lead/joints`, `/partner/joints`): int frame, time, 72 floats."""
     if len(tags) != 2 + NUM_JOINTS * 3:
         return Rejected("arity", f"{len(tags)} arguments, expected {2 + NUM_JOINTS * 3}")
     if tags[0] not in "ih" or tags[1] not in "fd" or any(t not in "fd" for t in tags[2:]):
@@ -113,6 +141,8 @@ def _parse_lead(dgram: bytes, tags: str, offset: int, arrival: float | None, sou
 
 
 def _parse_control(name: str, dgram: bytes, tags: str, offset: int) -> Control | Rejected | None:
+    if any(t not in _NUMERIC for t in tags):
+        return Rejected("types", f"/ctl/{name} takes numbers, got type tags ',{tags}'")
     if name == "reset":
         if len(tags) > 1:
             return Rejected("arity", f"/ctl/reset takes 0 or 1 arguments, got {len(tags)}")
@@ -135,21 +165,50 @@ def _parse_control(name: str, dgram: bytes, tags: str, offset: int) -> Control |
     return Control(name, value, requested, value != requested)
 
 
-def parse_message(dgram: bytes, arrival: float | None = None, source=None) -> Event | Rejected | None:
-    """One OSC message as a LeadFrame, a Control, a Rejected, or None (a reset-button release)."""
+def read_header(dgram: bytes) -> tuple[str, str, int] | Rejected:
+    """An OSC message's address, type tags (without the ',') and the offset of its arguments."""
     try:
         address, offset = _read_string(dgram, 0)
         if offset == len(dgram):
-            tags = ""
-        else:
-            tag_string, offset = _read_string(dgram, offset)
-            if not tag_string.startswith(","):
-                return Rejected("undecodable", "type tag string does not start with ','")
-            tags = tag_string[1:]
+            return address, "", offset
+        tag_string, offset = _read_string(dgram, offset)
     except (ValueError, UnicodeDecodeError) as exc:
         return Rejected("undecodable", str(exc))
+    if not tag_string.startswith(","):
+        return Rejected("undecodable", "type tag string does not start with ','")
+    return address, tag_string[1:], offset
+
+
+STATUS_FIELDS = ("index", "aligned", "compute_ms", "lam", "dropped_inputs", "mode")
+_STATUS_TAGS = ("ih", "ihTF", "ifd", "ifd", "ih", "s")  # what each field may be sent as
+
+
+def parse_status(dgram: bytes, tags: str, offset: int) -> UnitResult | Rejected:
+    """`/engine/status` as a UnitResult of the status fields: unit, aligned, compute ms, lambda,
+    dropped inputs and (from engines that send it) mode. Later arguments, which a newer
+    engine may add, are decoded and ignored."""
+    if len(tags) < 5:
+        return Rejected("arity", f"{len(tags)} arguments, expected at least 5")
+    if any(t not in allowed for t, allowed in zip(tags, _STATUS_TAGS, strict=False)):
+        return Rejected("types", "expected int unit, int aligned, float ms, float lambda, int dropped, mode")
+    args = _decode_args(dgram, tags, offset)
+    if isinstance(args, Rejected):
+        return args
+    if not math.isfinite(args[2]) or not math.isfinite(args[3]):
+        return Rejected("non_finite", "NaN or Inf in compute ms or lambda")
+    fields = dict(zip(STATUS_FIELDS, args, strict=False))
+    fields["aligned"] = bool(fields["aligned"])
+    return UnitResult(**fields)
+
+
+def parse_message(dgram: bytes, arrival: float | None = None, source=None) -> Event | Rejected | None:
+    """One OSC message as a LeadFrame, a Control, a Rejected, or None (a reset-button release)."""
+    header = read_header(dgram)
+    if isinstance(header, Rejected):
+        return header
+    address, tags, offset = header
     if address == LEAD_ADDRESS:
-        return _parse_lead(dgram, tags, offset, arrival, source)
+        return parse_joints(dgram, tags, offset, arrival, source)
     if address.startswith("/ctl/") and (address[5:] in LIVE_KNOBS or address[5:] == "reset"):
         return _parse_control(address[5:], dgram, tags, offset)
     return Rejected("unknown_address", address[:64])
@@ -172,23 +231,30 @@ def _bundle_elements(dgram: bytes, depth: int) -> list[bytes] | Rejected:
     return elements
 
 
-def parse_datagram(
-    dgram: bytes, arrival: float | None = None, source=None, _depth: int = 0
-) -> list[Event | Rejected]:
+def osc_messages(dgram: bytes, _depth: int = 0) -> list[bytes | Rejected]:
+    """The messages of a datagram (one message, or a bundle's, nested bundles flattened)."""
+    if dgram.startswith(b"#bundle\x00") and len(dgram) >= 16:
+        elements = _bundle_elements(dgram, _depth)
+        if isinstance(elements, Rejected):
+            return [elements]
+        out: list[bytes | Rejected] = []
+        for element in elements:
+            out.extend(osc_messages(element, _depth + 1))
+        return out
+    if not dgram.startswith(b"/") or len(dgram) % 4:
+        return [Rejected("undecodable", "not an OSC message or bundle")]
+    return [dgram]
+
+
+def parse_datagram(dgram: bytes, arrival: float | None = None, source=None) -> list[Event | Rejected]:
     """Every message of a datagram (a message or a bundle) as events or rejections; never raises."""
     try:
-        if dgram.startswith(b"#bundle\x00") and len(dgram) >= 16:
-            elements = _bundle_elements(dgram, _depth)
-            if isinstance(elements, Rejected):
-                return [elements]
-            out: list[Event | Rejected] = []
-            for element in elements:
-                out.extend(parse_datagram(element, arrival, source, _depth + 1))
-            return out
-        if not dgram.startswith(b"/") or len(dgram) % 4:
-            return [Rejected("undecodable", "not an OSC message or bundle")]
-        result = parse_message(dgram, arrival, source)
-        return [] if result is None else [result]
+        out: list[Event | Rejected] = []
+        for message in osc_messages(dgram):
+            result = message if isinstance(message, Rejected) else parse_message(message, arrival, source)
+            if result is not None:
+                out.append(result)
+        return out
     except Exception as exc:  # the receive thread must survive any datagram
         return [Rejected("undecodable", f"{type(exc).__name__}: {exc}")]
 
@@ -292,26 +358,28 @@ class InputHandler:
                 self.controls.put(result)
 
 
-class _RawDispatcher(Dispatcher):
+class RawDispatcher(Dispatcher):
     """A dispatcher that hands the whole datagram to one handler instead of routing by address."""
 
-    def __init__(self, handler: InputHandler) -> None:
+    def __init__(self, handle: Callable[[bytes, tuple], None]) -> None:
         # strict_timing=False: never sleep on a bundle's future time tag inside the receive thread.
         super().__init__(strict_timing=False)
-        self._handler = handler
+        self._handle = handle
 
     def call_handlers_for_packet(self, data: bytes, client_address) -> list:
-        self._handler.handle(data, client_address)
+        self._handle(data, client_address)
         return []
 
 
-class _Server(BlockingOSCUDPServer):
+class OscServer(BlockingOSCUDPServer):
+    """A UDP server that gives every datagram to a RawDispatcher and never prints a traceback."""
+
     def verify_request(self, request, client_address) -> bool:
         # Let every datagram reach the handler so malformed ones are counted, not silently lost.
         return True
 
     def handle_error(self, request, client_address) -> None:
-        # InputHandler.handle never raises; keep socketserver from printing a traceback if it did.
+        # The handlers never raise; keep socketserver from printing a traceback if one did.
         pass
 
 
@@ -328,7 +396,7 @@ class OscReceiver:
     ) -> None:
         self.handler = InputHandler(frame_capacity=frame_capacity, control_capacity=control_capacity)
         try:
-            self._server = _Server((host, port), _RawDispatcher(self.handler))
+            self._server = OscServer((host, port), RawDispatcher(self.handler.handle))
         except OSError as exc:
             from dany.engine.errors import UserError
 

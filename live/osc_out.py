@@ -15,42 +15,13 @@ import math
 import socket
 import threading
 import time
-from dataclasses import dataclass
 
 import numpy as np
 from pythonosc.osc_message_builder import OscMessageBuilder
 
 from dany.engine.motion.skeleton import NUM_JOINTS
-
-DEFAULT_OUT_PORT = 9011
-PARTNER_ADDRESS = "/partner/joints"
-STATUS_ADDRESS = "/engine/status"
-
-
-def parse_address(text: str, default_host: str = "127.0.0.1") -> tuple[str, int]:
-    """'HOST:PORT', '[IPv6]:PORT' or 'PORT' as (host, port); ValueError with a clear message."""
-    item = text.strip()
-    if item.startswith("["):
-        host, sep, port = item[1:].partition("]:")
-        if not sep:
-            raise ValueError(f"{text!r}: expected [IPv6]:PORT")
-    elif ":" in item:
-        host, _, port = item.rpartition(":")
-    else:
-        host, port = default_host, item
-    if not host:
-        raise ValueError(f"{text!r}: missing host before ':'")
-    if not port.isdigit() or not 1 <= int(port) <= 65535:
-        raise ValueError(f"{text!r}: port must be a number from 1 to 65535")
-    return host, int(port)
-
-
-def parse_destinations(text: str) -> list[tuple[str, int]]:
-    """'HOST:PORT[,HOST:PORT...]' as a list of (host, port); ValueError with a clear message."""
-    items = [s for s in text.split(",") if s.strip()]
-    if not items:
-        raise ValueError(f"{text!r}: expected HOST:PORT[,HOST:PORT]")
-    return [parse_address(s) for s in items]
+from dany.engine.runtime.unit import UnitResult
+from dany.live.addresses import PARTNER_ADDRESS, STATUS_ADDRESS
 
 
 def encode_joints(address: str, frame: int, t: float, joints: np.ndarray) -> bytes:
@@ -64,47 +35,16 @@ def encode_joints(address: str, frame: int, t: float, joints: np.ndarray) -> byt
     return builder.build().dgram
 
 
-@dataclass(frozen=True)
-class UnitStatus:
-    """What the engine reports per unit."""
-
-    aligned: bool
-    compute_ms: float
-    lam: float
-    dropped_inputs: int
-    # full | fewer-steps (the engine, after a missed deadline) | skipped | error (the live
-    # session, for a unit not computed, the partner holding its pose)
-    mode: str = "full"
-
-
-def encode_status(unit: int, status: UnitStatus) -> bytes:
+def encode_status(unit: UnitResult) -> bytes:
     """`/engine/status`: unit i, aligned i (0/1), compute ms f, lambda f, dropped inputs i, mode s."""
     builder = OscMessageBuilder(STATUS_ADDRESS)
-    builder.add_arg(int(unit), OscMessageBuilder.ARG_TYPE_INT)
-    builder.add_arg(int(bool(status.aligned)), OscMessageBuilder.ARG_TYPE_INT)
-    builder.add_arg(float(status.compute_ms), OscMessageBuilder.ARG_TYPE_FLOAT)
-    builder.add_arg(float(status.lam), OscMessageBuilder.ARG_TYPE_FLOAT)
-    builder.add_arg(int(status.dropped_inputs), OscMessageBuilder.ARG_TYPE_INT)
-    builder.add_arg(str(status.mode), OscMessageBuilder.ARG_TYPE_STRING)
+    builder.add_arg(int(unit.index), OscMessageBuilder.ARG_TYPE_INT)
+    builder.add_arg(int(bool(unit.aligned)), OscMessageBuilder.ARG_TYPE_INT)
+    builder.add_arg(float(unit.compute_ms), OscMessageBuilder.ARG_TYPE_FLOAT)
+    builder.add_arg(float(unit.lam), OscMessageBuilder.ARG_TYPE_FLOAT)
+    builder.add_arg(int(unit.dropped_inputs), OscMessageBuilder.ARG_TYPE_INT)
+    builder.add_arg(str(unit.mode), OscMessageBuilder.ARG_TYPE_STRING)
     return builder.build().dgram
-
-
-@dataclass(frozen=True, eq=False)  # arrays inside: compare fields explicitly
-class PartnerUnit:
-    """One unit of partner output as the engine produced it."""
-
-    index: int  # unit number
-    frames: np.ndarray  # (8,) int model-frame indices
-    times: np.ndarray  # (8,) float lead times of those frames
-    joints: np.ndarray  # (8, 24, 3) float32
-    status: UnitStatus | None = None
-
-    def __post_init__(self) -> None:
-        n = len(self.frames)
-        if len(self.times) != n or np.shape(self.joints) != (n, NUM_JOINTS, 3):
-            raise ValueError(
-                f"unit {self.index}: frames {n}, times {len(self.times)}, joints {np.shape(self.joints)}"
-            )
 
 
 class _Destinations:
@@ -159,7 +99,7 @@ class PartnerSender:
         self.max_lag = float(max_lag)
         self._dest = _Destinations(destinations)
         self._clock = clock
-        self._queue: collections.deque[PartnerUnit] = collections.deque()
+        self._queue: collections.deque[UnitResult] = collections.deque()
         self._capacity = capacity_units
         self._cond = threading.Condition()
         self._stopping = False
@@ -176,8 +116,10 @@ class PartnerSender:
         """Datagrams the OS refused to send."""
         return self._dest.errors
 
-    def push(self, unit: PartnerUnit) -> bool:
-        """Queue a unit for sending; False when the oldest queued unit was dropped to make room."""
+    def push(self, unit: UnitResult) -> bool:
+        """Queue a unit (partner, frames, times) for sending; False when the oldest queued unit was dropped."""
+        if unit.partner is None or unit.frames is None or unit.times is None:
+            raise ValueError(f"unit {unit.index}: a unit to send needs partner, frames and times")
         with self._cond:
             room = len(self._queue) < self._capacity
             if not room:
@@ -210,7 +152,7 @@ class PartnerSender:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def _next_unit(self) -> PartnerUnit | None:
+    def _next_unit(self) -> UnitResult | None:
         with self._cond:
             self._cond.wait_for(lambda: self._queue or self._stopping)
             if self._stopping and not (self._drain and self._queue):
@@ -250,9 +192,9 @@ class PartnerSender:
                     return
                 if self._clock() - deadline > 1.0 / self.fps:
                     self.late_frames += 1
-                if j == 0 and unit.status is not None:
-                    self._dest.send(encode_status(unit.index, unit.status))
+                if j == 0:
+                    self._dest.send(encode_status(unit))
                 self._dest.send(
-                    encode_joints(PARTNER_ADDRESS, int(unit.frames[j]), float(unit.times[j]), unit.joints[j])
+                    encode_joints(PARTNER_ADDRESS, int(unit.frames[j]), float(unit.times[j]), unit.partner[j])
                 )
                 self.sent_frames += 1

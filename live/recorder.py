@@ -1,8 +1,8 @@
 """Recording a live session into the .npz motion contract, safely and often.
 
-The engine thread hands over one `UnitRecord` per unit (lead at the model rate, the
+The engine thread hands over one `UnitResult` per unit (lead at the model rate, the
 partner sent for it, aligned, lead times, compute latency, mode); `flush()` writes
-everything so far with `engine.io.save_take`, which goes through a temporary file and
+everything so far with `engine.motion.files.save_take`, which goes through a temporary file and
 an atomic rename, so a reader (or a crash mid-write) never sees half a file. An
 optional thread flushes every `interval_s`, so a hard crash loses at most that much;
 the command flushes once more on Ctrl-C, SIGTERM and errors.
@@ -19,32 +19,13 @@ from __future__ import annotations
 
 import json
 import threading
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from dany.engine.motion.files import save_take
 from dany.engine.motion.take import Take
-
-
-@dataclass(frozen=True, eq=False)  # arrays inside: compare fields explicitly
-class UnitRecord:
-    """One unit as performed: what came in and what went out."""
-
-    index: int  # unit number (model frames index*8 ..)
-    frames: np.ndarray  # (8,) int model-frame indices
-    times: np.ndarray  # (8,) float lead times
-    lead: np.ndarray  # (8, 24, 3) float32
-    partner: np.ndarray  # (8, 24, 3) float32
-    held: np.ndarray  # (8,) bool
-    aligned: bool
-    compute_ms: float
-    mode: str  # full | fewer-steps | skipped | error
-    steps: int
-    lam: float
-    dropped_inputs: int
-    music: np.ndarray | None = None  # (8, 419) features the unit was generated with
+from dany.engine.runtime.unit import UnitResult
 
 
 class Recorder:
@@ -55,7 +36,7 @@ class Recorder:
         self.fps = float(fps)
         self.name = name
         self.interval_s = interval_s
-        self._units: list[UnitRecord] = []
+        self._units: list[UnitResult] = []
         self._notices: list[str] = []
         self._stats: dict = {}
         self._lock = threading.Lock()  # guards the lists above
@@ -70,7 +51,7 @@ class Recorder:
         with self._lock:
             return len(self._units)
 
-    def add(self, unit: UnitRecord) -> None:
+    def add(self, unit: UnitResult) -> None:
         """Record one unit (cheap: no copy, no I/O)."""
         with self._lock:
             self._units.append(unit)
@@ -128,7 +109,7 @@ class Recorder:
                 continue
 
 
-def _arrays(units: list[UnitRecord], notices: list[str], stats: dict, fps: float, name: str):
+def _arrays(units: list[UnitResult], notices: list[str], stats: dict, fps: float, name: str):
     """The take and the extra arrays for a list of units."""
     lead = np.concatenate([u.lead for u in units]).astype(np.float32)
     partner = np.concatenate([u.partner for u in units]).astype(np.float32)

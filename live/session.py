@@ -1,6 +1,6 @@
 """The live session: lead frames and audio in, the engine on its own thread, partner out.
 
-Threads (DESIGN.md, "Threads"):
+Threads (docs/design.md, "Live threads"):
 
 - OSC receive (`OscReceiver`) and the audio callback only copy into bounded queues.
 - The engine thread (`LiveSession`) owns everything else and is the only one using
@@ -36,7 +36,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -44,10 +44,11 @@ from dany.engine.music.features import MusicConfig, StreamingMusicFeatures
 from dany.engine.music.layout import SAMPLE_RATE
 from dany.engine.runtime.controls import LIVE_KNOBS
 from dany.engine.runtime.stream import StreamEngine
+from dany.engine.runtime.unit import UnitResult
 from dany.live.lead_stream import LeadStream, LeadUnit, ModelFrame, Notice, UnitAssembler
 from dany.live.osc_in import Control, InputHandler
-from dany.live.osc_out import PartnerSender, PartnerUnit, UnitStatus
-from dany.live.recorder import Recorder, UnitRecord
+from dany.live.osc_out import PartnerSender
+from dany.live.recorder import Recorder
 
 log = logging.getLogger("dany.live")
 
@@ -58,7 +59,7 @@ LOGGED_ERRORS = 3  # unit errors logged with a traceback; later ones are only co
 class MusicAligner:
     """Audio from a ring buffer -> 24 kHz -> streaming features -> per-unit blocks (see module doc)."""
 
-    def __init__(self, source, fps: float, unit_frames: int = 8, history_units: int = 8) -> None:
+    def __init__(self, source, fps: float, unit_frames: int, history_units: int = 8) -> None:
         self.source = source
         self.config = MusicConfig(sample_rate=SAMPLE_RATE, fps=int(round(fps)))
         self.unit_frames = unit_frames
@@ -132,7 +133,7 @@ class LiveSession:
         sender: PartnerSender | None = None,
         audio=None,
         recorder: Recorder | None = None,
-        observers: Sequence[Callable[[UnitRecord], None]] = (),
+        observers: Sequence[Callable[[UnitResult], None]] = (),
         max_gap: float = 0.5,
         skip_late: bool = True,
         warmup: bool = True,
@@ -148,11 +149,11 @@ class LiveSession:
         self.clock = clock
         cfg = engine.cfg
         self.unit_frames = cfg.unit_frames
-        self.stream = LeadStream(cfg.fps, max_gap=max_gap)
+        self.stream = LeadStream(cfg.fps, cfg.unit_frames, max_gap=max_gap)
         self.assembler = UnitAssembler(cfg.unit_frames)
         self.music = MusicAligner(audio, cfg.fps, cfg.unit_frames) if audio is not None else None
         self.stats = SessionStats()
-        self.last: UnitRecord | None = None  # the newest unit, for whoever wants a look
+        self.last: UnitResult | None = None  # the newest unit, for whoever wants a look
         self._last_partner: np.ndarray | None = None  # (24, 3), held when a unit is skipped
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -208,7 +209,7 @@ class LiveSession:
         self.engine.reset()
 
     # ---- one pass -------------------------------------------------------------------------
-    def tick(self, now: float | None = None) -> list[UnitRecord]:
+    def tick(self, now: float | None = None) -> list[UnitResult]:
         """Apply controls, take queued frames, compute the units they complete; the units out."""
         self._apply_controls(self.inputs.controls.drain())
         units: list[LeadUnit] = []
@@ -217,7 +218,7 @@ class LiveSession:
         units += self._take(self.stream.poll(self.clock() if now is None else now))
         return self._process(units)
 
-    def finish(self) -> list[UnitRecord]:
+    def finish(self) -> list[UnitResult]:
         """End the stream: the queued frames, then the unit in progress completed and computed."""
         self._apply_controls(self.inputs.controls.drain())
         units: list[LeadUnit] = []
@@ -263,7 +264,7 @@ class LiveSession:
         if self.recorder is not None:
             self.recorder.note(f"{kind}: {detail}")
 
-    def _process(self, units: list[LeadUnit]) -> list[UnitRecord]:
+    def _process(self, units: list[LeadUnit]) -> list[UnitResult]:
         if not units:
             return []
         music = self.music.units(len(units)) if self.music is not None else [None] * len(units)
@@ -272,7 +273,7 @@ class LiveSession:
         out += [self._compute(u, m) for u, m in zip(units[late:], music[late:], strict=True)]
         return out
 
-    def _compute(self, unit: LeadUnit, music: np.ndarray | None) -> UnitRecord:
+    def _compute(self, unit: LeadUnit, music: np.ndarray | None) -> UnitResult:
         try:
             result = self.engine.step(unit.joints, music)
         except Exception:
@@ -281,56 +282,49 @@ class LiveSession:
                 log.exception("unit %d failed; holding the partner's pose", unit.index)
             return self._held(unit, music, "error")
         self.stats.compute_ms.append(result.compute_ms)
-        record = UnitRecord(
+        # the unit's number is the lead stream's: the engine counts only the units it computed
+        record = replace(
+            result,
             index=unit.index,
             frames=unit.frames,
             times=unit.times,
             lead=unit.joints,
-            partner=result.partner,
             held=unit.held,
-            aligned=result.aligned,
-            compute_ms=result.compute_ms,
-            mode=result.mode,
-            steps=result.steps,
-            lam=self.engine.controls.lam,
             dropped_inputs=self.dropped_inputs(),
             music=music,
         )
         return self._emit(record)
 
-    def _held(self, unit: LeadUnit, music: np.ndarray | None, mode: str) -> UnitRecord:
+    def _held(self, unit: LeadUnit, music: np.ndarray | None, mode: str) -> UnitResult:
         """The partner holding its last pose for a unit that was not computed."""
         if mode == "skipped":
             self.stats.skipped += 1
         # Before any partner exists there is nothing to hold; the lead's own pose stands in.
         pose = self._last_partner if self._last_partner is not None else unit.joints[-1]
-        record = UnitRecord(
+        record = UnitResult(
             index=unit.index,
-            frames=unit.frames,
-            times=unit.times,
-            lead=unit.joints,
-            partner=np.repeat(pose[None], len(unit.frames), axis=0).astype(np.float32),
-            held=unit.held,
             aligned=False,
             compute_ms=0.0,
             mode=mode,
-            steps=0,
             lam=self.engine.controls.lam,
+            steps=0,
             dropped_inputs=self.dropped_inputs(),
+            partner=np.repeat(pose[None], len(unit.frames), axis=0).astype(np.float32),
+            lead=unit.joints,
+            frames=unit.frames,
+            times=unit.times,
+            held=unit.held,
             music=music,
         )
         return self._emit(record)
 
-    def _emit(self, record: UnitRecord) -> UnitRecord:
+    def _emit(self, record: UnitResult) -> UnitResult:
         self.stats.units += 1
         self.stats.aligned += int(record.aligned)
         self._last_partner = record.partner[-1]
         self.last = record
         if self.sender is not None:
-            status = UnitStatus(
-                record.aligned, record.compute_ms, record.lam, record.dropped_inputs, record.mode
-            )
-            self.sender.push(PartnerUnit(record.index, record.frames, record.times, record.partner, status))
+            self.sender.push(record)
         if self.recorder is not None:
             self.recorder.add(record)
             self.recorder.set_stats(self.input_stats())

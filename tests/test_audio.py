@@ -92,7 +92,7 @@ def test_missing_music_file_is_an_audio_error(tmp_path):
         open_audio(None, tmp_path / "nope.wav", SR)
     bad = tmp_path / "bad.wav"
     bad.write_bytes(b"not audio at all")
-    with pytest.raises(AudioError, match="cannot read audio"):
+    with pytest.raises(AudioError, match="bad.wav: cannot decode audio"):
         open_audio(None, bad, SR)
 
 

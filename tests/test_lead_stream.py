@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dany.live.lead_stream import LeadStream, ModelFrame, Notice, units
+from dany.live.lead_stream import LeadStream, LeadUnit, ModelFrame, Notice, UnitAssembler
 from dany.live.osc_in import LeadFrame
 
 MODEL_FPS = 30.0
+F = 8  # frames per unit, as the model's cfg.unit_frames
 VELOCITY = np.linspace(-1.0, 1.0, 72).reshape(24, 3)  # m/s per coordinate
 
 
@@ -29,6 +30,13 @@ def notices_of(out) -> list[Notice]:
     return [o for o in out if isinstance(o, Notice)]
 
 
+def units(items) -> list[LeadUnit]:
+    """The complete units in a sequence of stream outputs, as the live session assembles them."""
+    assembler = UnitAssembler(F)
+    out = [assembler.add(o) for o in items if isinstance(o, ModelFrame)]
+    return [u for u in out if u is not None]
+
+
 def feed(stream: LeadStream, inputs) -> list:
     out = []
     for f in inputs:
@@ -40,7 +48,7 @@ def feed(stream: LeadStream, inputs) -> list:
 def test_resamples_by_timestamp_to_exact_interpolated_values(in_fps):
     t0 = 1000.25  # any origin on the sender's clock
     n_in = int(2 * in_fps)
-    stream = LeadStream(MODEL_FPS)
+    stream = LeadStream(MODEL_FPS, F)
     out = frames_of(feed(stream, [lead(i, t0 + i / in_fps, origin=t0) for i in range(n_in)]))
     last_t = t0 + (n_in - 1) / in_fps
     expected_n = int(np.floor((last_t - t0) * MODEL_FPS + 1e-6)) + 1
@@ -54,7 +62,7 @@ def test_resamples_by_timestamp_to_exact_interpolated_values(in_fps):
 def test_jittered_input_still_lands_on_model_times():
     rng = np.random.default_rng(1)
     times = np.cumsum(rng.uniform(0.5, 1.5, size=200) / 90.0)
-    out = frames_of(feed(LeadStream(MODEL_FPS), [lead(i, t) for i, t in enumerate(times)]))
+    out = frames_of(feed(LeadStream(MODEL_FPS, F), [lead(i, t) for i, t in enumerate(times)]))
     ts = np.array([f.time for f in out])
     np.testing.assert_allclose(np.diff(ts), 1 / MODEL_FPS, atol=1e-9)
     for f in out:
@@ -64,7 +72,7 @@ def test_jittered_input_still_lands_on_model_times():
 def test_short_gap_is_bridged_by_interpolation():
     # 60 Hz with 0.3 s of dropped packets in the middle
     times = [i / 60 for i in range(60) if not 20 <= i < 38]
-    stream = LeadStream(MODEL_FPS, max_gap=0.5)
+    stream = LeadStream(MODEL_FPS, F, max_gap=0.5)
     out = feed(stream, [lead(round(t * 60), t) for t in times])
     assert notices_of(out) == []
     fs = frames_of(out)
@@ -75,7 +83,7 @@ def test_short_gap_is_bridged_by_interpolation():
 
 
 def test_long_gap_stops_then_resumes_with_a_new_origin_on_a_unit_boundary():
-    stream = LeadStream(MODEL_FPS, max_gap=0.5)
+    stream = LeadStream(MODEL_FPS, F, max_gap=0.5)
     first = [lead(i, i / 60) for i in range(21)]  # 0 .. 1/3 s: model frames 0..10
     second = [lead(100 + i, 5.01 + i / 60) for i in range(10)]
     out = feed(stream, first + second)
@@ -92,7 +100,7 @@ def test_long_gap_stops_then_resumes_with_a_new_origin_on_a_unit_boundary():
 
 
 def test_poll_detects_a_stopped_lead_from_the_arrival_clock():
-    stream = LeadStream(MODEL_FPS, max_gap=0.5)
+    stream = LeadStream(MODEL_FPS, F, max_gap=0.5)
     feed(stream, [lead(i, i / 30, arrival=100 + i / 30) for i in range(5)])
     assert stream.poll(100.4) == []
     out = stream.poll(100.8)
@@ -106,7 +114,7 @@ def test_poll_detects_a_stopped_lead_from_the_arrival_clock():
 
 def test_out_of_order_and_duplicate_frames_are_dropped_and_counted():
     order = [0, 1, 2, 4, 3, 5, 5, 6, 7, 8]
-    stream = LeadStream(MODEL_FPS)
+    stream = LeadStream(MODEL_FPS, F)
     out = feed(stream, [lead(i, i / 30) for i in order])
     assert [f.index for f in frames_of(out)] == [0, 1, 2, 3, 4, 5, 6, 7, 8]
     assert notices_of(out) == []
@@ -117,7 +125,7 @@ def test_out_of_order_and_duplicate_frames_are_dropped_and_counted():
 
 
 def test_sender_restart_is_reported_then_followed():
-    stream = LeadStream(MODEL_FPS)
+    stream = LeadStream(MODEL_FPS, F)
     old = [lead(1000 + i, 50 + i / 30) for i in range(12)]
     new = [lead(i, i / 30) for i in range(10)]  # counter and clock reset
     out = feed(stream, old + new)
@@ -133,7 +141,7 @@ def test_sender_restart_is_reported_then_followed():
 
 
 def test_two_interleaved_senders_are_reported_not_mixed():
-    stream = LeadStream(MODEL_FPS)
+    stream = LeadStream(MODEL_FPS, F)
     inputs = []
     for i in range(40):
         inputs.append(lead(500 + i, 10 + i / 30))  # sender A
@@ -149,7 +157,7 @@ def test_two_interleaved_senders_are_reported_not_mixed():
 
 
 def test_clock_jump_without_a_pause_is_not_a_stop():
-    stream = LeadStream(MODEL_FPS)
+    stream = LeadStream(MODEL_FPS, F)
     inputs = [lead(i, i / 30, arrival=i / 30) for i in range(10)]
     inputs += [lead(10 + i, 7000 + i / 30, arrival=(10 + i) / 30) for i in range(6)]
     out = feed(stream, inputs)
@@ -157,7 +165,7 @@ def test_clock_jump_without_a_pause_is_not_a_stop():
 
 
 def test_units_group_eight_frames_complete_after_the_eighth():
-    stream = LeadStream(MODEL_FPS)
+    stream = LeadStream(MODEL_FPS, F)
     out = feed(stream, [lead(i, i / 30) for i in range(20)])
     us = list(units(out))
     assert [u.index for u in us] == [0, 1]  # frames 16..19 are an incomplete unit
@@ -169,7 +177,7 @@ def test_units_group_eight_frames_complete_after_the_eighth():
 
 
 def test_units_across_a_stop():
-    stream = LeadStream(MODEL_FPS)
+    stream = LeadStream(MODEL_FPS, F)
     out = feed(stream, [lead(i, i / 30) for i in range(20)])
     out += stream.stop()
     us = list(units(out))
@@ -179,6 +187,6 @@ def test_units_across_a_stop():
 
 def test_constructor_validates():
     with pytest.raises(ValueError):
-        LeadStream(0)
+        LeadStream(0, F)
     with pytest.raises(ValueError):
-        LeadStream(30, max_gap=0)
+        LeadStream(30, F, max_gap=0)

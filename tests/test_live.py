@@ -24,9 +24,10 @@ from dany.engine.music.features import MusicConfig, music_features
 from dany.engine.runtime.controls import Controls
 from dany.engine.runtime.offline import generate
 from dany.engine.runtime.stream import StreamEngine
+from dany.live.addresses import LEAD_ADDRESS
 from dany.live.cli import build_parser
 from dany.live.commands.live import resolve_settings
-from dany.live.osc_in import LEAD_ADDRESS, Control, InputHandler, LeadFrame
+from dany.live.osc_in import Control, InputHandler, LeadFrame
 from dany.live.osc_out import encode_joints
 from dany.live.recorder import Recorder
 from dany.live.session import LiveSession, MusicAligner
@@ -171,7 +172,7 @@ class _FakeAudio:
 
 def test_music_units_are_the_newest_feature_frames_and_silence_when_audio_stops():
     source = _FakeAudio(24000)
-    aligner = MusicAligner(source, FPS)
+    aligner = MusicAligner(source, FPS, F)
     hop = 24000 // 30
     audio = np.random.default_rng(0).normal(0, 0.1, 24 * hop).astype(np.float32)
     offline = music_features(audio, MusicConfig(fps=30))
@@ -183,7 +184,7 @@ def test_music_units_are_the_newest_feature_frames_and_silence_when_audio_stops(
     np.testing.assert_array_equal(silent, np.repeat(aligner.silence[None], 8, axis=0))
     assert aligner.silent_units == 1
 
-    resampled = MusicAligner(_FakeAudio(48000), FPS)  # a device at 48 kHz is resampled to 24 kHz
+    resampled = MusicAligner(_FakeAudio(48000), FPS, F)  # a device at 48 kHz is resampled to 24 kHz
     resampled.source.pending = [np.zeros(48000, np.float32)]
     assert resampled.units(2).shape == (2, 8, 419) and resampled.features.frames_out >= 20
 

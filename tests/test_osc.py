@@ -10,15 +10,18 @@ import pytest
 from pythonosc.osc_message import OscMessage
 from pythonosc.osc_message_builder import OscMessageBuilder
 
-from dany.live.osc_in import InputHandler, LeadFrame, OscReceiver, Rejected, parse_datagram
-from dany.live.osc_out import (
-    PartnerSender,
-    PartnerUnit,
-    UnitStatus,
-    encode_joints,
-    parse_address,
-    parse_destinations,
+from dany.engine.runtime.unit import UnitResult
+from dany.live.addresses import parse_address, parse_destinations
+from dany.live.osc_in import (
+    InputHandler,
+    LeadFrame,
+    OscReceiver,
+    Rejected,
+    parse_datagram,
+    parse_status,
+    read_header,
 )
+from dany.live.osc_out import PartnerSender, encode_joints
 
 B = OscMessageBuilder
 
@@ -288,9 +291,19 @@ def test_paced_sender_sends_one_datagram_per_frame_in_order():
     with PartnerSender(dests, fps) as sender:
         for u in range(3):
             frames = np.arange(8 * u, 8 * u + 8)
-            status = UnitStatus(aligned=u % 2 == 0, compute_ms=12.5, lam=0.5, dropped_inputs=u, mode="normal")
             joints = np.stack([pose(f) for f in frames])
-            sender.push(PartnerUnit(u, frames, 100.0 + frames / fps, joints, status))
+            unit = UnitResult(
+                index=u,
+                aligned=u % 2 == 0,
+                compute_ms=12.5,
+                lam=0.5,
+                dropped_inputs=u,
+                mode="normal",
+                partner=joints,
+                frames=frames,
+                times=100.0 + frames / fps,
+            )
+            sender.push(unit)
         for rx in (rx1, rx2):
             joints_msgs, status_msgs = [], []
             while len(joints_msgs) < 24:
@@ -327,13 +340,52 @@ def test_sender_schedule_follows_lead_time_and_catches_up():
 
 def test_unit_shape_is_checked():
     with pytest.raises(ValueError, match="unit 3"):
-        PartnerUnit(3, np.arange(8), np.zeros(7), np.zeros((8, 24, 3)))
+        UnitResult(3, False, 0.0, frames=np.arange(8), times=np.zeros(7), partner=np.zeros((8, 24, 3)))
 
 
 def test_status_message_layout():
     from dany.live.osc_out import encode_status
 
-    msg = OscMessage(encode_status(5, UnitStatus(True, 33.0, 0.25, 2, "fewer_steps")))
+    msg = OscMessage(encode_status(UnitResult(5, True, 33.0, "fewer_steps", lam=0.25, dropped_inputs=2)))
     assert msg.address == "/engine/status"
     assert msg.params == [5, 1, 33.0, 0.25, 2, "fewer_steps"]
-    assert struct.calcsize(">iiffi") < len(msg.dgram)
+    # the type tags are the contract's, and the strict parser reads the unit back
+    assert msg.dgram[16:24] == b",iiffis\x00"
+    header = read_header(msg.dgram)
+    status = parse_status(msg.dgram, header[1], header[2])
+    assert (
+        status.index,
+        status.aligned,
+        status.compute_ms,
+        status.lam,
+        status.dropped_inputs,
+        status.mode,
+    ) == (
+        5,
+        True,
+        33.0,
+        0.25,
+        2,
+        "fewer_steps",
+    )
+
+
+@pytest.mark.parametrize(
+    ("args", "reason"),
+    [
+        ((5, 1, 33.0), "arity"),
+        ((5, 1.0, 33.0, 0.25, 2, "full"), "types"),
+        ((5, 1, float("nan"), 0.25, 2, "full"), "non_finite"),
+    ],
+)
+def test_malformed_status_is_rejected(args, reason):
+    b = B("/engine/status")
+    for a in args:
+        b.add_arg(a)
+    dgram = b.build().dgram
+    header = read_header(dgram)
+    result = parse_status(dgram, header[1], header[2])
+    assert isinstance(result, Rejected) and result.reason == reason
+    truncated = dgram[:-4]  # the mode string cut off
+    header = read_header(truncated)
+    assert isinstance(parse_status(truncated, header[1], header[2]), Rejected)

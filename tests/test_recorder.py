@@ -9,15 +9,16 @@ import numpy as np
 import pytest
 
 from dany.engine.motion.files import load_take
-from dany.live.recorder import Recorder, UnitRecord
+from dany.engine.runtime.unit import UnitResult
+from dany.live.recorder import Recorder
 
 F = 8
 
 
-def unit(k: int, *, music: bool = True, mode: str = "full") -> UnitRecord:
+def unit(k: int, *, music: bool = True, mode: str = "full") -> UnitResult:
     rng = np.random.default_rng(k)
     frames = np.arange(k * F, (k + 1) * F)
-    return UnitRecord(
+    return UnitResult(
         index=k,
         frames=frames,
         times=frames / 30.0,

@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dany.engine.motion.files import load_take, resample
+from dany.engine.motion.files import load_take, resample, save_take
+from dany.engine.motion.take import Take
 from dany.live.cli import main
 from dany.live.lead_stream import LeadStream, ModelFrame
 from dany.live.osc_in import InputHandler
@@ -84,7 +85,7 @@ def test_replay_loops_with_continuing_counter(rx):
 def test_replay_into_lead_stream_gives_the_take_at_model_rate(rx):
     """Through the real parser and resampler: at 2x, every other sent frame is a model frame."""
     rc, handler = replay(rx, "--count", "24", "--speed", "2")
-    stream = LeadStream(30.0)
+    stream = LeadStream(30.0, 8)
     out = [o for f in handler.frames.drain() for o in stream.push(f)]
     model = [o for o in out if isinstance(o, ModelFrame)]
     assert [m.index for m in model] == list(range(12))
@@ -108,6 +109,34 @@ def test_user_mistakes_are_one_line(args, message, capsys):
     assert main(["replay", str(TAKE), "--quiet", *args]) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_replay_never_loads_torch(rx):
+    """In a fresh interpreter: `dany replay` sends the take without importing torch."""
+    port = rx.getsockname()[1]
+    argv = ["replay", str(TAKE), "--osc-out", f"127.0.0.1:{port}", "--duration", "0.2", "--quiet"]
+    code = (
+        "import sys\n"
+        "from dany.live.cli import main\n"
+        f"assert main({argv!r}) == 0\n"
+        "print('torch' in sys.modules)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "False"
+    assert len(received(rx)) == 6  # 0.2 s at 30 fps
+
+
+def test_a_lead_in_millimetres_is_sent_with_a_warning(tmp_path, rx, capsys):
+    take = load_take(TAKE)
+    mm = tmp_path / "mm.npz"
+    save_take(mm, Take("mm", take.lead[:10] * 1000.0, take.fps))
+    port = rx.getsockname()[1]
+    assert main(["replay", str(mm), "--osc-out", f"127.0.0.1:{port}", "--quiet", "--speed", "10"]) == 0
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "is it in millimetres? dany expects metres" in err
+    assert err.startswith(f"dany replay: warning: {mm}: the lead is ")
+    assert len(received(rx)) == 10
 
 
 def test_missing_file_is_one_line(capsys):

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dany.engine.motion.skeleton import HEAD, NUM_JOINTS
+from dany.engine.motion.skeleton import HEAD, JOINT_NAMES
 from dany.viewer.camera import Camera, Framer
 from dany.viewer.scene import Clip, ViewState
 
@@ -203,7 +203,7 @@ def write_take(path: Path, frames: int = 30) -> Path:
         partner=np.repeat(partner[None], frames, 0),
         aligned=np.arange(frames) % 16 < 8,
         fps=np.float32(30),
-        joint_names=np.array(["j"] * NUM_JOINTS),
+        joint_names=np.array(JOINT_NAMES),
     )
     return path
 
@@ -214,7 +214,7 @@ def test_cli_reports_bad_files_in_one_line(tmp_path, capsys):
     np.savez(tmp_path / "bad.npz", lead=np.zeros((5, 17, 3), np.float32), fps=30)
     assert main(["view", str(tmp_path / "bad.npz"), "--png", str(tmp_path / "x.png")]) == 2
     err = capsys.readouterr().err
-    assert "'lead' has shape (5, 17, 3)" in err and err.count("\n") == 1
+    assert "lead has shape (5, 17, 3)" in err and err.count("\n") == 1
     assert main(["view", str(tmp_path / "none.npz")]) == 2
     assert "no such file" in capsys.readouterr().err
     take = write_take(tmp_path / "take.npz")
@@ -222,6 +222,44 @@ def test_cli_reports_bad_files_in_one_line(tmp_path, capsys):
     assert "outside the take" in capsys.readouterr().err
     assert main(["view", str(take), "--size", "big", "--png", str(tmp_path / "x.png")]) == 2
     assert "--size big" in capsys.readouterr().err
+
+
+def test_cli_refuses_a_lead_without_finite_joints(tmp_path, capsys):
+    from dany.live.cli import main
+
+    path = write_take(tmp_path / "nan.npz")
+    with np.load(path) as f:
+        arrays = dict(f)
+    arrays["lead"] = np.full_like(arrays["lead"], np.nan)
+    np.savez(path, **arrays)
+    assert main(["view", str(path), "--png", str(tmp_path / "x.png")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "nan.npz: lead has no finite joints" in err
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_cli_views_a_bvh_file(egl, tmp_path, capsys):
+    import imageio.v3 as iio
+
+    from dany.live.cli import main
+
+    bvh = ROOT / "tests" / "data" / "60_10_excerpt.bvh"
+    out = tmp_path / "bvh.png"
+    assert main(["view", str(bvh), "--png", str(out), "--size", "160x120", "--frame", "10"]) == 0
+    assert capsys.readouterr().out.strip() == f"wrote {out}"
+    assert lead_mask(iio.imread(out)).sum() > 20
+
+
+def test_cli_max_frames_cuts_a_gif(egl, tmp_path, capsys):
+    import imageio.v3 as iio
+
+    from dany.live.cli import main
+
+    take = write_take(tmp_path / "take.npz", frames=30)
+    out = tmp_path / "short.gif"
+    assert main(["view", str(take), "--gif", str(out), "--size", "160x120", "--max-frames", "5"]) == 0
+    assert capsys.readouterr().out.strip() == f"wrote {out} (5 frames)"
+    assert iio.imread(out, index=None).shape[0] == 5
 
 
 def test_file_source_plays_by_the_clock_pauses_and_steps():
@@ -279,18 +317,48 @@ def test_osc_source_keeps_the_latest_frames_and_reads_latency():
     assert src.dropped == 1
 
 
-def test_osc_status_with_unknown_arguments_is_ignored_gracefully():
-    from dany.viewer.osc_source import parse_status
+def test_osc_source_rejects_malformed_frames_as_the_live_input_does():
+    from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
+    from pythonosc.osc_message import OscMessage
 
-    assert parse_status(()) == {}
-    assert parse_status(("x", 1.5)) == {}
-    assert parse_status((4, 0, 3.0, 0.5, 2)) == {
-        "unit": 4,
-        "aligned": 0,
-        "compute_ms": 3.0,
-        "lam": 0.5,
-        "dropped": 2,
-    }
+    from dany.viewer.osc_source import OscSource
+
+    src = OscSource("127.0.0.1", 0)
+    lead, partner = couple()
+    bad = partner.copy()
+    bad[3, 1] = np.nan
+    far = partner + np.float32([0, 0, 30.0])  # 30 m away: garbage, as for a lead frame
+    for joints in (bad, far):
+        src.handle(osc_packet("/partner/joints", 6, 4.9, *joints.ravel().tolist()))
+    src.handle(osc_packet("/partner/joints", 6, 4.9, *partner.ravel().tolist())[:-4])  # cut short
+    src.handle(osc_packet("/other/thing", 1.0))  # not dany's: ignored, not counted
+    assert src.dropped == 3 and src.latest().partner is None
+    bundle = OscBundleBuilder(IMMEDIATELY)
+    bundle.add_content(OscMessage(osc_packet("/lead/joints", 7, 5.0, *lead.ravel().tolist())))
+    bundle.add_content(OscMessage(osc_packet("/partner/joints", 6, 4.9, *partner.ravel().tolist())))
+    src.handle(bundle.build().dgram)
+    state = src.latest()
+    assert state.frame == 7 and state.partner is not None and src.dropped == 3
+
+
+def test_osc_status_with_unknown_arguments_is_ignored_gracefully():
+    from dany.live.osc_in import Rejected
+    from dany.viewer.osc_source import parse_view_message
+
+    assert isinstance(parse_view_message(osc_packet("/engine/status")), Rejected)
+    assert isinstance(parse_view_message(osc_packet("/engine/status", "x", 1.5)), Rejected)
+    address, status = parse_view_message(osc_packet("/engine/status", 4, 0, 3.0, 0.5, 2))
+    assert address == "/engine/status"
+    assert (status.index, status.aligned, status.compute_ms, status.lam, status.dropped_inputs) == (
+        4,
+        False,
+        3.0,
+        0.5,
+        2,
+    )
+    # a newer engine that says more still shows what this viewer understands
+    _, newer = parse_view_message(osc_packet("/engine/status", 4, 1, 3.0, 0.5, 2, "full", 7, "more"))
+    assert newer.aligned and newer.mode == "full"
 
 
 def test_osc_source_over_a_real_socket():

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import pickle
 import re
+import warnings
 import zipfile
 import zlib
 from fractions import Fraction
@@ -24,6 +25,8 @@ from dany.engine.motion.take import Take
 from dany.engine.music.layout import MUSIC_DIM
 
 STATURE_M = 1.70  # body height the BVH units are rescaled to when the file is not in metres
+STATURE_RANGE_M = (1.0, 2.5)  # a lead's median joint height outside this is in other units
+PAIR_SLACK_FRAMES = 5  # a BVH pair differing by more is cut to the shorter with a warning
 AIST_FPS = 60.0
 # What np.load raises on a corrupt or truncated file (a broken .npz is a broken zip).
 _LOAD_ERRORS = (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error)
@@ -52,6 +55,8 @@ def _check_joints(arr: object, source: str, what: str) -> np.ndarray:
         raise MotionFormatError(f"{source}: {what} has shape {a.shape}, expected (T, 24, 3)")
     if len(a) == 0:
         raise MotionFormatError(f"{source}: {what} has no frames")
+    if not np.isfinite(a).any():
+        raise MotionFormatError(f"{source}: {what} has no finite joints (all NaN or Inf)")
     if not np.isfinite(a).all():
         bad = int(np.argwhere(~np.isfinite(a).all(axis=(1, 2)))[0, 0])
         raise MotionFormatError(f"{source}: {what} holds NaN or Inf (first at frame {bad})")
@@ -116,6 +121,11 @@ def save_take(path: str | Path, take: Take, **extra: np.ndarray) -> None:
 def read_npz(path: str | Path, fps: float | None = None) -> Take:
     """Read the project's .npz motion file (pickles refused)."""
     path = Path(path)
+    if not path.is_file():
+        raise MotionFormatError(f"{path}: no such file")
+    with open(path, "rb") as f:
+        if f.read(2) != b"PK":  # an .npz is a zip; numpy would take anything else for a pickle
+            raise MotionFormatError(f"{path}: not a .npz motion file")
     try:
         with np.load(path, allow_pickle=False) as f:
             data = {k: f[k] for k in f.files}
@@ -135,8 +145,12 @@ def read_npz(path: str | Path, fps: float | None = None) -> Take:
     if partner is not None and len(partner) != len(lead):
         raise MotionFormatError(f"{path}: lead has {len(lead)} frames, partner {len(partner)}")
     aligned = data.get("aligned")
+    if aligned is not None and aligned.shape != (len(lead),):
+        raise MotionFormatError(f"{path}: aligned has shape {aligned.shape}, expected ({len(lead)},)")
     music = data.get("music")
-    take = Take(path.stem, lead, src_fps, partner, music, aligned)
+    if music is not None and music.shape != (len(lead), MUSIC_DIM):
+        raise MotionFormatError(f"{path}: music has shape {music.shape}, expected ({len(lead)}, {MUSIC_DIM})")
+    take = Take(path.stem, lead, src_fps, partner, music, None if aligned is None else aligned.astype(bool))
     return retime(take, fps) if fps is not None else take
 
 
@@ -287,4 +301,26 @@ def load_pair(name: str, lead_path: Path, partner_path: Path | None, fps: float,
     lead, _ = read_bvh(lead_path, fps, kw.get("joint_map"), scale)
     partner, _ = read_bvh(partner_path, fps, kw.get("joint_map"), scale)
     n = min(len(lead), len(partner))
+    if abs(len(lead) - len(partner)) > PAIR_SLACK_FRAMES:
+        warnings.warn(
+            f"{name}: the lead {lead_path.name} has {len(lead)} frames, the partner {partner_path.name} "
+            f"{len(partner)}; both are cut to {n}",
+            stacklevel=2,
+        )
     return Take(name, lead[:n], fps, partner[:n])
+
+
+def stature_notice(joints: np.ndarray, what: str = "the lead") -> str | None:
+    """One line when the joints' median standing height is no person's in metres, else None.
+
+    The height of a frame is its joints' vertical span; a take in millimetres or
+    centimetres (or of a doll) falls outside STATURE_RANGE_M.
+    """
+    heights = np.ptp(np.asarray(joints, dtype=np.float64)[..., 1], axis=-1)
+    height = float(np.nanmedian(heights)) if np.isfinite(heights).any() else float("nan")
+    low, high = STATURE_RANGE_M
+    if not np.isfinite(height) or low <= height <= high:
+        return None
+    unit = " is it in millimetres?" if height > 250 else " is it in centimetres?" if height > 25 else ""
+    shown = f"{height:.0f}" if height >= 10 else f"{height:.2f}"
+    return f"{what} is {shown} m tall:{unit} dany expects metres"

@@ -24,6 +24,7 @@ from dany.engine.model.tokens import history_mask, newest, newest_mask, to_token
 from dany.engine.motion.blend import SeamBlender
 from dany.engine.motion.placement import Placer
 from dany.engine.runtime.controls import Controls
+from dany.engine.runtime.unit import UnitResult
 
 
 @dataclass
@@ -40,18 +41,6 @@ class Window:
     @property
     def token_aligned(self) -> torch.Tensor:
         return token_mask(self.aligned)
-
-
-@dataclass
-class UnitResult:
-    index: int
-    partner: np.ndarray  # (8, 24, 3) world joints
-    aligned: bool
-    compute_ms: float
-    steps: int  # DMTD steps actually run
-    mode: str  # "full", or "fewer-steps" after a missed deadline
-    partner_codes: tuple[int, int]  # (upper, lower) code indices of the unit
-    lead_codes: tuple[int, int]
 
 
 class StreamEngine:
@@ -138,14 +127,15 @@ class StreamEngine:
         compute_ms = 1000.0 * (time.perf_counter() - started)
         self._adapt(compute_ms, ctl.steps, steps)
         result = UnitResult(
-            self.index,
-            partner,
-            aligned,
-            compute_ms,
-            steps,
-            mode,
-            (int(idx[0]), int(idx[1])),
-            (int(lead_idx[0]), int(lead_idx[1])),
+            index=self.index,
+            aligned=aligned,
+            compute_ms=compute_ms,
+            mode=mode,  # "full", or "fewer-steps" after a missed deadline
+            lam=ctl.lam,
+            steps=steps,
+            partner=partner,
+            partner_codes=(int(idx[0]), int(idx[1])),
+            lead_codes=(int(lead_idx[0]), int(lead_idx[1])),
         )
         self.index += 1
         return result

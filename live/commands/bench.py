@@ -6,17 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-import numpy as np
-import torch
-from tqdm import tqdm
-
-from dany.engine.errors import UserError
-from dany.engine.model.danymodel import DEFAULT_MODEL, PAPER_CONFIG, DanyModel
-from dany.engine.motion.files import read_npz
-from dany.engine.music.takemusic import features_for
-from dany.engine.runtime.bench import UnitTimer, compute_rows, environment, realtime_factor
-from dany.engine.runtime.controls import PAPER_CONTROLS, Controls
-from dany.live.e2e import end_to_end
+from dany.live.commands.common import check_at_least, check_out_file
 
 TAKE = Path(__file__).resolve().parents[2] / "data" / "cmu_salsa" / "take_03.npz"
 
@@ -27,7 +17,12 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--take", type=Path, default=TAKE, help="lead take to stream (default: CMU take 03)")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
-    p.add_argument("--units", type=int, help="units timed per configuration (default 100; quick 15)")
+    p.add_argument(
+        "--units",
+        type=int,
+        metavar="N",
+        help="units timed per configuration, at least 1 (default 100; quick 15)",
+    )
     p.add_argument("--no-e2e", action="store_true", help="skip the end-to-end loopback run")
     p.add_argument("--json", type=Path, help="write every figure to this JSON file")
     p.add_argument("--plot", type=Path, help="write the latency distributions to this PNG")
@@ -47,11 +42,27 @@ def _table(rows) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.device.startswith("cuda") and not torch.cuda.is_available():
-        raise UserError("--device cuda: no CUDA device here")
-    torch.set_num_threads(max(1, args.threads))
+    check_at_least(args.threads, 1, "--threads")
+    check_at_least(args.units, 1, "--units")
+    for option, path in (("--json", args.json), ("--plot", args.plot)):
+        if path is not None:
+            check_out_file(path, option)
+    import numpy as np
+    import torch
+    from tqdm import tqdm
+
+    from dany.engine.model.danymodel import DEFAULT_MODEL, PAPER_CONFIG, DanyModel
+    from dany.engine.motion.files import read_npz
+    from dany.engine.music.takemusic import features_for
+    from dany.engine.runtime.bench import UnitTimer, compute_rows, environment, realtime_factor
+    from dany.engine.runtime.controls import PAPER_CONTROLS, Controls
+    from dany.engine.runtime.device import resolve_device
+    from dany.live.e2e import end_to_end
+
+    resolve_device(args.device)
+    torch.set_num_threads(args.threads)
     quick = args.quick
-    units = args.units or (15 if quick else 100)
+    units = args.units if args.units is not None else (15 if quick else 100)
     take = read_npz(args.take, 30.0)
     model = DanyModel.load(args.checkpoint)
     if abs(model.cfg.fps - take.fps) > 1e-6:
@@ -141,7 +152,6 @@ def run(args: argparse.Namespace) -> int:
         "end_to_end": e2e,
     }
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2))
     if args.plot:
         _plot(rows, paper_times, e2e, args.plot, 1000 * model.cfg.unit_frames / model.cfg.fps)
@@ -168,6 +178,5 @@ def _plot(rows, paper_times, e2e, path: Path, unit_ms: float) -> None:
     ax.axhline(unit_ms, color="r", lw=0.8, ls="--", label="unit duration (real-time budget)")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -5,10 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from tqdm import tqdm
-
 from dany.engine.errors import UserError
-from dany.engine.motion.files import find_takes, load_pair, save_take
+from dany.live.commands.common import check_out_dir, check_positive
 
 CMU_ACK = (
     "The data used in this project was obtained from mocap.cs.cmu.edu. "
@@ -21,7 +19,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     imp = sub.add_parser(
         "import",
         help="convert CMU-style BVH pairs or AIST-M files into one .npz per take",
-        description="Convert a folder of takes into one .npz pair file per take (DESIGN.md contract). "
+        description="Convert a folder of takes into one .npz pair file per take (the motion file "
+        "contract of docs/contracts.md). "
         "CMU-style pairs `60_k...bvh` (lead) with `61_k...bvh` (follow); a lone BVH becomes a solo "
         "file; AIST-M Lead-Partner files keep their music features.",
     )
@@ -33,15 +32,28 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import sys
+    import warnings
+
+    from tqdm import tqdm
+
+    from dany.engine.motion.files import find_takes, load_pair, save_take
+
+    check_positive(args.fps, "--fps")
+    check_out_dir(args.out)
     takes = find_takes(args.folder)
     if not takes:
         raise UserError(f"{args.folder}: no BVH, .npz or AIST-M files found")
-    args.out.mkdir(parents=True, exist_ok=True)
+    args.out.mkdir(exist_ok=True)
     any_cmu = False
     for name, lead_path, partner_path in tqdm(takes, desc="importing", unit="take"):
-        take = load_pair(
-            name, lead_path, partner_path, args.fps, joint_map=args.joint_map, music_dir=args.music_dir
-        )
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            take = load_pair(
+                name, lead_path, partner_path, args.fps, joint_map=args.joint_map, music_dir=args.music_dir
+            )
+        for warning in caught:
+            tqdm.write(f"dany data: warning: {warning.message}", file=sys.stderr)
         save_take(args.out / f"{name}.npz", take)
         any_cmu |= lead_path.suffix.lower() == ".bvh"
         kind = "pair" if take.partner is not None else "solo"

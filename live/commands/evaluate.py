@@ -6,17 +6,15 @@ import argparse
 import json
 import math
 from pathlib import Path
-
-from tqdm import tqdm
+from typing import TYPE_CHECKING
 
 from dany.engine.errors import UserError
-from dany.engine.evaluation.evaluate import METHODS, EvalConfig, evaluate
-from dany.engine.evaluation.report import markdown, plot_lambda
-from dany.engine.model.danymodel import DEFAULT_MODEL
-from dany.engine.motion.take import Take
-from dany.engine.music.takemusic import features_for
-from dany.engine.training.dataset import load_takes
+from dany.live.commands.common import check_out_dir
 from dany.live.commands.generate import add_model_options, controls_from, load_model
+
+if TYPE_CHECKING:
+    from dany.engine.evaluation.evaluate import EvalConfig
+    from dany.engine.motion.take import Take
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "data" / "cmu_salsa"
 
@@ -47,7 +45,10 @@ def configure(p: argparse.ArgumentParser) -> None:
         type=Path,
         help="music file for takes without music (default: percussion on the couple's footwork beat)",
     )
-    p.add_argument("--methods", default=",".join(METHODS), help="comma-separated (default: all: %(default)s)")
+    p.add_argument(
+        "--methods",
+        help="comma-separated methods (default: all: the baselines, dany, its ablations and real_partner)",
+    )
     p.add_argument(
         "--max-frames", type=int, default=1200, help="cut takes to this many frames (default 1200)"
     )
@@ -74,7 +75,12 @@ def _floats(text: str, what: str) -> tuple[float, ...]:
 
 
 def _config(args: argparse.Namespace) -> EvalConfig:
-    methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    from dany.engine.evaluation.evaluate import METHODS, EvalConfig
+
+    if args.methods is None:
+        methods = METHODS
+    else:
+        methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
     unknown = sorted(set(methods) - set(METHODS))
     if unknown or not methods:
         raise UserError(
@@ -145,15 +151,25 @@ def select_held_out(
 
 
 def _load_folder(folder: Path, fps: float, what: str) -> list[Take]:
+    from dany.engine.training.dataset import load_takes
+
     if not folder.is_dir():
         raise UserError(f"{what} {folder}: no such folder")
     return load_takes(folder, fps)
 
 
 def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from dany.engine.evaluation.evaluate import evaluate
+    from dany.engine.evaluation.report import markdown, plot_lambda
+    from dany.engine.model.danymodel import DEFAULT_MODEL
+    from dany.engine.music.takemusic import features_for
+
     cfg = _config(args)
     if args.music is not None and not args.music.is_file():
         raise UserError(f"--music {args.music}: no such file")
+    check_out_dir(args.out)
     model = load_model(args)
     ckpt_held_out = model.held_out
     fps = model.cfg.fps
@@ -202,7 +218,7 @@ def run(args: argparse.Namespace) -> int:
         data=str(args.data),
         train_takes=[t.name for t in train],
     )
-    args.out.mkdir(parents=True, exist_ok=True)
+    args.out.mkdir(exist_ok=True)
     results["plots"] = plot_lambda(results, args.out)
     (args.out / "metrics.json").write_text(json.dumps(_json_ready(results), indent=2, allow_nan=False) + "\n")
     (args.out / "report.md").write_text(markdown(results))

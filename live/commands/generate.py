@@ -3,18 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
-import torch
-from tqdm import tqdm
-
 from dany.engine.errors import UserError
-from dany.engine.model.danymodel import DanyModel
-from dany.engine.motion.files import load_take, save_take
-from dany.engine.music.takemusic import features_for
 from dany.engine.runtime.controls import KNOBS, Controls
-from dany.engine.runtime.offline import generate
+from dany.live.commands.common import check_at_least, check_out_file, warn
 
 
 def add_model_options(p: argparse.ArgumentParser, *, lam: bool = True) -> None:
@@ -52,10 +45,16 @@ def controls_from(args: argparse.Namespace) -> Controls:
         raise UserError(str(exc)) from exc
 
 
-def load_model(args: argparse.Namespace) -> DanyModel:
-    torch.set_num_threads(max(1, args.threads))
-    if args.device.startswith("cuda") and not torch.cuda.is_available():
-        raise UserError("--device cuda: no CUDA device here")
+def load_model(args: argparse.Namespace):
+    """The DanyModel of --checkpoint, with --threads and --device checked (one-line errors)."""
+    check_at_least(args.threads, 1, "--threads")
+    import torch
+
+    from dany.engine.model.danymodel import DanyModel
+    from dany.engine.runtime.device import resolve_device
+
+    resolve_device(args.device)
+    torch.set_num_threads(args.threads)
     return DanyModel.load(args.checkpoint)
 
 
@@ -77,11 +76,28 @@ def run(args: argparse.Namespace) -> int:
     controls = controls_from(args)
     if args.out.suffix != ".npz":
         raise UserError(f"{args.out}: the output must be a .npz file")
+    check_out_file(args.out)
+    import time
+
+    from tqdm import tqdm
+
+    from dany.engine.motion.files import load_take, save_take, stature_notice
+    from dany.engine.music.takemusic import features_for
+    from dany.engine.runtime.offline import generate
+
     model = load_model(args)
     take = load_take(args.lead, model.cfg.fps, joint_map=args.joint_map)
+    f = model.cfg.unit_frames
+    if len(take) < f:
+        raise UserError(
+            f"{args.lead}: the lead has {len(take)} frames at {take.fps:g} fps, "
+            f"at least one unit ({f} frames) is needed"
+        )
+    if (notice := stature_notice(take.lead)) is not None:
+        warn("generate", f"{args.lead}: {notice}")
     if args.music or args.percussion:
         take.music = features_for(take, args.music)
-    bar = tqdm(total=-(-len(take) // model.cfg.unit_frames), desc="generating", unit="unit", leave=False)
+    bar = tqdm(total=-(-len(take) // f), desc="generating", unit="unit", leave=False)
     started = time.perf_counter()
     partner, aligned, results = generate(
         model,

@@ -22,15 +22,21 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from dany.engine.errors import UserError
+from dany.live.addresses import (
+    DEFAULT_HOST,
+    DEFAULT_OUT_PORT,
+    DEFAULT_PORT,
+    parse_address,
+    parse_destinations,
+)
 from dany.live.commands.generate import add_model_options, controls_from, load_model
-from dany.live.osc_in import DEFAULT_HOST, DEFAULT_PORT
-from dany.live.osc_out import DEFAULT_OUT_PORT, parse_address, parse_destinations
-from dany.live.recorder import Recorder, UnitRecord
+
+if TYPE_CHECKING:
+    from dany.engine.runtime.unit import UnitResult
+    from dany.live.recorder import Recorder
 
 DEFAULT_IN = f"{DEFAULT_HOST}:{DEFAULT_PORT}"
 DEFAULT_OUT = f"{DEFAULT_HOST}:{DEFAULT_OUT_PORT}"
@@ -151,7 +157,7 @@ def resolve_settings(args: argparse.Namespace) -> argparse.Namespace:
 
 def _check(args: argparse.Namespace) -> tuple[tuple[str, int], list[tuple[str, int]]]:
     try:
-        listen = parse_address(args.osc_in)
+        listen = parse_address(args.osc_in, listen=True)
     except ValueError as exc:
         raise UserError(f"--osc-in {exc}") from exc
     try:
@@ -205,9 +211,9 @@ def _view_source(fps: float, unit_frames: int):
     class UnitView(LiveSource):
         def __init__(self) -> None:
             super().__init__()
-            self._unit: tuple[UnitRecord, float] | None = None
+            self._unit: tuple[UnitResult, float] | None = None
 
-        def show(self, record: UnitRecord) -> None:
+        def show(self, record: UnitResult) -> None:
             with self._lock:
                 self._unit = (record, time.monotonic())
 
@@ -305,6 +311,8 @@ def _window(view, receiver, status: _Status, args: argparse.Namespace) -> None:
 
 
 def _summary(session, sender, recorder: Recorder | None) -> str:
+    import numpy as np
+
     s = session.stats
     ms = np.asarray(list(s.compute_ms))
     timing = (
@@ -335,6 +343,7 @@ def run(args: argparse.Namespace) -> int:
     from dany.engine.runtime.stream import StreamEngine
     from dany.live.osc_in import OscReceiver
     from dany.live.osc_out import PartnerSender
+    from dany.live.recorder import Recorder
     from dany.live.session import LiveSession
 
     model = load_model(args)

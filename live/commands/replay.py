@@ -22,12 +22,11 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
-
 from dany.engine.errors import UserError
-from dany.engine.motion.files import load_take, resample
-from dany.live.osc_in import DEFAULT_PORT, LEAD_ADDRESS
-from dany.live.osc_out import encode_joints, parse_destinations
+from dany.live.addresses import DEFAULT_PORT, LEAD_ADDRESS, parse_destinations
+from dany.live.commands.common import warn
+
+PLAYBACK_RATE = 48000  # Hz: the music is decoded at a rate every sound card plays
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -71,8 +70,13 @@ def _check(args: argparse.Namespace) -> list[tuple[str, int]]:
         raise UserError(f"--osc-out {exc}") from exc
 
 
-def _load_lead(args: argparse.Namespace) -> tuple[np.ndarray, float, str]:
+def _load_lead(args: argparse.Namespace) -> tuple:
+    """(lead (T, 24, 3), fps, name) as it will be sent."""
+    from dany.engine.motion.files import load_take, resample, stature_notice
+
     take = load_take(args.file, fps=None)
+    if (notice := stature_notice(take.lead)) is not None:
+        warn("replay", f"{args.file}: {notice}")
     if args.start_frame >= len(take):
         raise UserError(f"--start-frame {args.start_frame}: {args.file} has {len(take)} frames")
     lead, fps = take.lead[args.start_frame :], float(take.fps)
@@ -85,7 +89,7 @@ def _open_music(args: argparse.Namespace):
     """The decoded music file, not yet playing (a bad file is the user's error)."""
     from dany.live.audio import FileAudioSource
 
-    return FileAudioSource(args.music, None, play=True, loop=args.loop, capacity_s=1.0)
+    return FileAudioSource(args.music, PLAYBACK_RATE, play=True, loop=args.loop, capacity_s=1.0)
 
 
 def _start_music(music) -> bool:
@@ -103,25 +107,27 @@ def _frame_budget(args: argparse.Namespace, n_frames: int, period: float) -> int
     if args.count is not None:
         n_total = args.count if n_total is None else min(n_total, args.count)
     if args.duration is not None:
-        by_time = int(np.ceil(args.duration / period - 1e-9))
+        by_time = math.ceil(args.duration / period - 1e-9)
         n_total = by_time if n_total is None else min(n_total, by_time)
     return n_total
 
 
 def _send(
-    lead: np.ndarray,
+    lead,
     period: float,
     n_total: int | None,
     targets: list,
     progress: bool,
     *,
     stop: threading.Event | None = None,
-    on_frame: Callable[[int, float, np.ndarray], None] | None = None,
+    on_frame: Callable[[int, float, object], None] | None = None,
 ) -> tuple:
     """Send frames on schedule until n_total, Ctrl-C or `stop`; (frames sent, send errors, seconds).
 
     on_frame(frame, time, joints) sees every frame as it goes out (the viewer's feed).
     """
+    from dany.live.osc_out import encode_joints
+
     socks = {info[0]: socket.socket(info[0], socket.SOCK_DGRAM) for info in targets}
     sent, errors = 0, 0
     start = time.monotonic()
@@ -164,7 +170,7 @@ def _send_in_view(name, lead, period, n_total, targets, progress, music) -> tupl
     source = LiveSource()
     source.update(num_frames=n_total, note="replay")
 
-    def show(frame: int, t: float, joints: np.ndarray) -> None:
+    def show(frame: int, t: float, joints) -> None:
         source.update(lead=joints, frame=frame, time=t)
 
     def work(stop: threading.Event) -> tuple:

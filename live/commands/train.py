@@ -6,36 +6,34 @@ import argparse
 import dataclasses
 from pathlib import Path
 
-from dany.engine.config import replace
 from dany.engine.errors import UserError
-from dany.engine.model.danymodel import PAPER_CONFIG, ModelConfig
-from dany.engine.model.denoiser import DenoiserConfig
-from dany.engine.model.vqvae import VQVAEConfig
-from dany.engine.training import distributed
-from dany.engine.training.pipeline import (
-    HELD_OUT_CMU,
-    STAGES,
-    PipelineConfig,
-    prepare_data,
-    run_stage,
-    vqvae_report,
-)
+from dany.live.commands.common import check_at_least, check_out_file, check_positive
 
-TINY = ModelConfig(
-    window_units=4,
-    vqvae=VQVAEConfig(codebook_size=32, code_dim=16, hidden=32, res_blocks=1),
-    denoiser=DenoiserConfig(dim=32, layers=1, heads=2),
-)
+
+def _tiny():
+    """The `--size tiny` model: seconds per stage, for trying the pipeline out."""
+    from dany.engine.model.danymodel import ModelConfig
+    from dany.engine.model.denoiser import DenoiserConfig
+    from dany.engine.model.vqvae import VQVAEConfig
+
+    return ModelConfig(
+        window_units=4,
+        vqvae=VQVAEConfig(codebook_size=32, code_dim=16, hidden=32, res_blocks=1),
+        denoiser=DenoiserConfig(dim=32, layers=1, heads=2),
+    )
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    p.add_argument("stage", choices=[*STAGES, "all"], help="which stage; 'all' runs vqvae, dpgd, dmtd")
+    p.add_argument("stage", metavar="STAGE", help="vqvae, dpgd, dmtd, or all (the three in that order)")
     p.add_argument(
         "--data", type=Path, default=Path("data/cmu_salsa"), help="folder of takes (default %(default)s)"
     )
     p.add_argument("--run-dir", type=Path, default=Path("runs/default"), help="folder for stage checkpoints")
     p.add_argument("--out", type=Path, help="final model file (default RUN_DIR/model.pt)")
-    p.add_argument("--held-out", default=",".join(HELD_OUT_CMU), help="comma-separated held-out take names")
+    p.add_argument(
+        "--held-out",
+        help="comma-separated held-out take names (default: the CMU takes the shipped model holds out)",
+    )
     p.add_argument("--size", choices=["default", "paper", "tiny"], default="default", help="model size")
     p.add_argument("--steps", type=int, help="training steps for every stage (default: per-stage defaults)")
     p.add_argument("--batch-size", type=int, help="batch size for every stage")
@@ -43,8 +41,12 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fresh", action="store_true", help="start over instead of resuming from checkpoints")
 
 
-def _config(args: argparse.Namespace) -> PipelineConfig:
-    model = {"default": ModelConfig(), "paper": PAPER_CONFIG, "tiny": TINY}[args.size]
+def _config(args: argparse.Namespace):
+    from dany.engine.config import replace
+    from dany.engine.model.danymodel import PAPER_CONFIG, ModelConfig
+    from dany.engine.training.pipeline import STAGES, PipelineConfig
+
+    model = {"default": ModelConfig, "paper": lambda: PAPER_CONFIG, "tiny": _tiny}[args.size]()
     if args.fps:
         model = dataclasses.replace(model, fps=args.fps)
     cfg = PipelineConfig(model=model)
@@ -59,12 +61,21 @@ def _config(args: argparse.Namespace) -> PipelineConfig:
 
 
 def run(args: argparse.Namespace) -> int:
+    from dany.engine.training import distributed
+    from dany.engine.training.pipeline import HELD_OUT_CMU, STAGES, prepare_data, run_stage, vqvae_report
+
+    if args.stage not in (*STAGES, "all"):
+        raise UserError(f"unknown stage {args.stage!r}; choose from {', '.join(STAGES)} or all")
     if not args.data.is_dir():
         raise UserError(f"{args.data}: no such data folder (make one with `dany data import`)")
-    if args.steps is not None and args.steps < 1:
-        raise UserError("--steps must be at least 1")
+    check_at_least(args.steps, 1, "--steps")
+    check_at_least(args.batch_size, 1, "--batch-size")
+    check_positive(args.fps, "--fps")
+    if args.out is not None:
+        check_out_file(args.out)
     cfg = _config(args)
-    data = prepare_data(args.data, cfg.model.fps, [h for h in args.held_out.split(",") if h])
+    held_out = HELD_OUT_CMU if args.held_out is None else [h for h in args.held_out.split(",") if h]
+    data = prepare_data(args.data, cfg.model.fps, held_out)
     if distributed.is_main():
         names = ", ".join(t.name for t in data.held_out) or "none"
         print(f"{len(data.train)} training takes, held out: {names}")

@@ -5,13 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-import zipfile
 from pathlib import Path
 
-import numpy as np
-
-from dany.engine.errors import MotionFormatError
-from dany.engine.motion.skeleton import NUM_JOINTS
+from dany.engine.errors import UserError
+from dany.live.addresses import parse_address
 
 WINDOW_SIZE = (1280, 720)
 GIF_SIZE = (640, 360)
@@ -19,7 +16,9 @@ GIF_SIZE = (640, 360)
 
 def configure(parser: argparse.ArgumentParser) -> None:
     """Add the options of `dany view`."""
-    parser.add_argument("file", nargs="?", type=Path, help="a motion .npz (lead, optional partner)")
+    parser.add_argument(
+        "file", nargs="?", type=Path, help="a motion file: dany .npz (lead, optional partner), BVH or AIST-M"
+    )
     out = parser.add_mutually_exclusive_group()
     out.add_argument("--png", type=Path, metavar="OUT.png", help="write one frame to a PNG")
     out.add_argument("--video", type=Path, metavar="OUT.mp4", help="write the whole take to an MP4")
@@ -32,28 +31,31 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--ctl", metavar="HOST:PORT", help="with --osc: send [ and ] as /ctl/lambda to the engine here"
     )
-    parser.add_argument("--max-frames", type=int, metavar="N", help="close the window after drawing N frames")
+    parser.add_argument(
+        "--max-frames",
+        type=int,
+        metavar="N",
+        help="close the window after drawing N frames; with --video or --gif, export the first N frames",
+    )
     parser.add_argument("--stats", action="store_true", help="print the measured frame rate at the end")
 
 
 def run(args: argparse.Namespace) -> int:
     """Run `dany view` with parsed args."""
-    from dany.engine.errors import UserError
-
     if args.osc is not None:
         if args.file is not None:
             raise UserError("give either a FILE or --osc, not both")
         return _view_osc(args)
     if args.file is None:
-        raise UserError("give a motion FILE.npz to view, or --osc HOST:PORT for a live stream")
-    clip = load_clip(args.file)
+        raise UserError("give a motion FILE (.npz, .bvh) to view, or --osc HOST:PORT for a live stream")
+    if args.max_frames is not None and args.max_frames < 1:
+        raise UserError("--max-frames must be at least 1")
     out = args.png or args.video or args.gif
     if out is not None and not out.resolve().parent.is_dir():
         raise UserError(f"{out}: folder {out.parent} does not exist")
+    clip = load_clip(args.file)
     if not 0 <= args.frame < len(clip):
         raise UserError(f"--frame {args.frame} is outside the take (0..{len(clip) - 1})")
-    if args.max_frames is not None and args.max_frames < 1:
-        raise UserError("--max-frames must be at least 1")
     if args.png is not None:
         from dany.viewer.offscreen import write_png
 
@@ -62,6 +64,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if args.video is not None or args.gif is not None:
         size = _size(args.size, GIF_SIZE if args.gif else WINDOW_SIZE)
+        if args.max_frames is not None:
+            clip = _first_frames(clip, args.max_frames)
         return _export(args.video or args.gif, clip, size, args)
     from dany.viewer.window import FileSource
 
@@ -69,46 +73,25 @@ def run(args: argparse.Namespace) -> int:
 
 
 def load_clip(path: Path):
-    """Read a motion .npz of the contract (lead, optional partner and aligned, fps) into a Clip."""
+    """A motion file (dany .npz, BVH, AIST-M) as a Clip at its own frame rate, read by the engine's reader."""
+    from dany.engine.motion.files import load_take
     from dany.viewer.scene import Clip
 
-    if not path.is_file():
-        raise MotionFormatError(f"{path}: no such file")
-    with open(path, "rb") as f:
-        if f.read(2) != b"PK":  # numpy would read other files as pickles and say so, confusingly
-            raise MotionFormatError(f"{path}: not an .npz file")
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
-    except (OSError, ValueError, zipfile.BadZipFile) as exc:
-        raise MotionFormatError(f"{path}: not a readable .npz ({exc})") from exc
-    if "lead" not in arrays or "fps" not in arrays:
-        raise MotionFormatError(f"{path}: needs arrays 'lead' and 'fps' (has {sorted(arrays)})")
-    lead = _joints(path, "lead", arrays["lead"])
-    partner = _joints(path, "partner", arrays["partner"]) if "partner" in arrays else None
-    if partner is not None and len(partner) != len(lead):
-        raise MotionFormatError(f"{path}: partner has {len(partner)} frames, lead {len(lead)}")
-    aligned = arrays.get("aligned")
-    if aligned is not None and aligned.shape != (len(lead),):
-        raise MotionFormatError(f"{path}: aligned has shape {aligned.shape}, expected ({len(lead)},)")
-    fps = float(arrays["fps"])
-    if not fps > 0:
-        raise MotionFormatError(f"{path}: fps must be positive, got {fps}")
-    lam = float(arrays["lam"]) if "lam" in arrays and arrays["lam"].size == 1 else None
-    if aligned is not None:
-        aligned = aligned.astype(bool)
-    return Clip(lead=lead, partner=partner, aligned=aligned, fps=fps, lam=lam)
+    take = load_take(path)
+    return Clip(lead=take.lead, partner=take.partner, aligned=take.aligned, fps=take.fps)
 
 
-def _joints(path: Path, key: str, array: np.ndarray) -> np.ndarray:
-    if array.ndim != 3 or array.shape[1:] != (NUM_JOINTS, 3) or len(array) == 0:
-        raise MotionFormatError(f"{path}: '{key}' has shape {array.shape}, expected (T, {NUM_JOINTS}, 3)")
-    return array.astype(np.float32, copy=False)
+def _first_frames(clip, n: int):
+    """The clip cut to its first n frames."""
+    from dataclasses import replace
+
+    def cut(a):
+        return None if a is None else a[:n]
+
+    return replace(clip, lead=clip.lead[:n], partner=cut(clip.partner), aligned=cut(clip.aligned))
 
 
 def _size(text: str | None, default: tuple[int, int]) -> tuple[int, int]:
-    from dany.engine.errors import UserError
-
     if text is None:
         return default
     w, sep, h = text.lower().partition("x")
@@ -119,7 +102,8 @@ def _size(text: str | None, default: tuple[int, int]) -> tuple[int, int]:
 
 
 def _export(path: Path, clip, size: tuple[int, int], args) -> int:
-    from dany.engine.errors import UserError
+    import numpy as np
+
     from dany.viewer.offscreen import export
 
     if path.suffix.lower() not in (".mp4", ".gif", ".mov", ".mkv"):
@@ -137,14 +121,16 @@ def _export(path: Path, clip, size: tuple[int, int], args) -> int:
 
 
 def _view_osc(args) -> int:
-    from dany.engine.errors import UserError
-    from dany.viewer.osc_source import OscSource, parse_address
+    from dany.viewer.osc_source import OscSource
 
     try:
-        host, port = parse_address(args.osc)
+        host, port = parse_address(args.osc, listen=True)
+    except ValueError as exc:
+        raise UserError(f"--osc {exc}") from exc
+    try:
         ctl = parse_address(args.ctl) if args.ctl else None
     except ValueError as exc:
-        raise UserError(str(exc)) from exc
+        raise UserError(f"--ctl {exc}") from exc
     on_lambda = None
     if ctl is not None:
         from pythonosc.udp_client import SimpleUDPClient
@@ -165,7 +151,6 @@ def _view_osc(args) -> int:
 
 
 def _window(source, args, *, title: str, on_lambda=None) -> int:
-    from dany.engine.errors import UserError
     from dany.viewer.window import WindowError, run_window
 
     try:

@@ -1,0 +1,57 @@
+"""One finished unit of partner motion: the one record the engine, the live side and the viewer share.
+
+`StreamEngine.step` fills what it computed (the partner, aligned, compute time, steps,
+mode, lambda, codes). The live session adds where the unit sits in the lead stream
+(model-frame indices, lead times, the lead itself, held frames), the input losses and
+the music it was generated with, and hands the same record to the paced sender
+(`/partner/joints`, `/engine/status`), the recorder (.npz) and the viewer. A viewer
+that only hears `/engine/status` gets one with the status fields alone.
+
+No heavy imports: the OSC side and the command line use it without torch.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True, eq=False)  # arrays inside: compare fields explicitly
+class UnitResult:
+    """One unit (unit_frames frames, 8 by default) as computed, sent, recorded and shown."""
+
+    index: int  # unit number: model frames index*f .. index*f + f-1
+    aligned: bool
+    compute_ms: float
+    mode: str = "full"  # full | fewer-steps (after a missed deadline) | skipped | error (held, not computed)
+    lam: float = math.nan  # the lambda in force for the unit
+    steps: int = 0  # DMTD steps actually run (0: not computed)
+    dropped_inputs: int = 0  # input messages lost so far (live)
+    partner: np.ndarray | None = None  # (f, 24, 3) float32 world joints
+    lead: np.ndarray | None = None  # (f, 24, 3) float32, the lead at the model rate (live)
+    frames: np.ndarray | None = None  # (f,) int model-frame indices (live)
+    times: np.ndarray | None = None  # (f,) float lead times of those frames (live)
+    held: np.ndarray | None = None  # (f,) bool: the lead had stopped, its last pose held (live)
+    music: np.ndarray | None = None  # (f, 419) features the unit was generated with
+    partner_codes: tuple[int, int] | None = None  # (upper, lower) code indices
+    lead_codes: tuple[int, int] | None = None
+
+    def __post_init__(self) -> None:
+        arrays = {
+            "partner": self.partner,
+            "lead": self.lead,
+            "frames": self.frames,
+            "times": self.times,
+            "held": self.held,
+            "music": self.music,
+        }
+        lengths = {k: len(v) for k, v in arrays.items() if v is not None}
+        bad = len(set(lengths.values())) > 1
+        for key in ("partner", "lead"):
+            a = arrays[key]
+            bad |= a is not None and np.shape(a)[1:] != (24, 3)
+        if bad:
+            shapes = ", ".join(f"{k} {np.shape(v)}" for k, v in arrays.items() if v is not None)
+            raise ValueError(f"unit {self.index}: arrays of different lengths or shapes ({shapes})")

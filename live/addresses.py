@@ -1,0 +1,44 @@
+"""Where dany's OSC traffic goes: the addresses, the default ports and HOST:PORT parsing.
+
+Imports nothing but the standard library, so the command line can build its options
+(and `dany replay` its sockets) without the rest of the live side.
+"""
+
+from __future__ import annotations
+
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 9010  # dany live listens here for /lead/joints and /ctl/*
+DEFAULT_OUT_PORT = 9011  # and sends /partner/joints and /engine/status here
+LEAD_ADDRESS = "/lead/joints"
+PARTNER_ADDRESS = "/partner/joints"
+STATUS_ADDRESS = "/engine/status"
+
+
+def parse_address(text: str, default_host: str = DEFAULT_HOST, *, listen: bool = False) -> tuple[str, int]:
+    """'HOST:PORT', '[IPv6]:PORT' or 'PORT' as (host, port); ValueError with a clear message.
+
+    With `listen`, port 0 is allowed: the system picks a free port.
+    """
+    item = text.strip()
+    if item.startswith("["):
+        host, sep, port = item[1:].partition("]:")
+        if not sep:
+            raise ValueError(f"{text!r}: expected [IPv6]:PORT")
+    elif ":" in item:
+        host, _, port = item.rpartition(":")
+    else:
+        host, port = default_host, item
+    if not host:
+        raise ValueError(f"{text!r}: missing host before ':'")
+    low = 0 if listen else 1
+    if not port.isdigit() or not low <= int(port) <= 65535:
+        raise ValueError(f"{text!r}: port must be a number from {low} to 65535")
+    return host, int(port)
+
+
+def parse_destinations(text: str) -> list[tuple[str, int]]:
+    """'HOST:PORT[,HOST:PORT...]' as a list of (host, port); ValueError with a clear message."""
+    items = [s for s in text.split(",") if s.strip()]
+    if not items:
+        raise ValueError(f"{text!r}: expected HOST:PORT[,HOST:PORT]")
+    return [parse_address(s) for s in items]

@@ -1,0 +1,43 @@
+"""Checks and messages the subcommands share: output paths, thread counts, one-line warnings.
+
+Light: imported by every command module at parse time.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+from dany.engine.errors import UserError
+
+
+def check_out_file(path: Path, option: str = "--out") -> None:
+    """An output file's folder must exist: a typo must not create folders wherever it points."""
+    if not path.resolve().parent.is_dir():
+        raise UserError(f"{option} {path}: folder {path.parent} does not exist")
+
+
+def check_out_dir(path: Path, option: str = "--out") -> None:
+    """An output folder the command owns: it may be created, but only inside a folder that exists."""
+    if path.exists() and not path.is_dir():
+        raise UserError(f"{option} {path}: not a folder")
+    if not path.exists() and not path.resolve().parent.is_dir():
+        raise UserError(f"{option} {path}: folder {path.parent} does not exist")
+
+
+def check_at_least(value: int | None, low: int, option: str) -> None:
+    """A whole-number option with a lower bound (None: not given)."""
+    if value is not None and value < low:
+        raise UserError(f"{option} must be at least {low}, got {value}")
+
+
+def check_positive(value: float | None, option: str) -> None:
+    """A finite number above zero (None: not given)."""
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise UserError(f"{option} must be a positive number, got {value:g}")
+
+
+def warn(command: str, text: str) -> None:
+    """A one-line warning on stderr, in the form of the CLI's errors."""
+    print(f"dany {command}: warning: {text}", file=sys.stderr)
