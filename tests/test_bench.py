@@ -1,11 +1,14 @@
-"""`dany bench --quick --json` writes a well-formed file (no assertions on times)."""
+"""`dany bench --quick --json` writes a well-formed file (no assertions on times), bad counts are refused."""
 
 import json
+
+import numpy as np
+import pytest
 
 from dany.live.cli import main
 
 
-def test_quick_json_is_well_formed(tmp_path, tiny_model_path):
+def test_quick_json_is_well_formed(tmp_path, tiny_model_path, capsys):
     out = tmp_path / "bench.json"
     plot = tmp_path / "bench.png"
     args = ["bench", "--quick", "--units", "2", "--no-e2e", "--checkpoint", str(tiny_model_path)]
@@ -14,10 +17,31 @@ def test_quick_json_is_well_formed(tmp_path, tiny_model_path):
     assert data["environment"]["threads"] == 1 and data["environment"]["device"] == "cpu"
     steps = {(r["steps"], r["guidance"]) for r in data["compute"]}
     assert steps == {(s, g) for s in (1, 4, 10) for g in ("batched", "none")}
+    table = capsys.readouterr().out
     for row in data["compute"]:
         assert row["units"] == 2 and row["median_ms"] > 0 and row["p99_ms"] >= row["median_ms"]
-        assert row["budget_share"] == row["median_ms"] / row["unit_ms"]
-    assert data["paper_configuration"]["window_frames"] == 256
+        # the budget is one unit of the model: 8 frames at 30 fps; the figures are the samples'
+        assert row["unit_ms"] == pytest.approx(1000 * 8 / 30)
+        assert len(row["samples_ms"]) == 2 and row["median_ms"] == pytest.approx(np.median(row["samples_ms"]))
+        assert f"| default | {row['steps']} | {row['guidance']} | 2 | {row['median_ms']:.1f} |" in table
+    # --quick times the paper configuration on one unit; 50 steps of a paper-size model are slower
+    assert data["paper_configuration"]["units"] == 1
+    assert data["paper_configuration"]["speedup_of_default_live"] > 1
     assert data["offline"]["realtime_factor"] > 0
     assert data["end_to_end"] is None
     assert plot.stat().st_size > 1000
+
+
+@pytest.mark.parametrize(
+    ("extra", "needle"),
+    [
+        (["--units", "0"], "--units must be at least 1, got 0"),
+        (["--threads", "0"], "--threads must be at least 1, got 0"),
+        (["--json", "/nonexistent/dir/b.json"], "folder /nonexistent/dir does not exist"),
+        (["--device", "tpu"], "unknown device 'tpu'"),
+    ],
+)
+def test_bad_options_are_one_line_errors_before_any_timing(capsys, extra, needle):
+    assert main(["bench", "--quick", "--no-e2e", *extra]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("dany bench: error:") and needle in err

@@ -1,16 +1,22 @@
-"""The `dany` command line: subcommands listed, unbuilt ones say so, user errors are one line."""
+"""The `dany` command line: subcommands listed, help without heavy imports, user errors are one line."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from importlib import metadata
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
+import dany
 from dany.engine.model.danymodel import DanyModel, ModelConfig
 from dany.engine.model.denoiser import DenoiserConfig
 from dany.engine.model.vqvae import VQVAEConfig
+from dany.engine.motion.files import save_take
+from dany.engine.motion.take import Take
 from dany.live import cli
 from dany.live.cli import COMMANDS, main
 
@@ -63,12 +69,46 @@ def test_no_subcommand_prints_help_and_exits_2(capsys):
     assert "usage: dany" in capsys.readouterr().out
 
 
-def test_missing_subcommand_module_says_not_built_yet(monkeypatch, capsys):
-    monkeypatch.setitem(
-        COMMANDS, "bench", ("dany.live.commands.no_such_command_module", "latency benchmarks")
+HEAVY = ("torch", "scipy", "librosa", "moderngl", "matplotlib")
+
+
+def test_help_of_dany_and_of_every_subcommand_imports_nothing_heavy():
+    """`dany --help` and `dany CMD --help` stay quick: no torch, scipy, librosa, moderngl, matplotlib."""
+    code = f"""
+import contextlib, io, sys
+from dany.live.cli import main
+for argv in [["--help"], *([name, "--help"] for name in {SUBCOMMANDS!r}), ["data", "import", "--help"]]:
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        try:
+            main(argv)
+        except SystemExit as exit_:
+            assert exit_.code == 0, (argv, exit_.code)
+    assert out.getvalue().startswith("usage: dany"), argv
+    loaded = [m for m in {HEAVY!r} if m in sys.modules]
+    assert not loaded, (argv, loaded)
+print("ok")
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr
+
+
+def test_only_the_chosen_subcommand_module_is_imported():
+    modules = sorted(module for module, _ in COMMANDS.values())
+    code = (
+        "import sys; from dany.live.cli import main\n"
+        "try:\n    main(['view', '--help'])\nexcept SystemExit:\n    pass\n"
+        f"print([m for m in {modules!r} if m in sys.modules])"
     )
-    assert main(["bench"]) == 2
-    assert one_line_error(capsys) == "dany bench: not built yet"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.stdout.splitlines()[-1] == "['dany.live.commands.view']", done.stderr
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["--version"])
+    assert exit_.value.code == 0
+    assert capsys.readouterr().out.strip() == f"dany {dany.__version__}"
 
 
 def test_broken_import_inside_a_subcommand_is_not_hidden(monkeypatch, tmp_path):
@@ -105,6 +145,10 @@ def test_missing_lead_file_exits_2_with_one_line_and_no_traceback(tmp_path, mode
         ("x.npz", ["--lambda", "1.5"], ["lambda must lie in [0, 1]", "1.5"]),
         ("x.npz", ["--steps", "0"], ["steps"]),
         ("x.txt", [], ["x.txt", "must be a .npz file"]),
+        ("x.npz", ["--alpha", "nan"], ["alpha must be a finite number, got nan"]),
+        ("x.npz", ["--alpha", "inf"], ["alpha must be a finite number, got inf"]),
+        ("x.npz", ["--threads", "0"], ["--threads must be at least 1, got 0"]),
+        ("x.npz", ["--device", "tpu"], ["unknown device 'tpu'"]),
     ],
 )
 def test_bad_generate_options_are_one_line_errors(tmp_path, model_file, capsys, out_name, extra, needles):
@@ -155,3 +199,75 @@ def test_missing_required_option_is_a_usage_error(capsys):
         main(["generate", "--out", "x.npz"])
     assert exit_.value.code == 2
     assert "--lead" in capsys.readouterr().err
+
+
+def standing_lead(frames: int, unit: float = 1.0) -> np.ndarray:
+    """A person 1.6 m tall swaying in place, in metres (unit 1000: in millimetres)."""
+    pose = np.zeros((24, 3), np.float32)
+    pose[:, 1] = np.linspace(0.0, 1.6, 24)
+    sway = 0.05 * np.sin(np.arange(frames) / 5.0)
+    lead = np.repeat(pose[None], frames, axis=0)
+    lead[:, :, 0] += sway[:, None]
+    return (lead * unit).astype(np.float32)
+
+
+def generate_args(tmp_path: Path, model_file: Path, lead: Path) -> list[str]:
+    out = tmp_path / "out.npz"
+    return [
+        "generate",
+        "--lead",
+        str(lead),
+        "--out",
+        str(out),
+        "--checkpoint",
+        str(model_file),
+        "--steps",
+        "1",
+    ]
+
+
+def test_generate_refuses_an_output_folder_that_does_not_exist(tmp_path, model_file, capsys):
+    argv = [
+        "generate",
+        "--lead",
+        "lead.npz",
+        "--out",
+        "/nonexistent/dir/x.npz",
+        "--checkpoint",
+        str(model_file),
+    ]
+    assert main(argv) == 2
+    one_line_error(capsys, "dany generate: error:", "folder /nonexistent/dir does not exist")
+    assert not Path("/nonexistent").exists()
+
+
+def test_generate_of_a_lead_shorter_than_one_unit_is_an_error(tmp_path, model_file, capsys):
+    lead = tmp_path / "short.npz"
+    save_take(lead, Take("short", standing_lead(2), 30.0))
+    assert main(generate_args(tmp_path, model_file, lead)) == 2
+    one_line_error(capsys, "the lead has 2 frames", "at least one unit (8 frames) is needed")
+    assert not (tmp_path / "out.npz").exists()
+
+
+def test_generate_warns_about_a_lead_in_millimetres(tmp_path, model_file, capsys):
+    lead = tmp_path / "mm.npz"
+    save_take(lead, Take("mm", standing_lead(16, unit=1000.0), 30.0))
+    assert main(generate_args(tmp_path, model_file, lead)) == 0
+    captured = capsys.readouterr()
+    warnings = [line for line in captured.err.splitlines() if "warning" in line]
+    assert warnings == [
+        f"dany generate: warning: {lead}: the lead is 1600 m tall: is it in millimetres? dany expects metres"
+    ]
+    assert "wrote" in captured.out
+    # a lead in metres gets no warning
+    save_take(lead, Take("m", standing_lead(16), 30.0))
+    assert main(generate_args(tmp_path, model_file, lead)) == 0
+    assert "warning" not in capsys.readouterr().err
+
+
+def test_a_text_file_named_npz_is_not_a_motion_file(tmp_path, model_file, capsys):
+    lead = tmp_path / "notes.npz"
+    lead.write_text("lead: 24 joints, see the README\n")
+    assert main(generate_args(tmp_path, model_file, lead)) == 2
+    err = one_line_error(capsys, f"{lead}: not a .npz motion file")
+    assert "allow_pickle" not in err

@@ -12,7 +12,6 @@ from dany.engine.evaluation.baselines import (
     AblationEngine,
     NearestNeighbour,
     copy_lead,
-    lead_target,
     mirror_lead,
     random_walk,
     run_engine,
@@ -146,7 +145,12 @@ def test_nn_retrieval_finds_the_real_partner_of_a_training_lead(model, tiny_data
 
 def test_copy_is_the_lead_target_and_mirror_its_mirror_image(model, tiny_data):
     lead = tiny_data.held_out[0].lead[:40]
-    np.testing.assert_allclose(root_relative(copy_lead(model, lead)), root_relative(lead_target(model, lead)))
+    copy = copy_lead(model, lead)
+    # seen facing its own way, the copy dances the lead's own pose, standing where the partner stands
+    np.testing.assert_allclose(canonical_pose(copy), canonical_pose(lead), atol=1e-4)
+    gap = np.linalg.norm((copy[:, 0] - lead[:, 0])[:, [0, 2]], axis=-1)
+    offset = np.hypot(model.placement.forward, model.placement.lateral)
+    np.testing.assert_allclose(np.median(gap), offset, atol=0.05)
     # seen facing its own way, the mirror partner is the lead's left/right mirror image
     np.testing.assert_allclose(
         canonical_pose(mirror_lead(model, lead)), mirror(canonical_pose(lead)), atol=1e-4
@@ -163,3 +167,15 @@ def test_user_errors(tiny_model_path, folders, capsys):
     # the tiny checkpoint has no held-out list: scoring its own training folder needs --held-out
     assert main([*base, "--data", str(train), "--train-data", str(train)]) == 2
     assert "--held-out" in capsys.readouterr().err
+
+
+def test_output_folder_is_made_only_inside_an_existing_folder(tiny_model_path, folders, tmp_path, capsys):
+    held, _ = folders
+    base = ["evaluate", "--checkpoint", str(tiny_model_path), "--data", str(held)]
+    assert main([*base, "--out", "/nonexistent/dir/eval"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "dany evaluate: error: --out /nonexistent/dir/eval: folder /nonexistent/dir does not exist"
+    assert not Path("/nonexistent").exists()
+    (tmp_path / "taken").write_text("a file, not a folder")
+    assert main([*base, "--out", str(tmp_path / "taken")]) == 2
+    assert "not a folder" in capsys.readouterr().err

@@ -443,3 +443,48 @@ def test_data_import_of_an_empty_folder_is_a_user_error(tmp_path, capsys):
     assert main(["data", "import", str(tmp_path / "empty"), "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err.strip()
     assert "no BVH" in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize("fps", ["0", "-30", "nan", "inf"])
+def test_data_import_with_a_bad_frame_rate_is_a_one_line_error(tmp_path, capsys, fps):
+    src = tmp_path / "src"
+    src.mkdir()
+    write_cmu_bvh(src / "60_01.bvh")
+    assert main(["data", "import", str(src), "--out", str(tmp_path / "out"), "--fps", fps]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("dany data: error: --fps must be a positive number") and len(err.splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_data_import_makes_its_output_folder_only_inside_an_existing_one(tmp_path, capsys):
+    src = tmp_path / "src"
+    src.mkdir()
+    write_cmu_bvh(src / "60_01.bvh")
+    assert main(["data", "import", str(src), "--out", "/nonexistent/dir/out"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "dany data: error: --out /nonexistent/dir/out: folder /nonexistent/dir does not exist"
+    assert not Path("/nonexistent").exists()
+    assert main(["data", "import", str(src), "--out", str(tmp_path / "new")]) == 0  # one level is made
+    assert (tmp_path / "new" / "60_01.npz").exists()
+
+
+def test_data_import_warns_when_a_pair_is_cut_to_the_shorter_dancer(tmp_path, capsys):
+    src = tmp_path / "src"
+    src.mkdir()
+    write_cmu_bvh(src / "60_01.bvh", frames=48)
+    write_cmu_bvh(src / "61_01.bvh", frames=80, x0=40.0)
+    assert main(["data", "import", str(src), "--out", str(tmp_path / "out")]) == 0
+    warnings = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    assert warnings == [
+        "dany data: warning: take_01: the lead 60_01.bvh has 12 frames, the partner 61_01.bvh 20; "
+        "both are cut to 12"
+    ]
+    assert len(read_npz(tmp_path / "out" / "take_01.npz")) == 12
+
+
+def test_data_import_help_points_at_the_contract(capsys):
+    with pytest.raises(SystemExit):
+        main(["data", "import", "--help"])
+    out = capsys.readouterr().out
+    assert "DESIGN.md" not in out and "docs/contracts.md" in out
+    assert (Path(__file__).resolve().parents[1] / "docs" / "contracts.md").is_file()
