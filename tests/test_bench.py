@@ -37,7 +37,7 @@ def test_quick_json_is_well_formed(tmp_path, tiny_model_path, capsys):
     [
         (["--units", "0"], "--units must be at least 1, got 0"),
         (["--threads", "0"], "--threads must be at least 1, got 0"),
-        (["--json", "/nonexistent/dir/b.json"], "folder /nonexistent/dir does not exist"),
+        (["--json", "/nonexistent/dir/b.json"], "folder /nonexistent does not exist"),
         (["--device", "tpu"], "unknown device 'tpu'"),
     ],
 )

@@ -15,7 +15,7 @@ import dany
 from dany.engine.model.danymodel import DanyModel, ModelConfig
 from dany.engine.model.denoiser import DenoiserConfig
 from dany.engine.model.vqvae import VQVAEConfig
-from dany.engine.motion.files import save_take
+from dany.engine.motion.files import read_npz, save_take
 from dany.engine.motion.take import Take
 from dany.live import cli
 from dany.live.cli import COMMANDS, main
@@ -237,7 +237,7 @@ def test_generate_refuses_an_output_folder_that_does_not_exist(tmp_path, model_f
         str(model_file),
     ]
     assert main(argv) == 2
-    one_line_error(capsys, "dany generate: error:", "folder /nonexistent/dir does not exist")
+    one_line_error(capsys, "dany generate: error:", "folder /nonexistent does not exist")
     assert not Path("/nonexistent").exists()
 
 
@@ -271,3 +271,13 @@ def test_a_text_file_named_npz_is_not_a_motion_file(tmp_path, model_file, capsys
     assert main(generate_args(tmp_path, model_file, lead)) == 2
     err = one_line_error(capsys, f"{lead}: not a .npz motion file")
     assert "allow_pickle" not in err
+
+
+def test_generate_creates_one_missing_output_folder(tmp_path, model_file, capsys):
+    lead = tmp_path / "lead.npz"
+    save_take(lead, Take("lead", standing_lead(16), 30.0))
+    args = generate_args(tmp_path, model_file, lead)
+    out = tmp_path / "out" / "partner.npz"  # `--out out/partner.npz` in a fresh clone
+    args[args.index("--out") + 1] = str(out)
+    assert main(args) == 0
+    assert read_npz(out).partner.shape == (16, 24, 3)

@@ -13,9 +13,13 @@ from dany.engine.errors import UserError
 
 
 def check_out_file(path: Path, option: str = "--out") -> None:
-    """An output file's folder must exist: a typo must not create folders wherever it points."""
-    if not path.resolve().parent.is_dir():
-        raise UserError(f"{option} {path}: folder {path.parent} does not exist")
+    """Make an output file's folder ready: a missing folder is created, but only inside one that
+    exists (`--out out/x.npz` in a fresh clone works; a typo must not create folders wherever it
+    points)."""
+    folder = path.resolve().parent
+    if not folder.is_dir():
+        check_out_dir(folder, option)
+        folder.mkdir()
 
 
 def check_out_dir(path: Path, option: str = "--out") -> None:
@@ -23,7 +27,7 @@ def check_out_dir(path: Path, option: str = "--out") -> None:
     if path.exists() and not path.is_dir():
         raise UserError(f"{option} {path}: not a folder")
     if not path.exists() and not path.resolve().parent.is_dir():
-        raise UserError(f"{option} {path}: folder {path.parent} does not exist")
+        raise UserError(f"{option} {path}: folder {path.resolve().parent} does not exist")
 
 
 def check_at_least(value: int | None, low: int, option: str) -> None:

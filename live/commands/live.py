@@ -32,6 +32,7 @@ from dany.live.addresses import (
     parse_address,
     parse_destinations,
 )
+from dany.live.commands.common import check_out_file
 from dany.live.commands.generate import add_model_options, controls_from, load_model
 
 if TYPE_CHECKING:
@@ -169,8 +170,7 @@ def _check(args: argparse.Namespace) -> tuple[tuple[str, int], list[tuple[str, i
     if args.record is not None:
         if args.record.suffix != ".npz":
             raise UserError(f"--record {args.record}: the recording must be a .npz file")
-        if not args.record.resolve().parent.is_dir():
-            raise UserError(f"--record {args.record}: folder {args.record.parent} does not exist")
+        check_out_file(args.record, "--record")
     if args.play and args.music is None:
         raise UserError("--play needs --music FILE")
     return listen, destinations

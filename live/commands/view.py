@@ -9,6 +9,7 @@ from pathlib import Path
 
 from dany.engine.errors import UserError
 from dany.live.addresses import parse_address
+from dany.live.commands.common import check_out_file
 
 WINDOW_SIZE = (1280, 720)
 GIF_SIZE = (640, 360)
@@ -51,8 +52,8 @@ def run(args: argparse.Namespace) -> int:
     if args.max_frames is not None and args.max_frames < 1:
         raise UserError("--max-frames must be at least 1")
     out = args.png or args.video or args.gif
-    if out is not None and not out.resolve().parent.is_dir():
-        raise UserError(f"{out}: folder {out.parent} does not exist")
+    if out is not None:
+        check_out_file(out, "--png" if args.png else "--video" if args.video else "--gif")
     clip = load_clip(args.file)
     if not 0 <= args.frame < len(clip):
         raise UserError(f"--frame {args.frame} is outside the take (0..{len(clip) - 1})")
