@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dany.engine.motion.skeleton import NUM_JOINTS
+
 
 @dataclass(frozen=True, eq=False)  # arrays inside: compare fields explicitly
 class UnitResult:
@@ -34,7 +36,7 @@ class UnitResult:
     frames: np.ndarray | None = None  # (f,) int model-frame indices (live)
     times: np.ndarray | None = None  # (f,) float lead times of those frames (live)
     held: np.ndarray | None = None  # (f,) bool: the lead had stopped, its last pose held (live)
-    music: np.ndarray | None = None  # (f, 419) features the unit was generated with
+    music: np.ndarray | None = None  # (f, MUSIC_DIM) features the unit was generated with
     partner_codes: tuple[int, int] | None = None  # (upper, lower) code indices
     lead_codes: tuple[int, int] | None = None
 
@@ -51,7 +53,7 @@ class UnitResult:
         bad = len(set(lengths.values())) > 1
         for key in ("partner", "lead"):
             a = arrays[key]
-            bad |= a is not None and np.shape(a)[1:] != (24, 3)
+            bad |= a is not None and np.shape(a)[1:] != (NUM_JOINTS, 3)
         if bad:
             shapes = ", ".join(f"{k} {np.shape(v)}" for k, v in arrays.items() if v is not None)
             raise ValueError(f"unit {self.index}: arrays of different lengths or shapes ({shapes})")
