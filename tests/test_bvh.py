@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from dany.engine.errors import MotionFormatError
-from dany.engine.motion.bvh import forward_kinematics, parse_bvh, rest_height
+from dany.engine.motion.bvh import bvh_units, forward_kinematics, parse_bvh, rest_height, rest_positions
 from dany.engine.motion.files import STATURE_M, load_pair, read_bvh, read_npz
 from dany.engine.motion.skeleton import FEET, HEAD, JOINT_NAMES
 
@@ -142,9 +142,118 @@ def test_read_bvh_with_joint_map_gives_smpl_joints_in_metres(tmp_path):
     np.testing.assert_allclose(joints[:4, 0], HAND_EXPECTED[:, 0], atol=1e-5)
     mean = 0.5 * (HAND_EXPECTED[:, 1] + HAND_EXPECTED[:, 2])
     np.testing.assert_allclose(joints[:4, JOINT_NAMES.index("spine3")], mean, atol=1e-5)
-    # Default scale maps the rest stature (1 file unit here) to STATURE_M.
-    scaled, _ = read_bvh(path, joint_map=jmap)
+    # Default scale maps the rest stature (1 file unit here: no unit) to STATURE_M, with a warning.
+    with pytest.warns(UserWarning, match="tiny.bvh: the rest pose is 1 units tall.*rescaled to 1.7 m"):
+        scaled, _ = read_bvh(path, joint_map=jmap)
     np.testing.assert_allclose(scaled, joints * STATURE_M, atol=1e-5)
+
+
+# Bandai-Namco / MotionBuilder style: 6 channels on every joint, the position values repeating
+# the OFFSETs (the joints' local translations), in centimetres.
+SIX_CHANNEL_HIERARCHY = """HIERARCHY
+ROOT Hips
+{
+  OFFSET 0 95 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+  JOINT Spine
+  {
+    OFFSET 0 12 -1
+    CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+    JOINT Head
+    {
+      OFFSET 0 50 2
+      CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+      End Site
+      {
+        OFFSET 0 20 0
+      }
+    }
+  }
+  JOINT LeftUpLeg
+  {
+    OFFSET 9 -5 0
+    CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+    JOINT LeftLeg
+    {
+      OFFSET 0 -42 1
+      CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+      JOINT LeftFoot
+      {
+        OFFSET 0 -40 -2
+        CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+        End Site
+        {
+          OFFSET 0 -6 12
+        }
+      }
+    }
+  }
+}
+"""
+SIX_OFFSETS = np.array(
+    [[0, 95, 0], [0, 12, -1], [0, 50, 2], [9, -5, 0], [0, -42, 1], [0, -40, -2]], dtype=float
+)
+
+
+def test_position_channels_are_the_local_translation_on_every_joint(tmp_path):
+    """Each joint's position channels replace its OFFSET (not add to it): bones keep their length."""
+    rotations = np.array(
+        [[0, 0, 0] * 6, [10, -20, 30, 5, 15, -25, 0, 40, 0, -30, 0, 10, 0, 60, 0, 20, -10, 0]], float
+    )
+    motion = np.zeros((2, 36))
+    for j in range(6):
+        motion[:, 6 * j : 6 * j + 3] = SIX_OFFSETS[j]
+        motion[:, 6 * j + 3 : 6 * j + 6] = rotations[:, 3 * j : 3 * j + 3]
+    motion[1, :3] = [30, 90, -20]  # the root moves: its channels are where it is
+    bvh = parse_bvh(write_bvh(tmp_path / "bandai.bvh", motion, hierarchy=SIX_CHANNEL_HIERARCHY))
+    world = forward_kinematics(bvh)
+    names = bvh.names  # Hips Spine Head Head.end LeftUpLeg LeftLeg LeftFoot LeftFoot.end
+    # The rest frame: the pelvis 95 cm up (not 190), the foot 8 cm above the floor.
+    np.testing.assert_allclose(world[0, 0], [0, 95, 0])
+    np.testing.assert_allclose(world[0, names.index("LeftFoot")], [9, 8, -1])
+    np.testing.assert_allclose(world[1, 0], [30, 90, -20])
+    bones = [("Spine", "Hips"), ("Head", "Spine"), ("LeftUpLeg", "Hips"), ("LeftLeg", "LeftUpLeg")]
+    for k, (child, parent) in enumerate([*bones, ("LeftFoot", "LeftLeg")], start=1):
+        lengths = np.linalg.norm(world[:, names.index(child)] - world[:, names.index(parent)], axis=1)
+        np.testing.assert_allclose(lengths, np.linalg.norm(SIX_OFFSETS[k]), rtol=1e-9)
+    # The rest pose is the OFFSETs alone, whatever the channels hold: toe tip 2 cm, head top 177 cm.
+    np.testing.assert_allclose(rest_positions(bvh)[names.index("Head")], [0, 157, 1])
+    assert rest_height(bvh) == pytest.approx(175.0)
+    units = bvh_units(bvh, STATURE_M)
+    assert (units.unit, units.scale, units.notice) == ("centimetres", 0.01, None)
+
+
+def test_position_channels_on_some_axes_keep_the_offset_on_the_others(tmp_path):
+    hierarchy = TINY_HIERARCHY.replace(
+        "OFFSET 0 1 0\n    CHANNELS 3 Zrotation", "OFFSET 0 1 0\n    CHANNELS 4 Yposition Zrotation"
+    )
+    motion = np.insert(TINY_MOTION[[0]], 6, 2.5, axis=1)  # the spine's Yposition: 2.5
+    world = forward_kinematics(parse_bvh(write_bvh(tmp_path / "ypos.bvh", motion, hierarchy=hierarchy)))
+    np.testing.assert_allclose(world[0, 1], [1, 4.5, 3])
+
+
+@pytest.mark.parametrize(
+    ("factor", "unit", "scale"),
+    [
+        (1.7, "metres", 1.0),
+        (170.0, "centimetres", 0.01),
+        (67.0, "inches", 0.0254),
+        (1700.0, "millimetres", 0.001),
+    ],
+)
+def test_units_are_told_from_the_stature(tmp_path, factor, unit, scale):
+    hierarchy = TINY_HIERARCHY.replace("OFFSET 0 1 0", f"OFFSET 0 {factor} 0")
+    bvh = parse_bvh(write_bvh(tmp_path / "tall.bvh", TINY_MOTION, hierarchy=hierarchy))
+    units = bvh_units(bvh, STATURE_M)
+    assert (units.unit, units.scale, units.notice) == (unit, scale, None)
+    assert units.stature == pytest.approx(factor)
+
+
+def test_cmu_units_rescale_silently():
+    units = bvh_units(parse_bvh(LEAD_EXCERPT), STATURE_M, "CMU")
+    assert units.unit == "rescaled" and units.notice is None
+    assert units.scale == pytest.approx(STATURE_M / units.stature)
+    assert bvh_units(parse_bvh(LEAD_EXCERPT), STATURE_M).notice is not None  # another rig would be told
 
 
 def test_read_bvh_resamples_to_requested_rate(tmp_path):

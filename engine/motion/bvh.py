@@ -1,4 +1,11 @@
-"""BVH reading: hierarchy, forward kinematics, and mapping a skeleton to SMPL-24."""
+"""BVH reading: hierarchy, forward kinematics, units, and mapping a skeleton to SMPL-24.
+
+Position channels, on the root or on any joint, are the joint's local translation: where
+a joint has them they replace its OFFSET (as Blender's importer reads them; files with
+position channels on every joint, such as Bandai-Namco's and many MotionBuilder exports,
+repeat the offset there). The rest pose (`rest_positions`, `rest_height`) is built from
+the OFFSETs alone.
+"""
 
 from __future__ import annotations
 
@@ -9,11 +16,12 @@ from pathlib import Path
 import numpy as np
 
 from dany.engine.errors import MotionFormatError
+from dany.engine.motion.rigs import JointMap, SkeletonMatch, match_skeleton
 from dany.engine.motion.skeleton import JOINT_NAMES
 
-# CMU salsa skeleton (subjects 60/61) -> SMPL-24. A value names a BVH joint, "<joint>.end"
-# its end site, or a list of names whose positions are averaged.
-CMU_TO_SMPL: dict[str, str | list[str]] = {
+# CMU salsa skeleton (subjects 60/61) -> SMPL-24, as `match_skeleton` finds it. A value names
+# a BVH joint, "<joint>.end" its end site, or a list of names whose positions are averaged.
+CMU_TO_SMPL: JointMap = {
     "pelvis": "hip",
     "left_hip": "lThigh",
     "right_hip": "rThigh",
@@ -157,7 +165,11 @@ def _axis_rotation(axis: str, degrees: np.ndarray) -> np.ndarray:
 
 
 def forward_kinematics(bvh: Bvh) -> np.ndarray:
-    """World positions (T, n_joints, 3) of every joint and end site, in file units."""
+    """World positions (T, n_joints, 3) of every joint and end site, in file units.
+
+    A joint's local translation is its OFFSET, but along each axis it has a position
+    channel for, the channel's value; its rotation channels compose in the order listed.
+    """
     n_frames = bvh.motion.shape[0]
     rot = np.zeros((len(bvh.joints), n_frames, 3, 3))
     pos = np.zeros((len(bvh.joints), n_frames, 3))
@@ -170,7 +182,7 @@ def forward_kinematics(bvh: Bvh) -> np.ndarray:
             col += 1
             axis, kind = ch[0].upper(), ch[1:].lower()
             if kind == "position":
-                local_pos[:, "XYZ".index(axis)] += values
+                local_pos[:, "XYZ".index(axis)] = values
             elif kind == "rotation":
                 # BVH channel order is the order rotations compose (intrinsic).
                 local_rot = local_rot @ _axis_rotation(axis, values)
@@ -185,15 +197,69 @@ def forward_kinematics(bvh: Bvh) -> np.ndarray:
     return pos.transpose(1, 0, 2)
 
 
+def rest_positions(bvh: Bvh) -> np.ndarray:
+    """Positions (n_joints, 3) of the rest pose: OFFSETs only, no rotations, no channel values."""
+    pos = np.zeros((len(bvh.joints), 3))
+    for j, joint in enumerate(bvh.joints):
+        pos[j] = joint.offset if joint.parent < 0 else pos[joint.parent] + joint.offset
+    return pos
+
+
 def rest_height(bvh: Bvh) -> float:
-    """Stature of the rest pose (all rotations zero) in file units."""
-    rest = Bvh(bvh.joints, bvh.frame_time, np.zeros((1, bvh.motion.shape[1])))
-    pts = forward_kinematics(rest)[0]
+    """Stature of the rest pose (OFFSETs only) in file units: its vertical extent."""
+    pts = rest_positions(bvh)
     return float(pts[:, 1].max() - pts[:, 1].min())
 
 
-def load_joint_map(path: str | Path) -> dict[str, str | list[str]]:
-    """A joint-map file: JSON object from SMPL-24 joint name to BVH joint name(s)."""
+# (unit, metres per file unit, the rest stature range in file units that says the file is in it)
+UNIT_STATURES: tuple[tuple[str, float, float, float], ...] = (
+    ("metres", 1.0, 1.4, 2.1),
+    ("centimetres", 0.01, 140.0, 210.0),
+    ("inches", 0.0254, 55.0, 83.0),
+    ("millimetres", 0.001, 1400.0, 2100.0),
+)
+KNOWN_RESCALED = ("CMU",)  # rigs whose files come in their own units (CMU's "scaled" BVH, stature ~1.2)
+
+
+@dataclass(frozen=True)
+class BvhUnits:
+    """How a BVH's units become metres (`bvh_units`)."""
+
+    scale: float  # metres per file unit
+    unit: str  # a unit of UNIT_STATURES, or "rescaled" (the stature mapped to a standard one)
+    stature: float  # the rest pose's stature in file units
+    notice: str | None = None  # one line to warn with when the file was rescaled for want of a unit
+
+
+def bvh_units(bvh: Bvh, stature_m: float, naming: str | None = None, source: str = "BVH") -> BvhUnits:
+    """The file's unit, told from the rest pose's stature; else a rescale to stature_m.
+
+    A stature of 1.4-2.1 file units is metres, 140-210 centimetres, 55-83 inches,
+    1400-2100 millimetres. Any other is rescaled so that the rest pose is stature_m tall,
+    with a notice, except for rigs in KNOWN_RESCALED (CMU), whose units are known not to be
+    any of these.
+    """
+    stature = rest_height(bvh)
+    for unit, metres, low, high in UNIT_STATURES:
+        if low <= stature <= high:
+            return BvhUnits(metres, unit, stature)
+    if stature <= 0:
+        raise MotionFormatError(f"{source}: the rest pose has no height (all OFFSETs level)")
+    notice = None
+    if naming not in KNOWN_RESCALED:
+        notice = (
+            f"{source}: the rest pose is {stature:.4g} units tall, no person's height in metres, "
+            f"centimetres or inches; rescaled to {stature_m} m (give a scale to override)"
+        )
+    return BvhUnits(stature_m / stature, "rescaled", stature, notice)
+
+
+def load_joint_map(path: str | Path) -> JointMap:
+    """A joint-map file: JSON object from SMPL-24 joint name to BVH joint name(s).
+
+    A value is a joint name (`"<joint>.end"` for its End Site), a list of names whose
+    positions are averaged, or an object of names and weights (summing to 1).
+    """
     path = Path(path)
     try:
         mapping = json.loads(path.read_text())
@@ -204,31 +270,67 @@ def load_joint_map(path: str | Path) -> dict[str, str | list[str]]:
     unknown = sorted(set(mapping) - set(JOINT_NAMES))
     if unknown:
         raise MotionFormatError(f"{path}: not SMPL-24 joint names: {', '.join(unknown)}")
+    for joint, src in mapping.items():
+        ok = isinstance(src, str) or (isinstance(src, list) and src and all(isinstance(n, str) for n in src))
+        ok = ok or (
+            isinstance(src, dict)
+            and src
+            and all(isinstance(w, (int, float)) and not isinstance(w, bool) for w in src.values())
+        )
+        if not ok:
+            raise MotionFormatError(
+                f"{path}: {joint} maps to {src!r}; give a joint name, a list of names or {{name: weight}}"
+            )
     return mapping
 
 
-def guess_joint_map(bvh: Bvh) -> dict[str, str | list[str]] | None:
-    """The built-in map whose joint names the file has (the CMU skeleton), else None."""
-    names = set(bvh.names)
-    needed = {n for v in CMU_TO_SMPL.values() for n in ([v] if isinstance(v, str) else v)}
-    return CMU_TO_SMPL if needed <= names else None
+def match_bvh(bvh: Bvh, source: str = "BVH") -> SkeletonMatch:
+    """The SMPL-24 map of a known rig, found by joint names (`rigs.match_skeleton`).
+
+    Raises MotionFormatError naming source when the skeleton is not, or only partly,
+    recognised (the message asks for a joint map).
+    """
+    parents = [j.parent for j in bvh.joints]
+    ends = [j.name.endswith(".end") and not j.channels for j in bvh.joints]
+    return match_skeleton(bvh.names, parents, rest_positions(bvh), ends, source)
 
 
-def to_smpl(bvh: Bvh, joint_map: dict[str, str | list[str]], source: str = "BVH") -> np.ndarray:
-    """SMPL-24 joint positions (T,24,3) in file units; unmapped joints are named in the error."""
+def guess_joint_map(bvh: Bvh) -> JointMap | None:
+    """The SMPL-24 map of a recognised rig (CMU, Mixamo, ...; see rigs.py), else None.
+
+    A skeleton that looks like a known rig but lacks joints raises MotionFormatError.
+    """
+    try:
+        return match_bvh(bvh).joint_map
+    except MotionFormatError as exc:
+        if "not recognised" in str(exc):
+            return None
+        raise
+
+
+def _sources(src: object) -> list[str]:
+    return [src] if isinstance(src, str) else list(src)  # a list, or a dict's keys
+
+
+def to_smpl(bvh: Bvh, joint_map: JointMap, source: str = "BVH") -> np.ndarray:
+    """SMPL-24 joint positions (T,24,3) in file units; unmapped joints are named in the error.
+
+    A map value is a joint name, a list of names (their mean) or {name: weight} (a weighted sum).
+    """
     missing = [n for n in JOINT_NAMES if n not in joint_map]
     if missing:
         raise MotionFormatError(f"{source}: joint map leaves SMPL joints unmapped: {', '.join(missing)}")
     index = {name: k for k, name in enumerate(bvh.names)}
-    absent = sorted(
-        {n for v in joint_map.values() for n in ([v] if isinstance(v, str) else v) if n not in index}
-    )
+    absent = sorted({n for v in joint_map.values() for n in _sources(v) if n not in index})
     if absent:
         raise MotionFormatError(f"{source}: joints not in the file: {', '.join(absent)}")
     world = forward_kinematics(bvh)
     out = np.empty((world.shape[0], len(JOINT_NAMES), 3))
     for j, name in enumerate(JOINT_NAMES):
         src = joint_map[name]
-        cols = [index[src]] if isinstance(src, str) else [index[s] for s in src]
-        out[:, j] = world[:, cols].mean(axis=1)
+        if isinstance(src, dict):
+            out[:, j] = sum(float(w) * world[:, index[s]] for s, w in src.items())
+        else:
+            cols = [index[s] for s in _sources(src)]
+            out[:, j] = world[:, cols].mean(axis=1)
     return out

@@ -19,7 +19,7 @@ import numpy as np
 from scipy.signal import resample_poly
 
 from dany.engine.errors import MotionFormatError
-from dany.engine.motion.bvh import guess_joint_map, load_joint_map, parse_bvh, rest_height, to_smpl
+from dany.engine.motion.bvh import bvh_units, load_joint_map, match_bvh, parse_bvh, rest_height, to_smpl
 from dany.engine.motion.skeleton import JOINT_NAMES, NUM_JOINTS
 from dany.engine.motion.take import Take
 from dany.engine.music.layout import MUSIC_DIM
@@ -71,20 +71,25 @@ def read_bvh(
 ) -> tuple[np.ndarray, float]:
     """SMPL-24 joints (T,24,3) in metres and the frame rate from a BVH file.
 
-    The CMU skeleton is recognised by its joint names; another skeleton needs a joint
-    map file. `scale` converts file units to metres; by default it maps the rest
-    pose's stature to STATURE_M.
+    Common rigs (CMU, Mixamo, Unity, LAFAN1, Rokoko, ..., dany's own; engine/motion/rigs.py)
+    are recognised by their joint names; another skeleton needs a joint map file. `scale`
+    converts file units to metres; by default the unit is told from the rest pose's
+    stature (metres, centimetres, inches), else the stature is mapped to STATURE_M
+    (with a warning, but for CMU's files).
     """
     bvh = parse_bvh(path)
-    mapping = load_joint_map(joint_map) if joint_map else guess_joint_map(bvh)
-    if mapping is None:
-        raise MotionFormatError(
-            f"{path}: skeleton not recognised (joints {', '.join(bvh.names[:6])}, ...); "
-            "give a joint map file (--joint-map) from SMPL-24 names to this file's joints"
-        )
+    naming = None
+    if joint_map:
+        mapping = load_joint_map(joint_map)
+    else:
+        match = match_bvh(bvh, str(path))
+        mapping, naming = match.joint_map, match.naming
     joints = to_smpl(bvh, mapping, str(path))
     if scale is None:
-        scale = STATURE_M / rest_height(bvh)
+        units = bvh_units(bvh, STATURE_M, naming, str(path))
+        if units.notice:
+            warnings.warn(units.notice, stacklevel=2)
+        scale = units.scale
     joints = (joints * scale).astype(np.float32)
     joints = _check_joints(joints, str(path), "motion")
     if fps is not None:
