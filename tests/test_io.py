@@ -303,7 +303,7 @@ def write_aist(folder: Path, frames: int = 120, unit: float = 1.0, music_frames:
 
 def test_aist_m_reader_resamples_to_30_fps_with_music(tmp_path):
     path = write_aist(tmp_path)
-    take = read_aist_m(path, fps=30.0, music_dir=tmp_path / "music_dir")
+    take = read_aist_m(path, fps=30.0, music_dir=tmp_path / "music_dir", allow_pickle=True)
     assert take.fps == 30.0
     assert take.lead.shape == take.partner.shape == (60, 24, 3)
     assert take.music.shape == (60, 419)
@@ -316,14 +316,14 @@ def test_aist_m_reader_resamples_to_30_fps_with_music(tmp_path):
 
 def test_aist_m_in_centimetres_is_read_in_metres(tmp_path):
     path = write_aist(tmp_path, unit=100.0)
-    take = read_aist_m(path, music_dir=tmp_path / "music_dir")
+    take = read_aist_m(path, music_dir=tmp_path / "music_dir", allow_pickle=True)
     assert take.fps == 60.0 and len(take) == 120
     np.testing.assert_allclose(take.lead.reshape(120, 72), aist_dancers()[0], atol=1e-5)
 
 
 def test_aist_m_music_is_padded_to_the_motion(tmp_path):
     path = write_aist(tmp_path, music_frames=100)
-    take = read_aist_m(path, music_dir=tmp_path / "music_dir")
+    take = read_aist_m(path, music_dir=tmp_path / "music_dir", allow_pickle=True)
     assert take.music.shape == (120, 419)
     assert np.array_equal(take.music[100:], np.repeat(take.music[99:100], 20, 0))
 
@@ -331,7 +331,7 @@ def test_aist_m_music_is_padded_to_the_motion(tmp_path):
 def test_aist_m_found_by_load_take_with_music_folder_beside_it(tmp_path):
     path = write_aist(tmp_path)
     (tmp_path / "music_dir").rename(tmp_path / "music")
-    take = load_take(path, 30.0)
+    take = load_take(path, 30.0, allow_pickle=True)
     assert take.lead.shape == (60, 24, 3) and take.music is not None and take.music.shape == (60, 419)
 
 
@@ -339,14 +339,14 @@ def test_aist_m_missing_music_file_is_named(tmp_path):
     path = write_aist(tmp_path)
     (tmp_path / "music_dir" / "mBR2.json").unlink()
     with pytest.raises(MotionFormatError, match="mBR2.json"):
-        read_aist_m(path, music_dir=tmp_path / "music_dir")
+        read_aist_m(path, music_dir=tmp_path / "music_dir", allow_pickle=True)
 
 
 def test_aist_m_missing_key_names_the_file(tmp_path):
     path = tmp_path / "half.npy"
     np.save(path, {"leader_name": AIST_NAME, "lead_dancer": aist_dancers()[0]})
     with pytest.raises(MotionFormatError, match="half.npy.*partner_dancer"):
-        read_aist_m(path)
+        read_aist_m(path, allow_pickle=True)
 
 
 @pytest.mark.parametrize(
@@ -356,14 +356,14 @@ def test_unreadable_aist_m_file_names_it(tmp_path, name, content):
     path = tmp_path / name
     path.write_bytes(content)
     with pytest.raises(MotionFormatError, match=f"{name}.*not a readable AIST-M file"):
-        load_take(path)
+        load_take(path, allow_pickle=True)
 
 
 def test_aist_m_bad_music_shape_is_named(tmp_path):
     path = write_aist(tmp_path)
     (tmp_path / "music_dir" / "mBR2.json").write_text(json.dumps({"music_array": [[0.0] * 418] * 5}))
     with pytest.raises(MotionFormatError, match=r"mBR2.json.*\(5, 418\)"):
-        read_aist_m(path, music_dir=tmp_path / "music_dir")
+        read_aist_m(path, music_dir=tmp_path / "music_dir", allow_pickle=True)
 
 
 # ---- finding takes and `dany data import` -------------------------------------------------------

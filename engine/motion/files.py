@@ -135,6 +135,10 @@ def read_npz(path: str | Path, fps: float | None = None) -> Take:
         with np.load(path, allow_pickle=False) as f:
             data = {k: f[k] for k in f.files}
     except _LOAD_ERRORS as exc:
+        if isinstance(exc, ValueError) and "allow_pickle" in str(exc):
+            raise MotionFormatError(
+                f"{path}: holds Python objects (pickles); dany never unpickles a .npz"
+            ) from exc
         raise MotionFormatError(f"{path}: not a readable .npz motion file ({exc})") from exc
     if "lead" not in data:
         raise MotionFormatError(f"{path}: no 'lead' array (keys: {', '.join(sorted(data)) or 'none'})")
@@ -178,18 +182,66 @@ def _music_id(sequence_name: str) -> str:
     return parts[6]
 
 
-def read_aist_m(path: str | Path, fps: float | None = None, music_dir: str | Path | None = None) -> Take:
-    """An AIST-M Lead-Partner file (a pickle: only for files the user names) and its music JSON.
+PICKLE_FLAG = "--aist-m"  # the command-line flag that lets a user name a trusted AIST-M pickle
+
+
+def pickle_refused(path: Path) -> MotionFormatError:
+    """The one-line refusal for a pickle the user did not ask for by name."""
+    return MotionFormatError(
+        f"{path}: not read: AIST-M .pkl/.npy files are Python pickles, which run code when loaded; "
+        f"if you trust this file, pass {PICKLE_FLAG} (`dany data import FOLDER {PICKLE_FLAG} --out OUT` "
+        "converts a folder of them to .npz)"
+    )
+
+
+def _aist_arrays(path: Path, allow_pickle: bool) -> dict:
+    """The key -> value mapping of an AIST-M file; pickles only with allow_pickle, never from a .npz."""
+    if path.suffix.lower() == ".npz":
+        # A .npz never unpickles: its object members (a planted pickle) are refused, plain ones read.
+        try:
+            with np.load(path, allow_pickle=False) as f:
+                return {k: f[k] for k in f.files}
+        except ValueError as exc:
+            if "allow_pickle" in str(exc):
+                msg = f"{path}: holds Python objects (pickles); dany never unpickles a .npz"
+                raise MotionFormatError(msg) from exc
+            raise MotionFormatError(f"{path}: not a readable AIST-M file ({exc})") from exc
+        except _LOAD_ERRORS as exc:
+            raise MotionFormatError(f"{path}: not a readable AIST-M file ({exc})") from exc
+    if not allow_pickle:
+        # A plain (non-object) .npy array needs no pickle, but an AIST-M file is a dict: refuse
+        # before numpy falls back to unpickling whatever the file holds.
+        raise pickle_refused(path)
+    try:
+        raw = np.load(path, allow_pickle=True)
+        data = raw.item() if isinstance(raw, np.ndarray) and raw.dtype == object else raw
+    except (*_LOAD_ERRORS, pickle.UnpicklingError) as exc:
+        raise MotionFormatError(f"{path}: not a readable AIST-M file ({exc})") from exc
+    if not isinstance(data, dict):
+        kind = type(data).__name__
+        raise MotionFormatError(f"{path}: not a readable AIST-M file (holds a {kind}, not a dict)")
+    return data
+
+
+def read_aist_m(
+    path: str | Path,
+    fps: float | None = None,
+    music_dir: str | Path | None = None,
+    *,
+    allow_pickle: bool = False,
+) -> Take:
+    """An AIST-M Lead-Partner file and its music JSON.
+
+    AIST-M's own files are pickles (.pkl/.npy), which can run code when loaded: they are
+    read only with allow_pickle, which the commands pass only from their `--aist-m` flag,
+    for files the user names. An AIST-M-like .npz (the same keys as plain arrays) is read
+    without pickles; a .npz is never unpickled.
 
     Music features come from `music_dir/<music id>.json` (`music_array`, (T,419));
     without music_dir, a `music` folder beside the file or its parent is used if present.
     """
     path = Path(path)
-    try:
-        raw = np.load(path, allow_pickle=True)
-        data = raw.item() if isinstance(raw, np.ndarray) and raw.dtype == object else dict(raw)
-    except (*_LOAD_ERRORS, pickle.UnpicklingError) as exc:
-        raise MotionFormatError(f"{path}: not a readable AIST-M file ({exc})") from exc
+    data = _aist_arrays(path, allow_pickle)
     for key in ("leader_name", "lead_dancer", "partner_dancer"):
         if key not in data:
             raise MotionFormatError(f"{path}: AIST-M file lacks '{key}'")
@@ -231,9 +283,10 @@ def read_music_json(path: str | Path, n_frames: int | None = None) -> np.ndarray
 
 
 def _is_aist_m(path: Path) -> bool:
-    if path.suffix in (".pkl", ".npy"):
+    suffix = path.suffix.lower()
+    if suffix in (".pkl", ".npy"):
         return True
-    if path.suffix == ".npz":
+    if suffix == ".npz":  # listing a zip's members unpickles nothing
         try:
             with np.load(path, allow_pickle=False) as f:
                 return "lead_dancer" in f.files
@@ -248,8 +301,13 @@ def load_take(
     *,
     joint_map: str | Path | None = None,
     music_dir: str | Path | None = None,
+    allow_pickle: bool = False,
 ) -> Take:
-    """Read any supported motion file (BVH, dany .npz, AIST-M) as a Take at fps."""
+    """Read any supported motion file (BVH, dany .npz, AIST-M) as a Take at fps.
+
+    allow_pickle: read AIST-M .pkl/.npy pickles (only for a file the user named with
+    `--aist-m`); without it they are refused. A .npz is never unpickled.
+    """
     path = Path(path)
     if not path.exists():
         raise MotionFormatError(f"{path}: no such file")
@@ -258,7 +316,7 @@ def load_take(
         lead, src_fps = read_bvh(path, fps, joint_map)
         return Take(path.stem, lead, src_fps)
     if _is_aist_m(path):
-        return read_aist_m(path, fps, music_dir)
+        return read_aist_m(path, fps, music_dir, allow_pickle=allow_pickle)
     if suffix == ".npz":
         return read_npz(path, fps)
     raise MotionFormatError(f"{path}: unknown motion format (expected .bvh, .npz, or an AIST-M .pkl/.npy)")

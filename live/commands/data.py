@@ -29,6 +29,11 @@ def configure(p: argparse.ArgumentParser) -> None:
     imp.add_argument("--fps", type=float, default=30.0, help="frame rate to resample to (default 30)")
     imp.add_argument("--joint-map", type=Path, help="JSON map from SMPL-24 names to this skeleton's joints")
     imp.add_argument("--music-dir", type=Path, help="AIST-M music feature folder (<music id>.json)")
+    imp.add_argument(
+        "--aist-m",
+        action="store_true",
+        help="the folder's .pkl/.npy files are trusted AIST-M pickles: read them (a pickle can run code)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -50,7 +55,13 @@ def run(args: argparse.Namespace) -> int:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             take = load_pair(
-                name, lead_path, partner_path, args.fps, joint_map=args.joint_map, music_dir=args.music_dir
+                name,
+                lead_path,
+                partner_path,
+                args.fps,
+                joint_map=args.joint_map,
+                music_dir=args.music_dir,
+                allow_pickle=args.aist_m,
             )
         for warning in caught:
             tqdm.write(f"dany data: warning: {warning.message}", file=sys.stderr)

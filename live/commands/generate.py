@@ -60,6 +60,11 @@ def load_model(args: argparse.Namespace):
 
 def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lead", type=Path, required=True, help="lead motion: BVH, dany .npz or AIST-M file")
+    p.add_argument(
+        "--aist-m",
+        action="store_true",
+        help="--lead is a trusted AIST-M pickle (.pkl/.npy): read it (a pickle can run code; never for a .npz)",
+    )
     p.add_argument("--music", type=Path, help="music file (default: the file's own music, else lead-only)")
     p.add_argument(
         "--percussion", action="store_true", help="use a percussion track on the lead's footwork beat"
@@ -86,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     from dany.engine.runtime.offline import generate
 
     model = load_model(args)
-    take = load_take(args.lead, model.cfg.fps, joint_map=args.joint_map)
+    take = load_take(args.lead, model.cfg.fps, joint_map=args.joint_map, allow_pickle=args.aist_m)
     f = model.cfg.unit_frames
     if len(take) < f:
         raise UserError(

@@ -32,6 +32,11 @@ PLAYBACK_RATE = 48000  # Hz: the music is decoded at a rate every sound card pla
 def configure(p: argparse.ArgumentParser) -> None:
     """Add replay's arguments to its subparser."""
     p.add_argument("file", type=Path, help="motion file with a lead: BVH, dany .npz or AIST-M")
+    p.add_argument(
+        "--aist-m",
+        action="store_true",
+        help="the file is a trusted AIST-M pickle (.pkl/.npy): read it (a pickle can run code; never for a .npz)",
+    )
     p.add_argument("--music", type=Path, help="also play this audio file through the speakers")
     p.add_argument(
         "--osc-out",
@@ -74,7 +79,7 @@ def _load_lead(args: argparse.Namespace) -> tuple:
     """(lead (T, 24, 3), fps, name) as it will be sent."""
     from dany.engine.motion.files import load_take, resample, stature_notice
 
-    take = load_take(args.file, fps=None)
+    take = load_take(args.file, fps=None, allow_pickle=args.aist_m)
     if (notice := stature_notice(take.lead)) is not None:
         warn("replay", f"{args.file}: {notice}")
     if args.start_frame >= len(take):

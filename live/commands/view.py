@@ -20,6 +20,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "file", nargs="?", type=Path, help="a motion file: dany .npz (lead, optional partner), BVH or AIST-M"
     )
+    parser.add_argument(
+        "--aist-m",
+        action="store_true",
+        help="the file is a trusted AIST-M pickle (.pkl/.npy): read it (a pickle can run code)",
+    )
     out = parser.add_mutually_exclusive_group()
     out.add_argument("--png", type=Path, metavar="OUT.png", help="write one frame to a PNG")
     out.add_argument("--video", type=Path, metavar="OUT.mp4", help="write the whole take to an MP4")
@@ -54,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     out = args.png or args.video or args.gif
     if out is not None:
         check_out_file(out, "--png" if args.png else "--video" if args.video else "--gif")
-    clip = load_clip(args.file)
+    clip = load_clip(args.file, allow_pickle=args.aist_m)
     if not 0 <= args.frame < len(clip):
         raise UserError(f"--frame {args.frame} is outside the take (0..{len(clip) - 1})")
     if args.png is not None:
@@ -73,12 +78,12 @@ def run(args: argparse.Namespace) -> int:
     return _window(FileSource(clip, start=args.frame), args, title=f"dany: {args.file.name}")
 
 
-def load_clip(path: Path):
+def load_clip(path: Path, *, allow_pickle: bool = False):
     """A motion file (dany .npz, BVH, AIST-M) as a Clip at its own frame rate, read by the engine's reader."""
     from dany.engine.motion.files import load_take
     from dany.viewer.scene import Clip
 
-    take = load_take(path)
+    take = load_take(path, allow_pickle=allow_pickle)
     return Clip(lead=take.lead, partner=take.partner, aligned=take.aligned, fps=take.fps)
 
 
