@@ -3,15 +3,28 @@
 from __future__ import annotations
 
 import json
+import re
+import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from dany.engine.errors import MotionFormatError
-from dany.engine.motion.bvh import bvh_units, forward_kinematics, parse_bvh, rest_height, rest_positions
+from dany.engine.motion.bvh import (
+    bvh_pair_paths,
+    bvh_units,
+    forward_kinematics,
+    match_bvh,
+    parse_bvh,
+    rest_height,
+    rest_positions,
+    write_bvh_pair,
+)
+from dany.engine.motion.bvh import write_bvh as write_bvh_file
 from dany.engine.motion.files import STATURE_M, load_pair, read_bvh, read_npz
-from dany.engine.motion.skeleton import FEET, HEAD, JOINT_NAMES
+from dany.engine.motion.rotations import solve_rotations
+from dany.engine.motion.skeleton import BONES, FEET, HEAD, JOINT_NAMES
 
 ROOT = Path(__file__).resolve().parents[1]
 TAKE_10 = ROOT / "data" / "cmu_salsa" / "take_10.npz"
@@ -397,3 +410,128 @@ def test_raw_cmu_bvh_is_recognised_and_matches_the_converted_take():
     inner = slice(10, 30)
     np.testing.assert_allclose(pair.lead[inner], converted.lead[inner], atol=1e-5)
     np.testing.assert_allclose(pair.partner[inner], converted.partner[inner], atol=1e-5)
+
+
+# Writing BVH: what Blender's importer reads, line by line.
+_NUMBER = r"-?\d+(\.\d+)?(e-?\d+)?"
+
+
+def check_blender_grammar(text: str) -> tuple[list[str], int]:
+    """The joint names and frame count of a BVH written as Blender's importer parses it, else AssertionError."""
+    lines = [line.split() for line in text.splitlines()]
+    assert lines[0] == ["HIERARCHY"]
+    names: list[str] = []
+    depth, k, n_channels, roots = 0, 1, 0, 0
+    while lines[k] != ["MOTION"]:
+        words = lines[k]
+        if words[0] in ("ROOT", "JOINT"):
+            assert len(words) == 2 and (words[0] == "ROOT") == (depth == 0)
+            roots += words[0] == "ROOT"
+            names.append(words[1])
+            assert lines[k + 1] == ["{"] and lines[k + 2][0] == "OFFSET" and lines[k + 3][0] == "CHANNELS"
+            assert len(lines[k + 2]) == 4 and all(re.fullmatch(_NUMBER, w) for w in lines[k + 2][1:])
+            count = int(lines[k + 3][1])
+            channels = lines[k + 3][2:]
+            assert len(channels) == count == (6 if words[0] == "ROOT" else 3)
+            assert all(re.fullmatch("[XYZ](position|rotation)", c) for c in channels)
+            assert sorted(c[0] for c in channels if c.endswith("rotation")) == ["X", "Y", "Z"]
+            n_channels += count
+            depth += 1
+            k += 4
+        elif words == ["End", "Site"]:
+            assert lines[k + 1] == ["{"] and lines[k + 2][0] == "OFFSET" and lines[k + 3] == ["}"]
+            k += 4
+        else:
+            assert words == ["}"], words
+            depth -= 1
+            k += 1
+    assert depth == 0 and roots == 1
+    assert lines[k + 1][0] == "Frames:" and lines[k + 2][:2] == ["Frame", "Time:"]
+    n_frames = int(lines[k + 1][1])
+    rows = lines[k + 3 :]
+    assert len(rows) == n_frames and all(len(r) == n_channels for r in rows)
+    assert all(re.fullmatch(_NUMBER, v) for r in rows for v in r)
+    return names, n_frames
+
+
+@pytest.mark.skipif(not TAKE_10.exists(), reason="CMU takes not converted")
+def test_written_bvh_reads_back_as_the_joints(tmp_path):
+    """Write, parse, forward kinematics: the joints within a centimetre (bar the take's stretched frames)."""
+    take = read_npz(TAKE_10)
+    lead = take.lead.astype(np.float64)
+    path = write_bvh_file(tmp_path / "out" / "lead.bvh", lead, take.fps)
+    text = path.read_text()
+    names, n_frames = check_blender_grammar(text)
+    assert sorted(names) == sorted(JOINT_NAMES) and names[0] == "pelvis" and n_frames == len(lead)
+    assert "Frame Time: 0.03333333" in text
+    bvh = parse_bvh(path)
+    assert match_bvh(bvh).naming == "dany (SMPL-24)"
+    units = bvh_units(bvh, STATURE_M, "dany (SMPL-24)")
+    assert units.unit == "centimetres" and 150 < units.stature < 190
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no rescaling surprise
+        back, fps = read_bvh(path)
+    assert fps == 30.0 and back.shape == lead.shape
+    err = np.linalg.norm(back - lead, axis=-1)
+    rest = solve_rotations(lead).rest
+    stretch = np.stack(
+        [np.abs(np.linalg.norm(lead[:, j] - lead[:, p], axis=-1) - rest.lengths[j]) for j, p in BONES], 1
+    )
+    rigid = stretch.max(axis=1) < 0.003
+    assert rigid.mean() > 0.9 and err[rigid].max() < 0.01
+    assert np.median(err) < 0.001
+    # The T-pose rest in the file: the left arm's bones along +x, the legs' straight down.
+    offsets = {j.name: j.offset for j in bvh.joints}
+    for name in ("left_elbow", "left_wrist", "left_hand"):
+        assert offsets[name][0] > 0 and np.allclose(offsets[name][1:], 0)
+    for name in ("left_knee", "left_ankle"):
+        assert offsets[name][1] < 0 and np.allclose(offsets[name][[0, 2]], 0)
+    np.testing.assert_allclose(offsets["pelvis"], 0)
+
+
+def test_written_bvh_options_give_the_same_joints(tmp_path):
+    lead, _ = read_bvh(LEAD_EXCERPT)
+    lead = lead.astype(np.float64)
+    cm, _ = read_bvh(write_bvh_file(tmp_path / "a.bvh", lead, 120.0))
+    np.testing.assert_allclose(cm, lead, atol=1e-4)  # a rigid skeleton comes back to 0.1 mm
+    for order, unit in (("XYZ", "m"), ("YXZ", "cm")):
+        path = write_bvh_file(tmp_path / f"{order}.bvh", lead, 120.0, order=order, unit=unit)
+        assert f"CHANNELS 3 {order[0]}rotation {order[1]}rotation {order[2]}rotation" in path.read_text()
+        other, fps = read_bvh(path)
+        assert fps == 120.0
+        np.testing.assert_allclose(other, cm, atol=1e-4)
+    names = [f"bone{k}" for k in range(24)]
+    text = write_bvh_file(tmp_path / "named.bvh", lead[:2], 120.0, names).read_text()
+    assert "ROOT bone0" in text and "JOINT bone23" in text
+
+
+def test_a_couple_is_written_as_two_bvh_files_in_one_world(tmp_path):
+    pair = load_pair("take_10", LEAD_EXCERPT, FOLLOW_EXCERPT, 30.0)
+    lead_path, partner_path = write_bvh_pair(tmp_path / "take_10.bvh", pair.lead, pair.partner, pair.fps)
+    assert (lead_path.name, partner_path.name) == ("take_10_lead.bvh", "take_10_partner.bvh")
+    assert bvh_pair_paths(tmp_path / "take_10") == (lead_path, partner_path)
+    for path, joints in ((lead_path, pair.lead), (partner_path, pair.partner)):
+        assert check_blender_grammar(path.read_text())[0][0] == "pelvis"
+        back, _ = read_bvh(path)
+        np.testing.assert_allclose(back[10:30], joints[10:30], atol=0.01)
+    lead, _ = read_bvh(lead_path)
+    partner, _ = read_bvh(partner_path)
+    gap = np.linalg.norm(lead[:, 0] - partner[:, 0], axis=-1)
+    np.testing.assert_allclose(gap, np.linalg.norm(pair.lead[:, 0] - pair.partner[:, 0], axis=-1), atol=1e-4)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "problem"),
+    [
+        ({"joints": np.zeros((5, 23, 3))}, "shape"),
+        ({"joints": np.full((5, 24, 3), np.nan)}, "NaN"),
+        ({"names": ["a"] * 24}, "24 different"),
+        ({"unit": "inch"}, "unit"),
+        ({"fps": 0.0}, "fps"),
+        ({"order": "XXY"}, "permutation"),
+    ],
+)
+def test_write_bvh_refuses_bad_input(tmp_path, kwargs, problem):
+    args = {"joints": np.zeros((5, 24, 3)), "fps": 30.0} | kwargs
+    with pytest.raises(ValueError, match=problem):
+        write_bvh_file(tmp_path / "bad.bvh", **args)

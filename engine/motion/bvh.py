@@ -1,10 +1,13 @@
-"""BVH reading: hierarchy, forward kinematics, units, and mapping a skeleton to SMPL-24.
+"""BVH reading and writing: hierarchy, forward kinematics, units, mapping a skeleton to SMPL-24.
 
 Position channels, on the root or on any joint, are the joint's local translation: where
 a joint has them they replace its OFFSET (as Blender's importer reads them; files with
 position channels on every joint, such as Bandai-Namco's and many MotionBuilder exports,
 repeat the offset there). The rest pose (`rest_positions`, `rest_height`) is built from
 the OFFSETs alone.
+
+`write_bvh` writes SMPL-24 joints as a BVH that Blender and this reader take: one
+skeleton per file (`write_bvh_pair` writes a couple as two files in one world frame).
 """
 
 from __future__ import annotations
@@ -17,7 +20,15 @@ import numpy as np
 
 from dany.engine.errors import MotionFormatError
 from dany.engine.motion.rigs import JointMap, SkeletonMatch, match_skeleton
-from dany.engine.motion.skeleton import JOINT_NAMES
+from dany.engine.motion.rotations import (
+    FORWARD,
+    UP,
+    RestSkeleton,
+    axis_rotation,
+    matrix_to_euler,
+    solve_rotations,
+)
+from dany.engine.motion.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS
 
 # CMU salsa skeleton (subjects 60/61) -> SMPL-24, as `match_skeleton` finds it. A value names
 # a BVH joint, "<joint>.end" its end site, or a list of names whose positions are averaged.
@@ -150,20 +161,6 @@ def _parse(text: str) -> Bvh:
     return Bvh(joints, frame_time, motion)
 
 
-def _axis_rotation(axis: str, degrees: np.ndarray) -> np.ndarray:
-    """Rotation matrices (T,3,3) about x, y or z."""
-    a = np.radians(degrees)
-    c, s = np.cos(a), np.sin(a)
-    one, zero = np.ones_like(a), np.zeros_like(a)
-    if axis == "X":
-        rows = [[one, zero, zero], [zero, c, -s], [zero, s, c]]
-    elif axis == "Y":
-        rows = [[c, zero, s], [zero, one, zero], [-s, zero, c]]
-    else:
-        rows = [[c, -s, zero], [s, c, zero], [zero, zero, one]]
-    return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
-
-
 def forward_kinematics(bvh: Bvh) -> np.ndarray:
     """World positions (T, n_joints, 3) of every joint and end site, in file units.
 
@@ -185,7 +182,7 @@ def forward_kinematics(bvh: Bvh) -> np.ndarray:
                 local_pos[:, "XYZ".index(axis)] = values
             elif kind == "rotation":
                 # BVH channel order is the order rotations compose (intrinsic).
-                local_rot = local_rot @ _axis_rotation(axis, values)
+                local_rot = local_rot @ axis_rotation(axis, values)
             else:
                 raise MotionFormatError(f"unknown BVH channel {ch!r} on joint {joint.name}")
         if joint.parent < 0:
@@ -334,3 +331,119 @@ def to_smpl(bvh: Bvh, joint_map: JointMap, source: str = "BVH") -> np.ndarray:
             cols = [index[s] for s in _sources(src)]
             out[:, j] = world[:, cols].mean(axis=1)
     return out
+
+
+# Writing. A unit of the file -> metres per unit.
+WRITE_UNITS = {"cm": 0.01, "m": 1.0}
+# End Sites of the leaves, in the rest pose, as a multiple of the leaf's own bone: the top of
+# the head (so that the rest pose's height is a person's and the reader tells the unit), the
+# finger tips and the toe tips.
+END_SITES = {"head": (UP, 1.5), "left_hand": (None, 0.5), "right_hand": (None, 0.5)}
+END_SITES |= {"left_foot": (FORWARD, 0.5), "right_foot": (FORWARD, 0.5)}
+
+
+def write_bvh(
+    path: str | Path,
+    joints: np.ndarray,
+    fps: float,
+    names: tuple[str, ...] | list[str] = JOINT_NAMES,
+    *,
+    rest: RestSkeleton | None = None,
+    order: str = "ZXY",
+    unit: str = "cm",
+) -> Path:
+    """Write SMPL-24 joints (T,24,3) (metres, y up) as a BVH file; returns the path.
+
+    The hierarchy is SMPL-24's, joints named by names (default the SMPL-24 names, which
+    this reader recognises without a map), in the T-pose rest of `rotations` (OFFSETs are
+    the rest bones: measured from the joints unless rest is given), in centimetres (or
+    unit="m"), y up. The root (pelvis) has 6 channels (Xposition Yposition Zposition and
+    the rotations) and OFFSET 0 0 0, so its position channels are its world position in
+    both readings of BVH; every other joint has 3 rotation channels in the given order
+    (ZXY: R = Rz Rx Ry). The leaves (head, hands, feet) are joints too, each closed by an
+    End Site (END_SITES). Frame Time is 1/fps. Reading the file back
+    (`files.read_bvh`) gives the joints back within the bones' stretch against the rest
+    (under 1 cm on real takes).
+    """
+    path = Path(path)
+    joints = np.asarray(joints, dtype=np.float64)
+    if joints.ndim != 3 or joints.shape[1:] != (NUM_JOINTS, 3) or len(joints) == 0:
+        raise ValueError(f"joints have shape {joints.shape}, expected (T, 24, 3) with T > 0")
+    if not np.isfinite(joints).all():
+        raise ValueError("joints hold NaN or Inf")
+    names = tuple(names)
+    if (
+        len(names) != NUM_JOINTS
+        or len(set(names)) != NUM_JOINTS
+        or any(not n or n.split() != [n] for n in names)
+    ):
+        raise ValueError("names must be 24 different joint names without spaces")
+    if unit not in WRITE_UNITS:
+        raise ValueError(f"unit {unit!r} is not one of {', '.join(WRITE_UNITS)}")
+    if not fps > 0:
+        raise ValueError(f"fps {fps} is not positive")
+    if sorted(order.upper()) != ["X", "Y", "Z"]:
+        raise ValueError(f"rotation order {order!r} is not a permutation of XYZ")
+    scale = 1.0 / WRITE_UNITS[unit]
+    rotations = solve_rotations(joints, rest)
+    euler = matrix_to_euler(rotations.local, order)  # (T, 24, 3) degrees
+    offsets = rotations.rest.offsets * scale
+    rot_channels = " ".join(f"{axis}rotation" for axis in order.upper())
+    children = {j: [c for c in range(NUM_JOINTS) if PARENTS[c] == j] for j in range(NUM_JOINTS)}
+    lines = ["HIERARCHY"]
+    dfs: list[int] = []
+
+    def emit(j: int, depth: int) -> None:
+        pad = "\t" * depth
+        dfs.append(j)
+        off = np.zeros(3) if j == 0 else offsets[j]
+        lines.append(f"{pad}{'ROOT' if j == 0 else 'JOINT'} {names[j]}")
+        lines.append(f"{pad}{{")
+        lines.append(f"{pad}\tOFFSET {off[0]:.6f} {off[1]:.6f} {off[2]:.6f}")
+        if j == 0:
+            lines.append(f"{pad}\tCHANNELS 6 Xposition Yposition Zposition {rot_channels}")
+        else:
+            lines.append(f"{pad}\tCHANNELS 3 {rot_channels}")
+        for c in children[j]:
+            emit(c, depth + 1)
+        if not children[j]:
+            direction, times = END_SITES[JOINT_NAMES[j]]
+            length = np.linalg.norm(offsets[j])
+            if direction is None:
+                direction = offsets[j] / length if length > 0 else np.zeros(3)
+            end = np.asarray(direction) * times * length
+            lines.extend(
+                [f"{pad}\tEnd Site", f"{pad}\t{{", f"{pad}\t\tOFFSET {end[0]:.6f} {end[1]:.6f} {end[2]:.6f}"]
+            )
+            lines.append(f"{pad}\t}}")
+        lines.append(f"{pad}}}")
+
+    emit(0, 0)
+    values = np.concatenate([rotations.root[:, None] * scale, euler[:, dfs]], axis=1).reshape(len(joints), -1)
+    lines += ["MOTION", f"Frames: {len(joints)}", f"Frame Time: {1.0 / fps:.8f}"]
+    lines += [" ".join(f"{v:.5f}" for v in row) for row in values]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_text("\n".join(lines) + "\n")
+    tmp.replace(path)
+    return path
+
+
+def bvh_pair_paths(path: str | Path) -> tuple[Path, Path]:
+    """Where `write_bvh_pair` puts a couple: <stem>_lead.bvh and <stem>_partner.bvh beside path."""
+    path = Path(path)
+    stem = path.stem if path.suffix.lower() == ".bvh" else path.name
+    return path.with_name(f"{stem}_lead.bvh"), path.with_name(f"{stem}_partner.bvh")
+
+
+def write_bvh_pair(
+    path: str | Path, lead: np.ndarray, partner: np.ndarray, fps: float, **options
+) -> tuple[Path, Path]:
+    """Write a couple as two BVH files (`bvh_pair_paths`), one skeleton each, in one world frame.
+
+    BVH has one ROOT per file as Blender (and most tools) read it; two files imported into
+    one scene stand where the dancers stood, each with its own rest skeleton. options go
+    to `write_bvh`.
+    """
+    lead_path, partner_path = bvh_pair_paths(path)
+    return write_bvh(lead_path, lead, fps, **options), write_bvh(partner_path, partner, fps, **options)
