@@ -86,11 +86,13 @@ def bvh_text(joints, scale: float = 1.0, six: bool = False, frames: np.ndarray |
         kids.setdefault(parent, []).append(n)
     lines = ["HIERARCHY"]
     n_channels = 0
+    translations: dict[int, np.ndarray] = {}  # first channel of each joint's position channels -> offset
 
     def emit(name: str, parent: str | None, depth: int) -> None:
         nonlocal n_channels
         pad = "  " * depth
         off = world[name] - (world[parent] if parent else 0.0)
+        translations[n_channels] = off
         lines.append(f"{pad}{'ROOT' if parent is None else 'JOINT'} {name}")
         lines.append(pad + "{")
         lines.append(f"{pad}  OFFSET {off[0]:.6f} {off[1]:.6f} {off[2]:.6f}")
@@ -119,7 +121,9 @@ def bvh_text(joints, scale: float = 1.0, six: bool = False, frames: np.ndarray |
     emit(joints[0][0], None, 0)
     if frames is None:
         frames = np.zeros((2, n_channels))
-        frames[:, :3] = world[joints[0][0]]  # position channels are the root's translation
+        for col, off in translations.items():  # position channels are the joints' translations
+            if col == 0 or six:
+                frames[:, col : col + 3] = off
         frames[1, 5] = 30.0  # the second frame turns the whole body 30 degrees about y
     lines += ["MOTION", f"Frames: {len(frames)}", "Frame Time: 0.033333"]
     lines += [" ".join(f"{v:.6f}" for v in row) for row in frames]
@@ -272,6 +276,16 @@ def test_common_rig_loads_without_a_map(tmp_path, label, joints, unit, naming, s
     # The second frame turns the body 30 degrees about y: the pelvis stays, the hands move.
     np.testing.assert_allclose(smpl[1, 0], rest[0], atol=1e-5)
     assert smpl[1, J["left_wrist"], 2] < rest[J["left_wrist"], 2] - 0.2
+
+
+def test_bandai_style_rig_with_six_channels_everywhere_stands_on_the_floor(tmp_path):
+    """_L/_R names (Bandai-Namco's), centimetres, position channels on every joint repeating the OFFSETs."""
+    path = tmp_path / "bandai.bvh"
+    path.write_text(bvh_text(rig(UNDERSCORE, ["Spine", "Chest"]), scale=100.0, six=True))
+    smpl, _ = read_bvh(path)
+    assert smpl[0, J["pelvis"], 1] == pytest.approx(0.95, abs=1e-4)  # not 1.9 m
+    np.testing.assert_allclose(smpl[0, J["left_ankle"]], LEG["foot"], atol=1e-4)
+    np.testing.assert_allclose(smpl[0, J["head"]], HEAD, atol=1e-4)
 
 
 def test_mixamo_without_forearms_names_what_it_lacks(tmp_path):

@@ -9,6 +9,7 @@ import pytest
 
 from dany.engine.motion.files import read_bvh, read_npz
 from dany.engine.motion.rotations import (
+    CHILD,
     RestSkeleton,
     RotationSolver,
     axis_rotation,
@@ -17,6 +18,8 @@ from dany.engine.motion.rotations import (
     matrix_to_euler,
     matrix_to_quaternion,
     quaternion_to_matrix,
+    reflect_x_points,
+    reflect_x_rotations,
     rest_skeleton,
     solve_rotations,
 )
@@ -215,3 +218,41 @@ def test_unwrapped_euler_angles_do_not_jump():
     angles = matrix_to_euler(turn, "ZXY")
     assert np.abs(np.diff(angles, axis=0)).max() < 5.0 + 1e-6
     assert angles[-1, 2] == pytest.approx(720.0)
+
+
+@needs_take
+def test_observed_aim_turns_each_bone_along_the_data():
+    """aim='observed': every bone of the posed rest points where the data's bone points, stretched or not."""
+    joints = read_npz(TAKE_10).lead.astype(np.float64)
+    rot = solve_rotations(joints, aim="observed")
+    world = rot.world
+    for j, c in CHILD.items():
+        if rot.rest.lengths[c] == 0:
+            continue
+        bone = joints[:, c] - joints[:, j]
+        posed = world[:, j] @ rot.rest.offsets[c]
+        cos = np.sum(bone * posed, axis=-1) / np.linalg.norm(bone, axis=-1) / np.linalg.norm(posed, axis=-1)
+        np.testing.assert_allclose(cos, 1.0, atol=1e-9, err_msg=JOINT_NAMES[j])
+    # On a rigid skeleton both aims agree.
+    lead, _ = read_bvh(LEAD_EXCERPT)
+    lead = lead.astype(np.float64)
+    np.testing.assert_allclose(
+        solve_rotations(lead, aim="observed").local, solve_rotations(lead).local, atol=1e-6
+    )
+    with pytest.raises(ValueError, match="aim"):
+        solve_rotations(lead, aim="nearest")
+
+
+def test_reflecting_x_turns_the_pose_into_a_left_handed_frame():
+    """Reflected offsets posed by reflected rotations at the reflected root are the reflected joints."""
+    rest = cmu_rest()
+    rng = np.random.default_rng(3)
+    local = random_rotations(rng, (20, 24), 60.0)
+    root = rng.normal(size=(20, 3))
+    joints = forward_kinematics(rest, local, root)
+    mirrored_rest = RestSkeleton(reflect_x_points(rest.offsets))
+    back = forward_kinematics(mirrored_rest, reflect_x_rotations(local), reflect_x_points(root))
+    np.testing.assert_allclose(back, reflect_x_points(joints), atol=1e-12)
+    q, qr = matrix_to_quaternion(local), matrix_to_quaternion(reflect_x_rotations(local))
+    np.testing.assert_allclose(qr, q * [1.0, 1.0, -1.0, -1.0], atol=1e-12)
+    assert reflect_x_points(rest.positions())[J["left_wrist"], 0] < 0  # the left hand on -x, as in Unity

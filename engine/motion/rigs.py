@@ -54,8 +54,9 @@ HAND_EXTENSION = 0.38  # SMPL's hand joint lies about 0.38 forearm lengths past 
 MIN_BONE = 0.02  # a child or End Site closer than this fraction of the stature is no bone
 PARTIAL = 0.5  # recognising this fraction of the named joints makes a partial match
 
-# For each SMPL-24 joint (sided ones with "{s}" for left/right), normalised rig names,
-# best first. Resolved in this order: a name taken by an earlier joint is skipped.
+# For each SMPL-24 joint (sided ones with "{s}" for left/right), normalised rig names, best
+# first. Resolved in this order, each side on its own: a name taken by an earlier joint is
+# skipped (the upper arm before the collar, the ankle before the toe, the wrist before the hand).
 CANDIDATES: dict[str, tuple[str, ...]] = {
     "pelvis": ("hips", "hip", "pelvis"),
     "neck": ("neck", "neck1", "neck01"),
@@ -70,6 +71,13 @@ CANDIDATES: dict[str, tuple[str, ...]] = {
     "{s}_wrist": ("{s}wrist", "{s}hand"),
     "{s}_hand": ("{s}handmiddle1", "{s}middleproximal", "{s}middle1", "{s}mid1", "{s}hand"),
 }
+# (SMPL-24 joint, its candidates) in resolution order, sides spelled out.
+RESOLUTION: tuple[tuple[str, tuple[str, ...]], ...] = tuple(
+    (key.replace("{s}", side), tuple(c.replace("{s}", side) for c in cands))
+    for side in ("", *SIDES)
+    for key, cands in CANDIDATES.items()
+    if ("{s}" in key) == bool(side)
+)
 
 # The rigs dany knows, with how each spells the SMPL joints above (for recognising which
 # rig a file looks like and naming what it lacks). {Side} is Left/Right, {s} l/r, {S} L/R.
@@ -186,20 +194,6 @@ def _spell(template: str, side: str) -> str:
     return template.format(side=side, Side=side.capitalize(), s=side[0], S=side[0].upper())
 
 
-def _sided_roles() -> list[tuple[str, str, tuple[str, ...]]]:
-    """(SMPL joint, side or '', candidates) in resolution order."""
-    out: list[tuple[str, str, tuple[str, ...]]] = []
-    for key, cands in CANDIDATES.items():
-        if "{s}" not in key:
-            out.append((key, "", cands))
-    order = ("hip", "knee", "ankle", "foot", "shoulder", "collar", "elbow", "wrist", "hand")
-    for side in SIDES:
-        for part in order:
-            cands = CANDIDATES["{s}_" + part]
-            out.append((f"{side}_{part}", side, tuple(c.replace("{s}", side) for c in cands)))
-    return out
-
-
 def _naming_name(naming: str, joint: str) -> str:
     """How `naming` spells SMPL `joint` (for messages)."""
     side, _, part = joint.partition("_") if joint.startswith(SIDES) else ("", "", joint)
@@ -257,7 +251,7 @@ def match_skeleton(
 
     found: dict[str, int] = {}
     taken: set[int] = set()
-    for joint, _side, cands in _sided_roles():
+    for joint, cands in RESOLUTION:
         for c in cands:
             k = normal.get(c)
             if k is not None and k not in taken:
@@ -306,9 +300,8 @@ def match_skeleton(
             mapping[collar] = [names[neck], names[upper]]
             fallbacks.append(f"{collar}: halfway between {names[neck]} and {names[upper]}")
 
-    roles = [j for j, _, _ in _sided_roles()]
-    missing = [j for j in roles if j not in found and j not in mapping]
-    if "pelvis" in missing or len(missing) > (1 - PARTIAL) * len(roles):
+    missing = [j for j, _ in RESOLUTION if j not in found and j not in mapping]
+    if "pelvis" in missing or len(missing) > (1 - PARTIAL) * len(RESOLUTION):
         shown = ", ".join(strip_namespace(names[k]) for k in joints[:6])
         raise MotionFormatError(
             f"{source}: skeleton not recognised (joints {shown}, ...); "

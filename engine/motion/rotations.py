@@ -14,7 +14,8 @@ them) such that `forward_kinematics` of the rest skeleton reproduces the joints:
 
 - a joint with one child turns its rest bone onto the observed one, aimed from where
   forward kinematics puts the joint (so errors do not pile up along a chain; what is left
-  is each bone's length against the rest one);
+  is each bone's length against the rest one), or along the data's own bone with
+  aim="observed" (to drive another character);
 - the twist about the bone comes from the neighbours: the pelvis and spine3 are the best
   fit of their three child bones (the hip line and the spine, the collar line and the
   neck); spine1 and spine2 share the twist between them; an upper arm's twist is its
@@ -28,7 +29,8 @@ them) such that `forward_kinematics` of the rest skeleton reproduces the joints:
 - the leaves (head, hands, feet) have no child to aim: their local rotation is identity.
 
 Rotations are (..., 3, 3) matrices acting on column vectors; `matrix_to_quaternion` gives
-(w, x, y, z) quaternions, `matrix_to_euler` BVH Euler angles.
+(w, x, y, z) quaternions, `matrix_to_euler` BVH Euler angles, `reflect_x_rotations` and
+`reflect_x_points` the same pose in a left-handed frame such as Unity's.
 """
 
 from __future__ import annotations
@@ -68,7 +70,6 @@ BRANCHES: dict[int, tuple[int, int, int]] = {
     J["pelvis"]: (J["left_hip"], J["right_hip"], J["spine1"]),  # (left, right, up)
     J["spine3"]: (J["left_collar"], J["right_collar"], J["neck"]),
 }
-LEAVES = tuple(J[n] for n in ("head", "left_foot", "right_foot", "left_hand", "right_hand"))
 # A bend plane as strong as sin(bend) >= 0.3 (17 deg) sets a limb's twist; under 0.1 (6 deg) the
 # previous frame's twist is held; in between the two blend.
 TWIST_BLEND = (0.1, 0.3)
@@ -216,43 +217,42 @@ def forward_kinematics(rest: RestSkeleton, local: np.ndarray, root: np.ndarray) 
     return pos
 
 
+# The one child of each joint that has one (the branching joints and the leaves have not).
+CHILD: dict[int, int] = {
+    j: kids[0] for j in range(NUM_JOINTS) if len(kids := [c for c, p in enumerate(PARENTS) if p == j]) == 1
+}
+# The joints whose twist comes from a reference vector, and the rest axis that vector stands for.
+TWIST_AXES: dict[int, np.ndarray] = {J["spine1"]: LEFT, J["spine2"]: LEFT}
+for _side in ("left", "right"):
+    TWIST_AXES[J[f"{_side}_shoulder"]] = FORWARD  # the forearm bends towards +z
+    TWIST_AXES[J[f"{_side}_hip"]] = FORWARD  # the knee points towards +z
+    TWIST_AXES[J[f"{_side}_elbow"]] = UP  # the elbow's hinge axis
+    TWIST_AXES[J[f"{_side}_knee"]] = LEFT  # the knee's hinge axis
+AIMS = ("fk", "observed")
+
+
 class RotationSolver:
     """Rotations from joint positions, one call per block of frames (a whole take or one live frame).
 
     Holds the twist of straight limbs between calls, so a stream solved frame by frame
     gives what the whole take solved at once gives.
+
+    aim: "fk" (default) turns each bone from where forward kinematics of the rest skeleton
+    puts its joint towards the observed child, which reproduces the joints best (for BVH
+    export); "observed" turns it along the observed bone, child minus joint, which gives
+    each rotation the data's own bone direction whatever the rest's bone lengths (for
+    driving another character, such as a VMC avatar).
     """
 
-    def __init__(self, rest: RestSkeleton) -> None:
+    def __init__(self, rest: RestSkeleton, aim: str = "fk") -> None:
+        if aim not in AIMS:
+            raise ValueError(f"aim {aim!r} is not one of {', '.join(AIMS)}")
         self.rest = rest
+        self.aim = aim
         self._held: dict[int, np.ndarray] = {}  # joint -> last twist reference (world)
-        d = {j: _unit(rest.offsets[j])[0] for j in range(NUM_JOINTS)}
-        self._dir = d  # rest direction of each joint's offset (zero for zero-length bones)
         self._rest_basis = {
-            j: _basis(self._rest_child_dir(j), s)
-            for j, s in self._twist_axes().items()
-            if self._child(j) is not None
+            j: _basis(REST_DIRECTIONS[JOINT_NAMES[CHILD[j]]], s) for j, s in TWIST_AXES.items()
         }
-
-    @staticmethod
-    def _child(j: int) -> int | None:
-        kids = [c for c, p in enumerate(PARENTS) if p == j]
-        return kids[0] if len(kids) == 1 else None
-
-    def _rest_child_dir(self, j: int) -> np.ndarray:
-        c = self._child(j)
-        return REST_DIRECTIONS.get(JOINT_NAMES[c], self._dir[c]) if c is not None else UP
-
-    @staticmethod
-    def _twist_axes() -> dict[int, np.ndarray]:
-        """The rest axis each twisted joint's reference stands for."""
-        axes = {J["spine1"]: LEFT, J["spine2"]: LEFT}
-        for side in ("left", "right"):
-            axes[J[f"{side}_shoulder"]] = FORWARD  # the forearm bends towards +z
-            axes[J[f"{side}_hip"]] = FORWARD  # the knee points towards +z
-            axes[J[f"{side}_elbow"]] = UP  # the elbow's hinge axis
-            axes[J[f"{side}_knee"]] = LEFT  # the knee's hinge axis
-        return axes
 
     def reset(self) -> None:
         """Forget the held twists (a new take)."""
@@ -263,24 +263,25 @@ class RotationSolver:
         obs = np.asarray(joints, dtype=np.float64).reshape(-1, NUM_JOINTS, 3)
         n = obs.shape[0]
         world = np.broadcast_to(np.eye(3), (n, NUM_JOINTS, 3, 3)).copy()
-        pos = np.zeros((n, NUM_JOINTS, 3))
+        pos = np.zeros((n, NUM_JOINTS, 3))  # forward kinematics of the rest skeleton so far
         pos[:, 0] = obs[:, 0]
+        origin = pos if self.aim == "fk" else obs  # where each bone is aimed from
         offsets = self.rest.offsets
-        twist_axes = self._twist_axes()
         collar_line = obs[:, J["left_collar"]] - obs[:, J["right_collar"]]
+        identity = np.broadcast_to(np.eye(3), (n, 3, 3))
         for j in range(NUM_JOINTS):
-            parent_rot = world[:, PARENTS[j]] if j > 0 else np.broadcast_to(np.eye(3), (n, 3, 3))
-            child = self._child(j)
+            parent_rot = world[:, PARENTS[j]] if j > 0 else identity
+            child = CHILD.get(j)
             if j in BRANCHES:
-                kids = BRANCHES[j]
-                world[:, j] = best_rotation(offsets[list(kids)], obs[:, list(kids)] - pos[:, j : j + 1])
+                kids = list(BRANCHES[j])
+                world[:, j] = best_rotation(offsets[kids], obs[:, kids] - origin[:, j : j + 1])
             elif child is None or self.rest.lengths[child] < _EPS:
                 world[:, j] = parent_rot  # a leaf, or a zero-length bone: no turn of its own
             else:
-                rest_dir = self._rest_child_dir(j)
-                aim, norm = _unit(obs[:, child] - pos[:, j])
+                rest_dir = REST_DIRECTIONS[JOINT_NAMES[child]]
+                aim, norm = _unit(obs[:, child] - origin[:, j])
                 aim = np.where(norm[:, None] > _EPS, aim, parent_rot @ rest_dir)
-                if j in twist_axes:
+                if j in TWIST_AXES:
                     ref = self._reference(j, obs, world, aim, collar_line)
                     turned = _basis(aim, ref) @ self._rest_basis[j].T
                     bad = np.linalg.norm(_reject(ref, aim), axis=-1) < 1e-6
@@ -299,7 +300,7 @@ class RotationSolver:
     def _reference(
         self, j: int, obs: np.ndarray, world: np.ndarray, aim: np.ndarray, collar_line: np.ndarray
     ) -> np.ndarray:
-        """The world vector (T,3) standing for joint j's rest twist axis."""
+        """The world vector (T,3) standing for joint j's rest twist axis (TWIST_AXES)."""
         name = JOINT_NAMES[j]
         parent_rot = world[:, PARENTS[j]]
         if name in ("spine1", "spine2"):
@@ -308,17 +309,16 @@ class RotationSolver:
             w = 1.0 / 3.0 if name == "spine1" else 2.0 / 3.0
             return (1.0 - w) * hips + w * chest
         if name.endswith(("elbow", "knee")):  # hinges about the parent's axis
-            return parent_rot @ self._twist_axes()[j]
+            return parent_rot @ TWIST_AXES[j]
         side = name.split("_")[0]
         if name.endswith("shoulder"):
-            forearm, length = _unit(obs[:, J[f"{side}_wrist"]] - obs[:, J[f"{side}_elbow"]])
+            forearm, _ = _unit(obs[:, J[f"{side}_wrist"]] - obs[:, J[f"{side}_elbow"]])
             raw = _reject(forearm, aim)  # the bend direction, as long as sin(bend)
         else:  # a thigh: the knee points against the shin's bend, and the way the foot points
             shin, _ = _unit(obs[:, J[f"{side}_ankle"]] - obs[:, J[f"{side}_knee"]])
             foot, _ = _unit(obs[:, J[f"{side}_foot"]] - obs[:, J[f"{side}_ankle"]])
             raw = -_reject(shin, aim) + FOOT_TWIST * _reject(foot, aim)
-        start = parent_rot[:, :, 2]  # the parent's forward axis
-        return self._hold(j, raw, aim, start)
+        return self._hold(j, raw, aim, parent_rot[:, :, 2])  # starting from the parent's forward axis
 
     def _hold(self, j: int, raw: np.ndarray, aim: np.ndarray, start: np.ndarray) -> np.ndarray:
         """Per frame: the raw reference where it is strong, the previous frame's where it is weak.
@@ -355,15 +355,15 @@ def rest_skeleton(joints: np.ndarray) -> RestSkeleton:
     return RestSkeleton.from_joints(joints)
 
 
-def solve_rotations(joints: np.ndarray, rest: RestSkeleton | None = None) -> JointRotations:
+def solve_rotations(joints: np.ndarray, rest: RestSkeleton | None = None, aim: str = "fk") -> JointRotations:
     """Local rotations and pelvis positions of joints (T, 24, 3) in metres, y up.
 
-    rest: the skeleton to pose (default: measured from these joints). Forward kinematics
-    of the result (`JointRotations.joints`) gives the joints back up to the bones' stretch
-    against the rest lengths.
+    rest: the skeleton to pose (default: measured from these joints); aim: see
+    RotationSolver. Forward kinematics of the result (`JointRotations.joints`) gives the
+    joints back up to the bones' stretch against the rest lengths.
     """
     joints = np.asarray(joints, dtype=np.float64)
-    return RotationSolver(rest if rest is not None else rest_skeleton(joints))(joints)
+    return RotationSolver(rest if rest is not None else rest_skeleton(joints), aim)(joints)
 
 
 def matrix_to_quaternion(m: np.ndarray) -> np.ndarray:
@@ -454,3 +454,23 @@ def matrix_to_euler(m: np.ndarray, order: str = "ZXY", unwrap: bool = True) -> n
     if unwrap and out.ndim >= 2 and out.shape[0] > 1:
         out = np.unwrap(out, axis=0)
     return np.degrees(out)
+
+
+# Reflecting x: dany's frame (right-handed, y up, a dancer facing +z has their left on +x)
+# in a left-handed y-up frame such as Unity's (and so VMC's), where the same dancer has
+# their left on -x.
+REFLECT_X = np.diag([-1.0, 1.0, 1.0])
+
+
+def reflect_x_points(points: np.ndarray) -> np.ndarray:
+    """Points (..., 3) with x negated: positions in the x-reflected frame."""
+    return np.asarray(points, dtype=np.float64) * np.array([-1.0, 1.0, 1.0])
+
+
+def reflect_x_rotations(m: np.ndarray) -> np.ndarray:
+    """Rotations (..., 3, 3) as seen in the x-reflected frame: S R S with S = diag(-1, 1, 1).
+
+    Local and world rotations alike; as quaternions (w, x, y, z) -> (w, x, -y, -z).
+    Forward kinematics of reflected offsets with reflected rotations gives the reflected joints.
+    """
+    return REFLECT_X @ np.asarray(m, dtype=np.float64) @ REFLECT_X
