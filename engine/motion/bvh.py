@@ -363,7 +363,10 @@ def write_bvh(
     (ZXY: R = Rz Rx Ry). The leaves (head, hands, feet) are joints too, each closed by an
     End Site (END_SITES). Frame Time is 1/fps. Reading the file back
     (`files.read_bvh`) gives the joints back within the bones' stretch against the rest
-    (under 1 cm on real takes).
+    (under 1 cm on real takes); the unit is told from the rest pose's height, which for a
+    dancer under about 1.45 m falls outside the centimetre range (the reader would then
+    rescale, with a warning). In Blender: File > Import > Motion Capture (.bvh) with
+    Scale 0.01 for centimetres (1.0 for unit="m").
     """
     path = Path(path)
     joints = np.asarray(joints, dtype=np.float64)
