@@ -263,10 +263,16 @@ def test_units_are_told_from_the_stature(tmp_path, factor, unit, scale):
 
 
 def test_cmu_units_rescale_silently():
-    units = bvh_units(parse_bvh(LEAD_EXCERPT), STATURE_M, "CMU")
+    bvh = parse_bvh(LEAD_EXCERPT)
+    units = bvh_units(bvh, STATURE_M, "CMU")
     assert units.unit == "rescaled" and units.notice is None
     assert units.scale == pytest.approx(STATURE_M / units.stature)
-    assert bvh_units(parse_bvh(LEAD_EXCERPT), STATURE_M).notice is not None  # another rig would be told
+    assert bvh_units(bvh, STATURE_M).notice is not None  # another rig would be told
+    # A CMU rig rescales whatever its height, even one that would read as inches.
+    for joint in bvh.joints:
+        joint.offset = joint.offset * (68.0 / units.stature)
+    assert bvh_units(bvh, STATURE_M, "CMU").scale == pytest.approx(STATURE_M / 68.0)
+    assert bvh_units(bvh, STATURE_M).unit == "inches"
 
 
 def test_read_bvh_resamples_to_requested_rate(tmp_path):

@@ -215,7 +215,9 @@ UNIT_STATURES: tuple[tuple[str, float, float, float], ...] = (
     ("inches", 0.0254, 55.0, 83.0),
     ("millimetres", 0.001, 1400.0, 2100.0),
 )
-KNOWN_RESCALED = ("CMU",)  # rigs whose files come in their own units (CMU's "scaled" BVH, stature ~1.2)
+# Rigs whose files are rescaled to a standard stature whatever their height: CMU's (its "scaled"
+# BVH files are ~1.2 units tall; dany has always read CMU files this way).
+KNOWN_RESCALED = ("CMU",)
 
 
 @dataclass(frozen=True)
@@ -233,21 +235,20 @@ def bvh_units(bvh: Bvh, stature_m: float, naming: str | None = None, source: str
 
     A stature of 1.4-2.1 file units is metres, 140-210 centimetres, 55-83 inches,
     1400-2100 millimetres. Any other is rescaled so that the rest pose is stature_m tall,
-    with a notice, except for rigs in KNOWN_RESCALED (CMU), whose units are known not to be
-    any of these.
+    with a notice. Rigs in KNOWN_RESCALED (CMU, by naming) are always rescaled, silently.
     """
     stature = rest_height(bvh)
+    if stature <= 0:
+        raise MotionFormatError(f"{source}: the rest pose has no height (all OFFSETs level)")
+    if naming in KNOWN_RESCALED:
+        return BvhUnits(stature_m / stature, "rescaled", stature)
     for unit, metres, low, high in UNIT_STATURES:
         if low <= stature <= high:
             return BvhUnits(metres, unit, stature)
-    if stature <= 0:
-        raise MotionFormatError(f"{source}: the rest pose has no height (all OFFSETs level)")
-    notice = None
-    if naming not in KNOWN_RESCALED:
-        notice = (
-            f"{source}: the rest pose is {stature:.4g} units tall, no person's height in metres, "
-            f"centimetres or inches; rescaled to {stature_m} m (give a scale to override)"
-        )
+    notice = (
+        f"{source}: the rest pose is {stature:.4g} units tall, no person's height in metres, "
+        f"centimetres or inches; rescaled to {stature_m} m (give a scale to override)"
+    )
     return BvhUnits(stature_m / stature, "rescaled", stature, notice)
 
 
