@@ -1,11 +1,17 @@
 """OSC input: `/lead/joints` frames and `/ctl/*` controls, parsed strictly, counted, queued.
 
 The parser is a plain function from datagram bytes to typed events, so it is tested
-without sockets. The receiver is a blocking python-osc UDP server on one thread whose
-only work is parsing and putting events into bounded queues. The same strict pieces
-(`osc_messages`, `read_header`, `parse_joints`, `parse_status`, `RawDispatcher`,
+without sockets. The receiver is one thread reading a UDP socket whose only work is
+checking the source, parsing and putting events into bounded queues. The same strict
+pieces (`osc_messages`, `read_header`, `parse_joints`, `parse_status`, `RawDispatcher`,
 `OscServer`) read dany's own output in the viewer, so a malformed `/partner/joints` or
 `/engine/status` is rejected there exactly as a malformed lead frame is here.
+
+The lead belongs to one sender (`SenderLock`): the first address that sends frames, until
+it has been silent for a second or a `/ctl/reset` releases it; frames from any other
+address are counted and not used. Every source has its own budgets (`InputLimits`, token
+buckets), so a flood takes no more than its share; an optional allow-list admits only
+the named hosts. Every datagram or message not used is counted under one reason.
 
 The payload is decoded here rather than by `pythonosc.osc_message.OscMessage`, which
 zero-pads truncated floats (a cut-off datagram would pass as a frame with a wrong
@@ -17,9 +23,13 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import logging
 import math
+import os
+import select
 import socket
 import struct
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -260,6 +270,137 @@ def parse_datagram(dgram: bytes, arrival: float | None = None, source=None) -> l
 
 
 T = TypeVar("T")
+_MISSING = object()
+
+log = logging.getLogger("dany.live")
+
+# Why a message that parsed (or a datagram, before parsing) was not used; each is counted under one.
+# "queue_full" and "kernel" are read from the frame queue and the sockets when counters are read.
+DROP_REASONS = ("not_allowed", "other_sender", "rate_limited", "reset_limited", "queue_full", "kernel")
+SAY_EVERY_S = 5.0  # the least time between two stderr lines on one topic (clamps, floods, senders)
+RECV_BUFFER = 65536  # a UDP datagram carries at most 65507 bytes: every one is read whole
+
+
+@dataclass(frozen=True)
+class InputLimits:
+    """What one sender may take (token buckets per source address) and when the lead may change hands.
+
+    A source over its budget loses the excess, counted as "rate_limited"; the budgets are
+    far above what a rig or a control surface sends, so only a flood meets them.
+    """
+
+    datagram_rate: float = 2000.0  # datagrams/s per source, before parsing (a bundle is one)
+    datagram_burst: float = 2000.0
+    crowd_rate: float = 5000.0  # datagrams/s of all sources other than the lead, together
+    crowd_burst: float = 5000.0
+    lead_rate: float = 480.0  # /lead/joints frames/s per source: 2x a 240 Hz rig, 4x a 120 Hz one
+    lead_burst: float = 480.0  # one second of such frames at once (a rig flushing its queue)
+    control_rate: float = 100.0  # /ctl/* messages/s per source (a fader sends ~60)
+    control_burst: float = 200.0
+    reset_interval_s: float = 1.0  # at most one /ctl/reset per this long; the others are counted
+    takeover_s: float = 1.0  # another address becomes the lead once the lead is silent this long
+    max_sources: int = 256  # sources with their own buckets; beyond, new ones share one
+    # While the lead has its own socket (OscReceiver, Linux), the shared socket is read at most
+    # this fast: a flood then costs the engine thread little, and the kernel drops (and counts) the rest.
+    shared_read_rate: float = 20000.0
+
+    @classmethod
+    def none(cls) -> InputLimits:
+        """No rate limits and no reset interval (offline parsing of recorded datagrams, tests)."""
+        inf = math.inf
+        return cls(inf, inf, inf, inf, inf, inf, inf, inf, 0.0, shared_read_rate=inf)
+
+
+class TokenBucket:
+    """`rate` tokens a second, at most `burst` saved up; `take` spends one or says there is none."""
+
+    __slots__ = ("rate", "burst", "tokens", "stamp")
+
+    def __init__(self, rate: float, burst: float, now: float) -> None:
+        self.rate, self.burst, self.tokens, self.stamp = rate, burst, burst, now
+
+    def ready(self, now: float) -> bool:
+        """Whether a token is there (nothing is spent)."""
+        return self.rate == math.inf or self.tokens + max(now - self.stamp, 0.0) * self.rate >= 1.0
+
+    def take(self, now: float, n: float = 1.0) -> bool:
+        if self.rate == math.inf:
+            return True
+        tokens = min(self.burst, self.tokens + max(now - self.stamp, 0.0) * self.rate)
+        self.stamp = now
+        ok = tokens >= n
+        self.tokens = tokens - n if ok else tokens
+        return ok
+
+
+class _Peer:
+    """One source address's budgets."""
+
+    __slots__ = ("datagrams", "frames", "controls", "seen")
+
+    def __init__(self, limits: InputLimits, now: float) -> None:
+        self.datagrams = TokenBucket(limits.datagram_rate, limits.datagram_burst, now)
+        self.frames = TokenBucket(limits.lead_rate, limits.lead_burst, now)
+        self.controls = TokenBucket(limits.control_rate, limits.control_burst, now)
+        self.seen = now
+
+
+def source_key(source) -> tuple | None:
+    """A socket address as (host, port): IPv6 flow/scope dropped, IPv4-mapped IPv6 as plain IPv4."""
+    if source is None:
+        return None
+    host, port = str(source[0]), int(source[1])
+    if host.startswith("::ffff:") and "." in host:
+        host = host[7:]
+    return host, port
+
+
+def source_text(source) -> str:
+    if source is None:
+        return "(unknown)"
+    host, port = source
+    return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
+
+
+def resolve_allow(hosts: str | list[str] | None) -> frozenset[str] | None:
+    """'HOST[,HOST...]' as the set of IP addresses those hosts have; ValueError naming a bad one."""
+    if hosts is None:
+        return None
+    items = [h.strip().strip("[]") for h in (hosts.split(",") if isinstance(hosts, str) else hosts)]
+    items = [h for h in items if h]
+    if not items:
+        raise ValueError("expected HOST[,HOST...]")
+    out: set[str] = set()
+    for host in items:
+        try:
+            infos = socket.getaddrinfo(host, None, type=socket.SOCK_DGRAM)
+        except (socket.gaierror, UnicodeError) as exc:
+            raise ValueError(f"{host!r}: cannot resolve host") from exc
+        for info in infos:
+            address = source_key((info[4][0], 0))
+            out.add(address[0])
+    return frozenset(out)
+
+
+class _Say:
+    """One-line warnings on stderr (the 'dany.live' logger), at most one per topic every SAY_EVERY_S."""
+
+    def __init__(self) -> None:
+        self._last: dict[tuple, float] = {}
+        self._held: collections.Counter[tuple] = collections.Counter()
+
+    def __call__(self, topic: tuple, now: float, text: Callable[[], str]) -> None:
+        """Say text() unless this topic was said less than SAY_EVERY_S ago (text is built only if said)."""
+        last = self._last.get(topic)
+        if last is not None and now - last < SAY_EVERY_S:
+            self._held[topic] += 1
+            return
+        held = self._held.pop(topic, 0)
+        self._last[topic] = now
+        if len(self._last) > 1024:  # topics keyed by address: keep the table small
+            self._last = {topic: now}
+            self._held.clear()
+        log.warning("%s%s", text(), f" ({held} more like it since)" if held else "")
 
 
 class EventQueue(Generic[T]):
@@ -301,14 +442,57 @@ class EventQueue(Generic[T]):
             return len(self._items)
 
 
+class ControlBox:
+    """Controls waiting for the engine: the latest value per knob and whether a reset is pending.
+
+    A newer value of a knob replaces the one not yet taken (counted as superseded, not as
+    lost: the knob ends where it was last put), so the engine applies at most one change per
+    knob per pass, and the box can never overflow.
+    """
+
+    def __init__(self) -> None:
+        self._latest: dict[str, Control] = {}
+        self._cond = threading.Condition()
+        self.superseded = 0
+
+    def put(self, control: Control) -> bool:
+        """Keep a control; False when it replaced a value of the same knob not yet taken."""
+        with self._cond:
+            fresh = control.name not in self._latest
+            if not fresh:
+                self.superseded += 1
+                del self._latest[control.name]  # re-inserted last: the drain order is the order of latest use
+            self._latest[control.name] = control
+            self._cond.notify_all()
+            return fresh
+
+    def drain(self) -> list[Control]:
+        """Take the pending controls: a reset first, then one per knob."""
+        with self._cond:
+            items, self._latest = self._latest, {}
+        reset = [items.pop("reset")] if "reset" in items else []
+        return reset + list(items.values())
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Block until a control is pending or timeout passes; True when one is."""
+        with self._cond:
+            return self._cond.wait_for(lambda: len(self._latest) > 0, timeout)
+
+    def __len__(self) -> int:
+        with self._cond:
+            return len(self._latest)
+
+
 class InputStats:
-    """Counts of accepted and rejected messages and clamped controls; safe to read from any thread."""
+    """Counts of accepted, rejected, dropped and clamped messages; safe to read from any thread."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self.accepted: collections.Counter[str] = collections.Counter()  # lead | control
         self.rejected: collections.Counter[str] = collections.Counter()  # by reason, REASONS
+        self.dropped: collections.Counter[str] = collections.Counter()  # by reason, DROP_REASONS
         self.clamped: collections.Counter[str] = collections.Counter()  # by control name
+        self._read: dict[str, Callable[[], int]] = {}  # drop counts kept elsewhere (queues, sockets)
 
     def count(self, result: Event | Rejected) -> None:
         """Count one parse result."""
@@ -322,11 +506,37 @@ class InputStats:
                 if result.clamped:
                     self.clamped[result.name] += 1
 
+    def drop(self, reason: str, n: int = 1) -> None:
+        """Count n messages (or datagrams) not used, under one of DROP_REASONS."""
+        with self._lock:
+            self.dropped[reason] += n
+
+    def read_drops(self, reason: str, read: Callable[[], int]) -> None:
+        """Report what `read()` returns (a count kept elsewhere) as drops under `reason`."""
+        self._read[reason] = read
+
+    def _dropped(self) -> dict[str, int]:
+        out = dict(self.dropped)
+        for reason, read in list(self._read.items()):
+            try:
+                n = int(read())
+            except Exception:  # a counter that cannot be read is not worth a failure
+                n = 0
+            if n:
+                out[reason] = out.get(reason, 0) + n
+        return out
+
     @property
     def total_rejected(self) -> int:
-        """Messages rejected so far, all reasons together."""
+        """Messages rejected by the parser so far, all reasons together."""
         with self._lock:
             return sum(self.rejected.values())
+
+    @property
+    def total_dropped(self) -> int:
+        """Everything the input side did not use: rejected by the parser plus every drop reason."""
+        with self._lock:
+            return sum(self.rejected.values()) + sum(self._dropped().values())
 
     def snapshot(self) -> dict[str, dict[str, int]]:
         """A consistent copy of all counters."""
@@ -334,28 +544,188 @@ class InputStats:
             return {
                 "accepted": dict(self.accepted),
                 "rejected": dict(self.rejected),
+                "dropped": self._dropped(),
                 "clamped": dict(self.clamped),
             }
 
 
-class InputHandler:
-    """Parses datagrams, counts the outcome and routes events into bounded queues."""
+class SenderLock:
+    """The address the lead comes from: the first sender's, until it has been silent for
+    `takeover_s` or a /ctl/reset releases it; then the next sender's."""
 
-    def __init__(self, *, frame_capacity: int = 1024, control_capacity: int = 64, clock=time.monotonic):
+    def __init__(self, takeover_s: float = 1.0) -> None:
+        self.takeover_s = takeover_s
+        self.owner: tuple | None = None
+        self.held = False
+        self.last = -math.inf  # arrival of the owner's newest frame
+        self.changes = 0  # times the lead moved to another address
+        self.generation = 0  # increases whenever owner or held changes
+
+    def admit(self, source, now: float) -> bool:
+        """Whether a lead frame from `source` arriving `now` is the lead's."""
+        if self.held and source == self.owner:
+            self.last = now
+            return True
+        if self.held and now - self.last <= self.takeover_s:
+            return False
+        if self.owner is not None and source != self.owner:
+            self.changes += 1
+        self.owner, self.held, self.last = source, True, now
+        self.generation += 1
+        return True
+
+    def release(self) -> None:
+        """Let the next sender take the lead (on /ctl/reset)."""
+        if self.held:
+            self.held = False
+            self.generation += 1
+
+
+class InputHandler:
+    """Checks each datagram's source, parses it, counts the outcome and routes events on.
+
+    Order: the allow-list, the source's datagram budget (before any parsing), the parser,
+    then for a lead frame the sender lock and the source's frame budget, for a control the
+    source's control budget and the reset interval. Lead frames go into a bounded queue
+    (oldest dropped when full), controls into a ControlBox (the latest value per knob).
+    """
+
+    def __init__(
+        self,
+        *,
+        frame_capacity: int = 1024,
+        limits: InputLimits | None = None,
+        allow: frozenset[str] | None = None,
+        clock=time.monotonic,
+    ):
+        self.limits = limits if limits is not None else InputLimits()
+        self.allow = allow
         self.frames: EventQueue[LeadFrame] = EventQueue(frame_capacity)
-        self.controls: EventQueue[Control] = EventQueue(control_capacity)
+        self.controls = ControlBox()
         self.stats = InputStats()
+        self.stats.read_drops("queue_full", lambda: self.frames.dropped)
+        self.lock = SenderLock(self.limits.takeover_s)
         self._clock = clock
+        self._peers: dict[tuple | None, _Peer] = {}
+        self._keys: dict = {}  # raw socket address -> source_key
+        self._crowd = TokenBucket(self.limits.crowd_rate, self.limits.crowd_burst, clock())
+        self._shared: _Peer | None = None  # the budget of sources beyond max_sources
+        self._last_reset = -math.inf
+        self._say = _Say()
+
+    def _peer(self, src, now: float) -> _Peer:
+        peer = self._peers.get(src)
+        if peer is None:
+            if len(self._peers) >= self.limits.max_sources:
+                self._peers = {k: p for k, p in self._peers.items() if now - p.seen < 10.0}
+            if len(self._peers) >= self.limits.max_sources:
+                if self._shared is None:
+                    self._shared = _Peer(self.limits, now)
+                return self._shared
+            peer = self._peers[src] = _Peer(self.limits, now)
+        peer.seen = now
+        return peer
 
     def handle(self, dgram: bytes, source=None) -> None:
-        """Handle one datagram; never raises."""
-        arrival = self._clock()
-        for result in parse_datagram(dgram, arrival, source):
-            self.stats.count(result)
-            if isinstance(result, LeadFrame):
-                self.frames.put(result)
-            elif isinstance(result, Control):
-                self.controls.put(result)
+        """Handle one datagram from `source` ((host, port) or None); never raises."""
+        now = self._clock()
+        admitted = self.admit(source, now)
+        if admitted is not None:
+            self.handle_admitted(dgram, admitted, now)
+
+    def admit(self, source, now: float) -> tuple | None:
+        """The checks made before a datagram is even copied: the allow-list and the source's
+        datagram budget. (source key, its budgets) to pass to handle_admitted, or None (counted)."""
+        src = self._keys.get(source, _MISSING) if source is not None else None
+        if src is _MISSING:
+            if len(self._keys) > 4096:
+                self._keys.clear()
+            src = self._keys[source] = source_key(source)
+        if self.allow is not None and (src is None or src[0] not in self.allow):
+            self.stats.drop("not_allowed")
+            self._say(
+                ("allow", src), now, lambda: f"ignoring OSC from {source_text(src)}: not in the allow-list"
+            )
+            return None
+        peer = self._peer(src, now)
+        lead = self.lock.held and src == self.lock.owner
+        if not peer.datagrams.take(now) or not (lead or self._crowd.take(now)):
+            self.stats.drop("rate_limited")
+            self._say(
+                ("flood", src), now, lambda: f"rate-limiting {source_text(src)}: too many datagrams, dropped"
+            )
+            return None
+        return src, peer
+
+    def handle_admitted(self, dgram: bytes, admitted: tuple, now: float) -> None:
+        """Parse an admitted datagram and route what it holds."""
+        src, peer = admitted
+        for result in parse_datagram(dgram, now, src):
+            if isinstance(result, Rejected):
+                self.stats.count(result)
+            elif isinstance(result, LeadFrame):
+                self._lead(result, src, peer, now)
+            else:
+                self._control(result, src, peer, now)
+
+    def _lead(self, frame: LeadFrame, src, peer: _Peer, now: float) -> None:
+        previous, changes = self.lock.owner, self.lock.changes
+        if not self.lock.admit(src, now):
+            self.stats.drop("other_sender")
+            self._say(
+                ("other", src),
+                now,
+                lambda: (
+                    f"ignoring /lead/joints from {source_text(src)}: the lead is {source_text(previous)} "
+                    f"(another sender takes over after {self.lock.takeover_s:g} s of silence or a /ctl/reset)"
+                ),
+            )
+            return
+        if self.lock.changes != changes:
+            log.warning("the lead is now %s (was %s)", source_text(src), source_text(previous))
+        if not peer.frames.take(now):
+            self.stats.drop("rate_limited")
+            self._say(
+                ("flood", src),
+                now,
+                lambda: f"rate-limiting {source_text(src)}: too many lead frames, dropped",
+            )
+            return
+        self.stats.count(frame)
+        self.frames.put(frame)
+
+    def _control(self, control: Control, src, peer: _Peer, now: float) -> None:
+        if not peer.controls.take(now):
+            self.stats.drop("rate_limited")
+            self._say(
+                ("flood", src),
+                now,
+                lambda: f"rate-limiting {source_text(src)}: too many /ctl messages, dropped",
+            )
+            return
+        if control.name == "reset":
+            if now - self._last_reset < self.limits.reset_interval_s:
+                self.stats.drop("reset_limited")
+                self._say(
+                    ("reset",),
+                    now,
+                    lambda: f"ignoring /ctl/reset: at most one per {self.limits.reset_interval_s:g} s",
+                )
+                return
+            self._last_reset = now
+            self.lock.release()
+        self.stats.count(control)
+        if control.clamped:
+            knob = LIVE_KNOBS[control.name]
+            self._say(
+                ("clamp", control.name),
+                now,
+                lambda: (
+                    f"/ctl/{control.name} {control.requested:g} is outside {knob.range_text}: "
+                    f"clamped to {control.value:g}"
+                ),
+            )
+        self.controls.put(control)
 
 
 class RawDispatcher(Dispatcher):
@@ -374,6 +744,8 @@ class RawDispatcher(Dispatcher):
 class OscServer(BlockingOSCUDPServer):
     """A UDP server that gives every datagram to a RawDispatcher and never prints a traceback."""
 
+    max_packet_size = RECV_BUFFER  # socketserver's default, 8192, would cut a large bundle
+
     def verify_request(self, request, client_address) -> bool:
         # Let every datagram reach the handler so malformed ones are counted, not silently lost.
         return True
@@ -383,8 +755,35 @@ class OscServer(BlockingOSCUDPServer):
         pass
 
 
+def _kernel_drops(socks: list[socket.socket]) -> int:
+    """Datagrams the kernel dropped because a socket's buffer was full (Linux; 0 elsewhere)."""
+    inodes = set()
+    for s in socks:
+        with contextlib.suppress(OSError, ValueError):
+            inodes.add(str(os.fstat(s.fileno()).st_ino))
+    total = 0
+    for table in ("/proc/net/udp", "/proc/net/udp6"):
+        try:
+            with open(table) as f:
+                next(f, None)
+                for line in f:
+                    fields = line.split()
+                    if len(fields) >= 13 and fields[9] in inodes:
+                        total += int(fields[-1])
+        except (OSError, ValueError):
+            continue
+    return total
+
+
 class OscReceiver:
-    """`/lead/joints` and `/ctl/*` over UDP on its own thread, into `frames` and `controls` queues."""
+    """`/lead/joints` and `/ctl/*` over UDP on its own thread, into `frames` and `controls`.
+
+    One socket listens on (host, port). On Linux, once the lead's address is known, a second
+    socket on the same port is connected to it: the kernel then queues the lead's datagrams
+    apart from everyone else's, so a flood from other addresses can fill only its own
+    buffer, and the thread reads the lead's first. Everything read from either socket goes
+    through the same InputHandler, so the second socket changes no rule, only who waits.
+    """
 
     def __init__(
         self,
@@ -392,19 +791,43 @@ class OscReceiver:
         port: int = DEFAULT_PORT,
         *,
         frame_capacity: int = 1024,
-        control_capacity: int = 64,
+        limits: InputLimits | None = None,
+        allow: frozenset[str] | None = None,
+        lane: bool = True,
+        clock=time.monotonic,
     ) -> None:
-        self.handler = InputHandler(frame_capacity=frame_capacity, control_capacity=control_capacity)
+        self.handler = InputHandler(frame_capacity=frame_capacity, limits=limits, allow=allow, clock=clock)
+        self._clock = clock
         try:
-            self._server = OscServer((host, port), RawDispatcher(self.handler.handle))
+            family = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0][0]
+            self._sock = socket.socket(family, socket.SOCK_DGRAM)
+        except (OSError, UnicodeError) as exc:
+            self._fail(host, port, exc)
+        try:
+            self._sock.bind((host, port))
         except OSError as exc:
-            from dany.engine.errors import UserError
-
-            raise UserError(f"cannot listen for OSC on {host}:{port}: {exc.strerror or exc}") from exc
+            self._sock.close()
+            self._fail(host, port, exc)
+        self._sock.setblocking(False)
         # A larger kernel buffer absorbs bursts (a rig flushing its queue) while the thread is busy.
         with contextlib.suppress(OSError):
-            self._server.socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        self._use_lane = lane and sys.platform.startswith("linux") and hasattr(socket, "SO_REUSEPORT")
+        self._lane: socket.socket | None = None
+        self._lane_peer = None  # the raw address the lane is connected to
+        self._lane_gen = -1
+        self._closed_drops = 0  # kernel drops of lanes already closed
+        self.lanes = 0  # lanes opened so far
+        self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self.handler.stats.read_drops("kernel", self._kernel)
+
+    @staticmethod
+    def _fail(host: str, port: int, exc: BaseException):
+        from dany.engine.errors import UserError
+
+        reason = getattr(exc, "strerror", None) or exc
+        raise UserError(f"cannot listen for OSC on {host}:{port}: {reason}") from exc
 
     @property
     def frames(self) -> EventQueue[LeadFrame]:
@@ -412,40 +835,142 @@ class OscReceiver:
         return self.handler.frames
 
     @property
-    def controls(self) -> EventQueue[Control]:
-        """Control events in arrival order."""
+    def controls(self) -> ControlBox:
+        """Pending controls, the latest per knob."""
         return self.handler.controls
 
     @property
     def stats(self) -> InputStats:
-        """Accepted/rejected/clamped counters."""
+        """Accepted/rejected/dropped/clamped counters."""
         return self.handler.stats
 
     @property
     def address(self) -> tuple[str, int]:
         """The (host, port) actually bound (useful with port 0)."""
-        host, port = self._server.server_address[:2]
+        host, port = self._sock.getsockname()[:2]
         return str(host), int(port)
+
+    @property
+    def lane_active(self) -> bool:
+        """True while the lead has its own socket."""
+        return self._lane is not None
+
+    def _kernel(self) -> int:
+        socks = [self._sock] + ([self._lane] if self._lane is not None else [])
+        return self._closed_drops + _kernel_drops(socks)
 
     def start(self) -> OscReceiver:
         """Start the receive thread."""
         if self._thread is None:
-            self._thread = threading.Thread(
-                target=self._server.serve_forever, kwargs={"poll_interval": 0.05}, name="osc-in", daemon=True
-            )
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._serve, name="osc-in", daemon=True)
             self._thread.start()
         return self
 
     def close(self) -> None:
         """Stop the thread and release the port."""
         if self._thread is not None:
-            self._server.shutdown()
+            self._stop.set()
             self._thread.join()
             self._thread = None
-        self._server.server_close()
+        self._close_lane()
+        self._sock.close()
 
     def __enter__(self) -> OscReceiver:
         return self.start()
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+    # ---- the receive thread -----------------------------------------------------------------
+    def _serve(self) -> None:
+        buf = bytearray(RECV_BUFFER)
+        view = memoryview(buf)
+        rate = self.handler.limits.shared_read_rate
+        shared = TokenBucket(rate, max(rate * 0.02, 64.0), self._clock())
+        while not self._stop.is_set():
+            lane = self._lane
+            # With the lead on its own socket, the shared one waits while its read budget is spent.
+            throttled = lane is not None and not shared.ready(self._clock())
+            socks = [self._sock] if lane is None else [lane] if throttled else [lane, self._sock]
+            try:
+                ready, _, _ = select.select(socks, [], [], 0.005 if throttled else 0.05)
+            except (OSError, ValueError):  # a socket closed under us: only at shutdown
+                if self._stop.is_set():
+                    return
+                continue
+            if lane is not None and lane in ready:
+                self._read(lane, buf, view, 256)
+            if self._sock in ready:
+                # Between two batches of everyone else's datagrams, the lead's are read first.
+                self._read(self._sock, buf, view, 64, shared if self._lane is not None else None)
+
+    def _read(self, sock: socket.socket, buf: bytearray, view: memoryview, batch: int, budget=None) -> None:
+        handler, clock = self.handler, self._clock
+        for _ in range(batch):
+            if budget is not None and not budget.take(clock()):
+                return
+            try:
+                n, source = sock.recvfrom_into(buf)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # e.g. an ICMP error queued on the connected socket
+                return
+            now = clock()
+            admitted = handler.admit(source, now)  # a flood is dropped before it is even copied
+            if admitted is None:
+                continue
+            handler.handle_admitted(bytes(view[:n]), admitted, now)
+            if handler.lock.generation != self._lane_gen:
+                self._follow_lead(source)
+
+    def _follow_lead(self, source) -> None:
+        """The lock changed hands (or was released): give the lead its own socket, or none."""
+        lock = self.handler.lock
+        self._lane_gen = lock.generation
+        if not self._use_lane:
+            return
+        if not lock.held:
+            self._close_lane()
+            return
+        if self._lane is not None and source_key(self._lane_peer) == lock.owner:
+            return
+        self._close_lane()
+        if source is None or source_key(source) != lock.owner:
+            return
+        lane = None
+        try:
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+            lane = socket.socket(self._sock.family, socket.SOCK_DGRAM)
+            lane.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+            lane.bind(self._sock.getsockname())
+            lane.connect(source)
+            lane.setblocking(False)
+            with contextlib.suppress(OSError):
+                lane.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            # Off again on both: no other program can join the port.
+            lane.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 0)
+            self._lane, self._lane_peer, lane = lane, source, None
+            self.lanes += 1
+        except OSError:
+            self._use_lane = False  # not supported here: everything stays on the one socket
+        finally:
+            with contextlib.suppress(OSError):
+                self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 0)
+            if lane is not None:
+                lane.close()
+
+    def _close_lane(self) -> None:
+        lane, self._lane, self._lane_peer = self._lane, None, None
+        if lane is None:
+            return
+        # What the old lead sent since its last read is handled, not lost.
+        buf = bytearray(RECV_BUFFER)
+        for _ in range(1024):
+            try:
+                n, source = lane.recvfrom_into(buf)
+            except OSError:
+                break
+            self.handler.handle(bytes(buf[:n]), source)
+        self._closed_drops += _kernel_drops([lane])
+        lane.close()

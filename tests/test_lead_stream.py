@@ -112,31 +112,56 @@ def test_poll_detects_a_stopped_lead_from_the_arrival_clock():
     assert frames_of(out)[0].index == 8
 
 
-def test_out_of_order_and_duplicate_frames_are_dropped_and_counted():
+def test_reordered_frames_are_put_back_in_order_and_a_duplicate_is_dropped_silently():
     order = [0, 1, 2, 4, 3, 5, 5, 6, 7, 8]
     stream = LeadStream(MODEL_FPS, F)
     out = feed(stream, [lead(i, i / 30) for i in order])
     assert [f.index for f in frames_of(out)] == [0, 1, 2, 3, 4, 5, 6, 7, 8]
     assert notices_of(out) == []
-    # frame 3 (late) and the second 5 (duplicate) are held as a possible new sender, then dropped
+    for f in frames_of(out):  # frame 4 waited for 3: nothing was lost or interpolated across
+        np.testing.assert_allclose(f.joints, linear_pose(f.time), atol=2e-6)
     stream.stop()
-    assert stream.stats["out_of_order"] == 2 and stream.dropped == 2
-    assert stream.stats["accepted"] == 8
+    assert stream.stats["duplicate"] == 1 and stream.dropped == 1
+    assert stream.stats["accepted"] == 9
 
 
-def test_sender_restart_is_reported_then_followed():
+def test_reorder_window_waits_only_for_a_missing_frame_and_only_so_long():
+    stream = LeadStream(MODEL_FPS, F, reorder_s=0.06)
+    # in order: every frame is taken at once
+    for i in range(4):
+        assert stream.push(lead(i, i / 60, arrival=i / 60)) != [] or i % 2
+    assert stream.pending == 0
+    # frame 4 is lost: 5 and 6 wait for it, then go on once 5 has waited 60 ms
+    assert frames_of(stream.push(lead(5, 5 / 60, arrival=5 / 60))) == []
+    assert frames_of(stream.push(lead(6, 6 / 60, arrival=6 / 60))) == [] and stream.pending == 2
+    assert stream.poll(5 / 60 + 0.05) == []
+    out = stream.poll(5 / 60 + 0.061)
+    assert [f.time for f in frames_of(out)] == pytest.approx([2 / 30, 3 / 30])
+    assert stream.pending == 0 and stream.dropped == 0
+    # the lost frame arriving after all is late: dropped and counted, no notice
+    out = stream.push(lead(4, 4 / 60, arrival=0.2))
+    assert out == [] and stream.stats["late"] == 1
+
+
+def test_sender_restart_is_reported_then_followed_and_the_partner_time_goes_on():
     stream = LeadStream(MODEL_FPS, F)
     old = [lead(1000 + i, 50 + i / 30) for i in range(12)]
     new = [lead(i, i / 30) for i in range(10)]  # counter and clock reset
     out = feed(stream, old + new)
     notes = notices_of(out)
-    assert [n.kind for n in notes] == ["sender_restart"]
+    assert [n.kind for n in notes] == ["sender_restart", "time_shift"]
     assert "1011 to 0" in notes[0].detail
     fs = frames_of(out)
     assert [f.index for f in fs] == list(range(len(fs)))
     new_seg = [f for f in fs if f.segment == 1]
     assert new_seg[0].index == 16  # old unit completed by holding, new sender from a unit boundary
-    assert [f.time for f in new_seg] == pytest.approx([k / 30 for k in range(10)])  # no frame lost
+    assert len(new_seg) == 10  # no frame lost
+    # the partner's time never goes back: the new clock is shifted to go on after the held frames
+    times = np.array([f.time for f in fs])
+    assert (np.diff(times) > 0).all()
+    np.testing.assert_allclose(times[16:], 50 + np.arange(16, 26) / 30)
+    for f in new_seg:  # the poses are the new sender's, at its own instants
+        np.testing.assert_allclose(f.joints, linear_pose(f.time - times[16]), atol=2e-6)
     assert stream.dropped == 0
 
 

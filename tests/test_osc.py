@@ -14,6 +14,7 @@ from dany.engine.runtime.unit import UnitResult
 from dany.live.addresses import parse_address, parse_destinations
 from dany.live.osc_in import (
     InputHandler,
+    InputLimits,
     LeadFrame,
     OscReceiver,
     Rejected,
@@ -137,16 +138,14 @@ def test_garbage_and_unknown_addresses():
     assert parse_datagram(ctl_bytes("volume", 1.0))[0].reason == "unknown_address"
 
 
-def test_controls_are_clamped_and_counted():
+def test_controls_are_clamped_counted_and_coalesced_per_knob():
     handler = InputHandler()
     for dgram in [
         ctl_bytes("lambda", 1.7),
         ctl_bytes("alpha", 9.0),
         ctl_bytes("chi", -0.5),
         ctl_bytes("steps", 80),
-        ctl_bytes("steps", 4),
         ctl_bytes("reset"),
-        ctl_bytes("reset", 1.0),
         ctl_bytes("reset", 0.0),  # a button's release: ignored, not a second reset
         ctl_bytes("lambda", float("nan")),
         ctl_bytes("alpha", "high"),
@@ -154,17 +153,21 @@ def test_controls_are_clamped_and_counted():
         handler.handle(dgram)
     got = [(c.name, c.value, c.clamped) for c in handler.controls.drain()]
     assert got == [
+        ("reset", None, False),
         ("lambda", 1.0, True),
         ("alpha", 9.0, False),
         ("chi", 0.0, True),
         ("steps", 50, True),
-        ("steps", 4, False),
-        ("reset", None, False),
-        ("reset", None, False),
     ]
     snap = handler.stats.snapshot()
     assert snap["clamped"] == {"lambda": 1, "chi": 1, "steps": 1}
     assert snap["rejected"] == {"non_finite": 1, "types": 1}
+    # Between two engine passes only the latest value of a knob is kept: a fader's last position.
+    for v in (0.125, 0.25, 0.375):  # exact in float32
+        handler.handle(ctl_bytes("lambda", v))
+    handler.handle(ctl_bytes("steps", 4))
+    assert [(c.name, c.value) for c in handler.controls.drain()] == [("lambda", 0.375), ("steps", 4)]
+    assert handler.controls.superseded == 2 and handler.stats.total_dropped == 2  # the two rejected
 
 
 def _with_value(valid: bytes, index: int, value: float) -> bytes:
@@ -208,7 +211,7 @@ def _tags(text: str) -> bytes:
 
 def test_fuzz_malformed_datagrams_interleaved_with_a_valid_stream():
     rng = np.random.default_rng(0)
-    handler = InputHandler(frame_capacity=100_000)
+    handler = InputHandler(frame_capacity=100_000, limits=InputLimits.none())
     template = lead_bytes(3, 0.5, pose(3))
     valid_sent = []
     n_bad = 12_000

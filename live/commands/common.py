@@ -42,6 +42,15 @@ def check_positive(value: float | None, option: str) -> None:
         raise UserError(f"{option} must be a positive number, got {value:g}")
 
 
+MAX_SEED = 2**63 - 1  # torch and numpy both take 0..2**63-1 (and the evaluation adds to it)
+
+
+def check_seed(seed: int, option: str = "--seed") -> None:
+    """A noise seed torch and numpy accept: a whole number from 0 to 2**63-1."""
+    if not 0 <= seed <= MAX_SEED:
+        raise UserError(f"{option} must be a whole number from 0 to 2**63-1, got {seed}")
+
+
 def warn(command: str, text: str) -> None:
     """A one-line warning on stderr, in the form of the CLI's errors."""
     print(f"dany {command}: warning: {text}", file=sys.stderr)

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from dany.engine.errors import UserError
-from dany.live.commands.common import check_out_dir
+from dany.live.commands.common import check_out_dir, check_seed
 from dany.live.commands.generate import add_model_options, controls_from, load_model
 
 if TYPE_CHECKING:
@@ -93,6 +93,7 @@ def _config(args: argparse.Namespace) -> EvalConfig:
     if args.segment_frames < 0 or (args.segment_frames and args.segment_frames < 16) or args.segment_hop < 1:
         raise UserError("--segment-frames must be 0 or at least 16, and --segment-hop at least 1")
     controls = controls_from(args)
+    check_seed(args.seed)
     return EvalConfig(
         lambdas=_floats(args.lambdas, "--lambdas"),
         samples=args.samples,

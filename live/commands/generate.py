@@ -7,7 +7,7 @@ from pathlib import Path
 
 from dany.engine.errors import UserError
 from dany.engine.runtime.controls import KNOBS, Controls
-from dany.live.commands.common import check_at_least, check_out_file, warn
+from dany.live.commands.common import check_at_least, check_out_file, check_seed, warn
 
 
 def add_model_options(p: argparse.ArgumentParser, *, lam: bool = True) -> None:
@@ -79,6 +79,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     controls = controls_from(args)
+    check_seed(args.seed)
     if args.out.suffix != ".npz":
         raise UserError(f"{args.out}: the output must be a .npz file")
     check_out_file(args.out)

@@ -32,7 +32,7 @@ from dany.live.addresses import (
     parse_address,
     parse_destinations,
 )
-from dany.live.commands.common import check_out_file
+from dany.live.commands.common import check_out_file, check_seed
 from dany.live.commands.generate import add_model_options, controls_from, load_model
 
 if TYPE_CHECKING:
@@ -72,6 +72,11 @@ def configure(p: argparse.ArgumentParser) -> None:
         help=f"where to listen for /lead/joints and /ctl/* (default {DEFAULT_IN})",
     )
     p.add_argument(
+        "--allow",
+        metavar="HOST[,HOST...]",
+        help="take OSC only from these hosts (default: any; the lead is whichever address sends first)",
+    )
+    p.add_argument(
         "--osc-out",
         default=DEFAULT_OUT,
         metavar="HOST:PORT[,HOST:PORT]",
@@ -85,7 +90,7 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--music", type=Path, metavar="FILE", help="play this file through the audio path instead")
     p.add_argument("--play", action="store_true", help="with --music: also play it to the speakers")
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
-    p.add_argument("--record", type=Path, metavar="OUT.npz", help="record the session (flushed every 10 s)")
+    p.add_argument("--record", type=Path, metavar="OUT.npz", help="record the session (appended every 2 s)")
     p.add_argument("--view", action="store_true", help="open a window with the couple dancing")
     p.add_argument("--duration", type=float, metavar="S", help="end the session after S seconds")
     p.add_argument("--quiet", action="store_true", help="no status line per second")
@@ -116,6 +121,8 @@ def _read_config(path: Path) -> dict[str, Any]:
             return tomllib.load(f)
     except FileNotFoundError:
         raise UserError(f"--config {path}: no such file") from None
+    except UnicodeDecodeError as exc:
+        raise UserError(f"--config {path}: not UTF-8 text (byte {exc.start}), so not a TOML file") from None
     except (OSError, tomllib.TOMLDecodeError) as exc:
         raise UserError(f"--config {path}: not a readable TOML file ({exc})") from exc
 
@@ -156,11 +163,18 @@ def resolve_settings(args: argparse.Namespace) -> argparse.Namespace:
     return args
 
 
-def _check(args: argparse.Namespace) -> tuple[tuple[str, int], list[tuple[str, int]]]:
+def _check(args: argparse.Namespace) -> tuple[tuple[str, int], list[tuple[str, int]], frozenset[str] | None]:
     try:
         listen = parse_address(args.osc_in, listen=True)
     except ValueError as exc:
         raise UserError(f"--osc-in {exc}") from exc
+    from dany.live.osc_in import resolve_allow
+
+    try:
+        allow = resolve_allow(args.allow)
+    except ValueError as exc:
+        raise UserError(f"--allow {exc}") from exc
+    check_seed(args.seed)
     try:
         destinations = parse_destinations(args.osc_out)
     except ValueError as exc:
@@ -173,7 +187,7 @@ def _check(args: argparse.Namespace) -> tuple[tuple[str, int], list[tuple[str, i
         check_out_file(args.record, "--record")
     if args.play and args.music is None:
         raise UserError("--play needs --music FILE")
-    return listen, destinations
+    return listen, destinations, allow
 
 
 def _device_rate(device: str | None) -> int:
@@ -254,10 +268,11 @@ class _Status:
         share = s.aligned / s.units if s.units else 0.0
         lead = "lead streaming" if self.session.stream.streaming else "waiting for the lead"
         extra = "".join(f", {n} {what}" for n, what in ((s.skipped, "skipped"), (s.errors, "errors")) if n)
+        clamped = sum(self.session.inputs.stats.snapshot()["clamped"].values())
         return (
             f"live: {s.units} units ({share:.0%} aligned{extra}) | compute {s.median_compute_ms():.1f} ms"
-            f" | dropped inputs {self.session.dropped_inputs()} | sent {self.sender.sent_frames} frames"
-            f" | {lead}"
+            f" | dropped inputs {self.session.dropped_inputs()}{f', {clamped} controls clamped' if clamped else ''}"
+            f" | sent {self.sender.sent_frames} frames | {lead}"
         )
 
 
@@ -310,6 +325,20 @@ def _window(view, receiver, status: _Status, args: argparse.Namespace) -> None:
                 t.cancel()
 
 
+def _input_detail(session) -> str:
+    """' (reason n, ...; n controls clamped)': why inputs were not used, and clamped controls."""
+    from dany.live.lead_stream import DROP_KEYS
+
+    snap = session.inputs.stats.snapshot()
+    reasons = {**snap["rejected"], **snap["dropped"]}
+    reasons.update({k: n for k, n in session.stream.stats.items() if k in DROP_KEYS and n})
+    parts = [", ".join(f"{k} {n}" for k, n in sorted(reasons.items(), key=lambda kv: -kv[1]))]
+    clamped = sum(snap["clamped"].values())
+    parts.append(f"{clamped} controls clamped" if clamped else "")
+    text = "; ".join(p for p in parts if p)
+    return f" ({text})" if text else ""
+
+
 def _summary(session, sender, recorder: Recorder | None) -> str:
     import numpy as np
 
@@ -322,7 +351,7 @@ def _summary(session, sender, recorder: Recorder | None) -> str:
     )
     text = (
         f"live: {s.units} units, {sender.sent_frames} partner frames sent, {timing}, "
-        f"{session.dropped_inputs()} dropped inputs"
+        f"{session.dropped_inputs()} dropped inputs{_input_detail(session)}"
     )
     if recorder is not None:
         text += (
@@ -336,7 +365,7 @@ def _summary(session, sender, recorder: Recorder | None) -> str:
 def run(args: argparse.Namespace) -> int:
     """Run the session until Ctrl-C, SIGTERM, --duration or the window closes; 0 when it ended cleanly."""
     resolve_settings(args)
-    (host, port), destinations = _check(args)
+    (host, port), destinations, allow = _check(args)
     controls = controls_from(args)
     logging.basicConfig(level=logging.WARNING, format="live: %(message)s")
 
@@ -352,7 +381,7 @@ def run(args: argparse.Namespace) -> int:
         model, controls, seed=args.seed, deadline_ms=1000.0 * unit_frames / fps, device=args.device
     )
     view = _view_source(fps, unit_frames) if args.view else None
-    receiver = OscReceiver(host, port)
+    receiver = OscReceiver(host, port, allow=allow)
     try:
         sender = PartnerSender(destinations, fps)
     except ValueError as exc:
@@ -360,6 +389,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--osc-out {exc}") from exc
     audio = None
     recorder = Recorder(args.record, fps, name=args.record.stem).start() if args.record else None
+    if recorder is not None and recorder.recovered:
+        print(f"live: {recorder.recovered}", file=sys.stderr, flush=True)
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if main_thread else None
     session = None
@@ -407,7 +438,8 @@ def run(args: argparse.Namespace) -> int:
             if recorder is not None:
                 recorder.close()
         except OSError as exc:
-            print(f"live: error: cannot write {args.record}: {exc}", file=sys.stderr)
+            kept = f"; what was recorded stays in {recorder.chunks}, recovered at the next start"
+            print(f"live: error: cannot write {args.record}: {exc}{kept}", file=sys.stderr)
         if main_thread:
             signal.signal(signal.SIGTERM, previous)
             signal.signal(signal.SIGINT, old_int)
