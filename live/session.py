@@ -210,12 +210,13 @@ class LiveSession:
 
     # ---- one pass -------------------------------------------------------------------------
     def tick(self, now: float | None = None) -> list[UnitResult]:
-        """Apply controls, take queued frames, compute the units they complete; the units out."""
-        self._apply_controls(self.inputs.controls.drain())
+        """Take queued frames, apply controls, compute the units they complete; the units out."""
         units: list[LeadUnit] = []
         for frame in self.inputs.frames.drain():
             units += self._take(self.stream.push(frame))
         units += self._take(self.stream.poll(self.clock() if now is None else now))
+        if units:  # until a unit is computed controls wait in their box, the latest per knob
+            self._apply_controls(self.inputs.controls.drain())
         return self._process(units)
 
     def finish(self) -> list[UnitResult]:
@@ -239,9 +240,13 @@ class LiveSession:
                     self.stats.resets += 1
                     self._note("reset", "controls")
                 else:
-                    self.engine.set_controls(**{LIVE_KNOBS[ctl.name].field: ctl.value})
-                    if ctl.clamped:
-                        self._note("clamped", f"/ctl/{ctl.name} {ctl.requested:g} -> {ctl.value:g}")
+                    field = LIVE_KNOBS[ctl.name].field
+                    before = getattr(self.engine.set_controls(), field)  # what the next unit would use
+                    if ctl.value == before:
+                        continue  # not a change: nothing to apply or record
+                    self.engine.set_controls(**{field: ctl.value})
+                    clamp = f" (sent {ctl.requested:g}, clamped)" if ctl.clamped else ""
+                    self._note("control", f"/ctl/{ctl.name} {before:g} -> {ctl.value:g}{clamp}")
             except ValueError as exc:
                 self.stats.control_errors += 1
                 self._note("control_error", f"/ctl/{ctl.name}: {exc}")
@@ -337,8 +342,9 @@ class LiveSession:
 
     # ---- numbers --------------------------------------------------------------------------
     def dropped_inputs(self) -> int:
-        """Input messages lost so far: rejected by the parser, out of order, or queue overflow."""
-        return self.inputs.stats.total_rejected + self.stream.dropped + self.inputs.frames.dropped
+        """Input messages not used so far: rejected by the parser, dropped on receipt (by reason:
+        other sender, rate limit, queue overflow...), or by the lead stream (late, implausible...)."""
+        return self.inputs.stats.total_dropped + self.stream.dropped
 
     def input_stats(self) -> dict:
         """Input and session counters as a JSON-able dict (for the recording)."""
