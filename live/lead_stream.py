@@ -180,7 +180,7 @@ class LeadStream:
         """Take one input frame; return the model frames and notices it completes, in order."""
         out: list[Output] = []
         if frame.source is not None or self._source_seen:
-            if self._source_seen and frame.source != self._source:
+            if self._source_seen and frame.source != self._source and not self._same_sender(frame):
                 self._switch(frame, out)
             self._source, self._source_seen = frame.source, True
         self._release(frame.arrival, out)
@@ -229,6 +229,14 @@ class LeadStream:
             self._close(out, "stopped", "stream ended")
         self._discard_candidate()
         return out
+
+    def _same_sender(self, frame: LeadFrame) -> bool:
+        """Another port of the same host whose frame continues the stream: the same sender, on a
+        new socket (some send every message from a new one)."""
+        seg, old, new = self._seg, self._source, frame.source
+        if seg is None or old is None or new is None or old[0] != new[0]:
+            return False
+        return self._relation(seg, seg.last, frame) == "next" or self._is_late(seg, frame)
 
     # ---- the reorder window -----------------------------------------------------------------
     def _buffered(self, number: int) -> bool:

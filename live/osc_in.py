@@ -551,28 +551,53 @@ class InputStats:
 
 class SenderLock:
     """The address the lead comes from: the first sender's, until it has been silent for
-    `takeover_s` or a /ctl/reset releases it; then the next sender's."""
+    `takeover_s` or a /ctl/reset releases it; then the next sender's.
+
+    A sender that opens a new socket for every message (a new port each time, as some OSC
+    libraries do when given a fresh address per send) is followed from port to port: a frame
+    from the owner's host that continues the owner's (a later counter and clock), when the
+    owner's port has sent just one frame, moves the lock (a "hop", not a change of sender).
+    """
 
     def __init__(self, takeover_s: float = 1.0) -> None:
         self.takeover_s = takeover_s
         self.owner: tuple | None = None
         self.held = False
         self.last = -math.inf  # arrival of the owner's newest frame
-        self.changes = 0  # times the lead moved to another address
+        self.changes = 0  # times the lead moved to another sender
+        self.hops = 0  # times it followed the same sender to another port
+        self.hopping = False  # the owner came by a hop: it changes port with every message
         self.generation = 0  # increases whenever owner or held changes
+        self._frames = 0  # frames from the owner's current port
+        self._newest: tuple[int, float] | None = None  # (counter, clock) of the owner's newest frame
 
-    def admit(self, source, now: float) -> bool:
+    def admit(self, source, now: float, frame: LeadFrame | None = None) -> bool:
         """Whether a lead frame from `source` arriving `now` is the lead's."""
+        stamp = None if frame is None else (frame.frame, frame.time)
         if self.held and source == self.owner:
-            self.last = now
+            self.last, self._newest = now, stamp
+            self._frames += 1
             return True
         if self.held and now - self.last <= self.takeover_s:
-            return False
-        if self.owner is not None and source != self.owner:
-            self.changes += 1
-        self.owner, self.held, self.last = source, True, now
+            if not self._hop(source, stamp):
+                return False
+            self.hops += 1
+            self.hopping = True
+        else:
+            if self.owner is not None and source != self.owner:
+                self.changes += 1
+            self.hopping = False
+        self.owner, self.held, self.last, self._frames, self._newest = source, True, now, 1, stamp
         self.generation += 1
         return True
+
+    def _hop(self, source, stamp) -> bool:
+        owner, newest = self.owner, self._newest
+        if self._frames != 1 or source is None or owner is None or source[0] != owner[0]:
+            return False
+        if stamp is None or newest is None:
+            return False
+        return stamp[0] > newest[0] and 0 < stamp[1] - newest[1] <= self.takeover_s
 
     def release(self) -> None:
         """Let the next sender take the lead (on /ctl/reset)."""
@@ -670,7 +695,7 @@ class InputHandler:
 
     def _lead(self, frame: LeadFrame, src, peer: _Peer, now: float) -> None:
         previous, changes = self.lock.owner, self.lock.changes
-        if not self.lock.admit(src, now):
+        if not self.lock.admit(src, now, frame):
             self.stats.drop("other_sender")
             self._say(
                 ("other", src),
@@ -930,7 +955,7 @@ class OscReceiver:
         self._lane_gen = lock.generation
         if not self._use_lane:
             return
-        if not lock.held:
+        if not lock.held or lock.hopping:  # a sender on a new port each message gets no socket of its own
             self._close_lane()
             return
         if self._lane is not None and source_key(self._lane_peer) == lock.owner:

@@ -206,6 +206,19 @@ def test_a_new_sender_takes_over_after_a_second_of_silence_or_a_reset():
     assert [f.index for f in p.frames] == list(range(len(p.frames)))
 
 
+def test_a_sender_with_a_new_port_for_every_message_is_followed():
+    """Some OSC libraries send each message from a new socket: one sender, many ports."""
+    p = Pipeline()
+    for i in range(120):
+        p.send(lead_dgram(i, i / 60, truth(i / 60)), ("10.0.0.2", 40000 + i), at=100 + i / 60)
+        if i == 60:  # meanwhile someone else, on another host, is still ignored
+            p.send(lead_dgram(0, 0.0, truth(0.0)), B)
+        p.tick()
+    assert p.handler.lock.changes == 0 and p.handler.lock.hops == 119
+    assert p.handler.stats.snapshot()["dropped"] == {"other_sender": 1}
+    assert p.kinds() == [] and p.stream.stats["accepted"] == 120 and p.wrong_frames(0.0) == []
+
+
 def test_the_partner_time_never_goes_back_across_restarts_and_clock_resets():
     p = Pipeline()
     at = 100.0
@@ -507,6 +520,22 @@ def test_the_lead_gets_its_own_socket_and_keeps_it_until_another_takes_over():
     assert rx.stats.snapshot()["dropped"] == {"other_sender": 5}
     if sys.platform.startswith("linux"):
         assert lanes == 2
+
+
+def test_a_sender_on_a_new_socket_per_message_over_loopback():
+    with OscReceiver("127.0.0.1", 0) as rx:
+        for i in range(30):
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+                tx.sendto(lead_dgram(i, i / 60, truth(i / 60)), rx.address)
+            time.sleep(1 / 120)
+        got: list[LeadFrame] = []
+        deadline = time.monotonic() + 2
+        while len(got) < 30 and time.monotonic() < deadline:
+            rx.frames.wait(0.1)
+            got += rx.frames.drain()
+        assert not rx.lane_active  # no socket of its own for a sender that changes port every time
+    assert [f.frame for f in got] == list(range(30))
+    assert len({f.source for f in got}) > 1 and rx.stats.total_dropped == 0
 
 
 def test_a_second_receiver_on_the_same_port_is_refused_even_with_a_lane():
