@@ -9,6 +9,7 @@ that instant. Everything runs on this machine's monotonic clock.
 from __future__ import annotations
 
 import bisect
+import contextlib
 import select
 import socket
 import subprocess
@@ -63,8 +64,14 @@ def end_to_end(
     live_args: list[str],
     fps: float,
     warmup_frames: int = 16,
+    lead_first: bool = False,
 ) -> dict:
-    """Run replay and live as processes; return latency and pacing statistics (seconds)."""
+    """Run replay and live as processes; return latency and pacing statistics (seconds).
+
+    lead_first: the rig is already streaming (a looping replay) when `dany live` starts, as
+    on stage; otherwise (as `dany bench`) the replay starts once live listens. Either way
+    `seconds` of lead are measured from the moment live listens.
+    """
     proxy, out = _socket(), _socket()
     live_in = _socket()
     live_port = live_in.getsockname()[1]
@@ -85,8 +92,6 @@ def end_to_end(
         str(seconds + 30),
         *live_args,
     ]
-    live = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
-    lines = _wait_listening(live, 120)
     replay_cmd = [
         sys.executable,
         "-m",
@@ -95,60 +100,96 @@ def end_to_end(
         str(take),
         "--osc-out",
         f"127.0.0.1:{proxy.getsockname()[1]}",
-        "--duration",
-        str(seconds),
         "--quiet",
     ]
+    replay_cmd += ["--loop", "--duration", str(seconds + 150)] if lead_first else ["--duration", str(seconds)]
     if rate:
         replay_cmd += ["--rate", str(rate)]
-    replay = subprocess.Popen(replay_cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     lead_times: list[float] = []
     lead_arrivals: list[float] = []
     partner: list[tuple[int, float, float]] = []
-    done_at: float | None = None
-    while True:
-        now = time.monotonic()
-        if done_at is None and replay.poll() is not None:
-            done_at = now
-        if done_at is not None and now - done_at > 1.5:
-            break
-        ready, _, _ = select.select([proxy, out], [], [], 0.05)
-        for s in ready:
-            dgram = s.recv(65536)
-            arrival = time.monotonic()
-            if s is proxy:
-                live_in_addr = ("127.0.0.1", live_port)
-                proxy.sendto(dgram, live_in_addr)
+    replay = None
+    if lead_first:
+        replay = subprocess.Popen(replay_cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    stop_lead = threading.Event()
+
+    def forward() -> None:
+        # the proxy: stamps each lead frame's arrival, then hands it on to live (even before it listens)
+        while not stop_lead.is_set():
+            ready, _, _ = select.select([proxy], [], [], 0.05)
+            if ready:
+                dgram = proxy.recv(65536)
+                arrival = time.monotonic()
+                with contextlib.suppress(OSError):  # live is not listening yet: the rig streams on
+                    proxy.sendto(dgram, ("127.0.0.1", live_port))
                 msg = OscMessage(dgram)
                 lead_times.append(float(msg.params[1]))
                 lead_arrivals.append(arrival)
-            else:
-                msg = OscMessage(dgram)
-                if msg.address == "/partner/joints":
-                    partner.append((int(msg.params[0]), float(msg.params[1]), arrival))
+
+    forwarder = threading.Thread(target=forward, daemon=True)
+    forwarder.start()
+    live = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+    try:
+        lines = _wait_listening(live, 120)
+    except RuntimeError:
+        if replay is not None:
+            replay.kill()
+        raise
+    listening = time.monotonic()
+    if replay is None:
+        replay = subprocess.Popen(replay_cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    done_at: float | None = None
+    while True:
+        now = time.monotonic()
+        if done_at is None and (replay.poll() is not None or (lead_first and now - listening > seconds)):
+            done_at = now
+            if replay.poll() is None:
+                replay.send_signal(2)
+        if done_at is not None and now - done_at > 1.5:
+            break
+        ready, _, _ = select.select([out], [], [], 0.05)
+        if ready:
+            dgram = out.recv(65536)
+            arrival = time.monotonic()
+            msg = OscMessage(dgram)
+            if msg.address == "/partner/joints":
+                partner.append((int(msg.params[0]), float(msg.params[1]), arrival))
+    stop_lead.set()
+    forwarder.join(2)
     rss = _peak_rss_mb(live.pid)
     live.send_signal(2)
     try:
         live.wait(30)
     except subprocess.TimeoutExpired:
         live.kill()
+    try:
+        replay.wait(10)
+    except subprocess.TimeoutExpired:
+        replay.kill()
     proxy.close()
     out.close()
     if not partner:
         raise RuntimeError("no partner frames arrived: " + "".join(lines[-5:]).strip())
     latency = []
+    order = np.argsort(lead_times, kind="stable")
+    times_sorted = np.asarray(lead_times)[order]
+    arrivals_sorted = np.asarray(lead_arrivals)[order]
     for _, t, arrival in partner[warmup_frames:]:
-        i = bisect.bisect_left(lead_times, t - 1e-6)
-        if i < len(lead_times):
-            latency.append(arrival - lead_arrivals[i])
+        i = bisect.bisect_left(times_sorted, t - 1e-6)
+        # the lead data that completed this instant; waiting frames after the lead ended have none
+        if i < len(times_sorted) and times_sorted[i] - t < 0.1:
+            latency.append(arrival - arrivals_sorted[i])
     gaps = np.diff([p[2] for p in partner[warmup_frames:]])
     jitter = gaps - 1.0 / fps
     frames = [p[0] for p in partner]
+    times = [p[1] for p in partner]
     lat = np.array(latency)
     return {
+        "lead_first": lead_first,
         "lead_frames_sent": len(lead_times),
         "partner_frames": len(partner),
-        "in_order": bool(np.all(np.diff(frames) == 1)),
+        "in_order": bool(np.all(np.diff(frames) > 0) and np.all(np.diff(times) > 0)),
+        "skipped_slots": int(np.sum(np.maximum(np.diff(frames) - 1, 0))),
         "warmup_frames_excluded": warmup_frames,
         "latency_median_ms": float(np.median(lat) * 1000),
         "latency_p99_ms": float(np.percentile(lat, 99) * 1000),

@@ -1,11 +1,28 @@
 """OSC output: `/partner/joints` one message per frame, paced, and `/engine/status` per unit.
 
-The engine hands over a whole unit (8 frames) at once; `PartnerSender`'s thread spreads
-it out in time so receivers see a steady stream at the model rate, never a burst of a
-unit in one go. Frames are scheduled by their lead time plus a fixed offset (the
-latency measured on the first frame), which paces them at the model rate in the lead's
-clock, keeps latency constant when one unit is computed late (its overdue frames go out
-at once, to catch up) and never sends a frame before its slot.
+The engine hands over a whole unit (8 frames) at once; `PartnerSender`'s thread spreads it
+out in time so receivers see a steady stream at the model rate, never a burst.
+
+The schedule. Each pushed unit is one observation of the lead's clock against ours: the
+lead time of its first frame, and the moment it was pushed. A push can be late (a slow
+unit, a stall of the process, a backlog of stale frames at start) but never early, so
+`LeadClock` fits the lower envelope of the observations: a line whose slope is the lead
+clock's rate against ours (1 + skew, fitted over the last 30 s, so a rig's drifting clock
+is followed) and whose height is the earliest recent push. Frame t is due at
+`envelope(t) + margin`, the margin a robust spread of the pushes' lateness (median +
+3 MAD of the last 64 units): steady latency is one unit plus the usual compute, and an
+outlier never raises it.
+
+Nothing is played late. A frame whose slot has passed (by more than half a frame) is
+dropped and counted, so after a stall, a gap or a burst the stream is back on its steady
+latency as soon as fresh units come: a unit entirely in the past is dropped (its status
+still goes out), a partly late one starts mid-unit. Frames go out in order, each once,
+with the partner's time never going backwards. A slot with nothing to send is bridged
+by holding the last pose (for at most `bridge_s`; an engine that has died goes silent),
+and the jump into the next real frame after a bridge, a drop or the lead's return is
+faded out over `seam_frames`, so the partner never jumps. While the lead rests, the live
+session sends "waiting" units (the partner settling into a stand); a unit of the lead's
+return replaces the waiting frames it overlaps.
 """
 
 from __future__ import annotations
@@ -15,6 +32,8 @@ import math
 import socket
 import threading
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 from pythonosc.osc_message_builder import OscMessageBuilder
@@ -22,6 +41,8 @@ from pythonosc.osc_message_builder import OscMessageBuilder
 from dany.engine.motion.skeleton import NUM_JOINTS
 from dany.engine.runtime.unit import UnitResult
 from dany.live.addresses import PARTNER_ADDRESS, STATUS_ADDRESS
+
+WAITING = "waiting"  # the mode of units sent while the lead rests
 
 
 def encode_joints(address: str, frame: int, t: float, joints: np.ndarray) -> bytes:
@@ -37,11 +58,12 @@ def encode_joints(address: str, frame: int, t: float, joints: np.ndarray) -> byt
 
 def encode_status(unit: UnitResult) -> bytes:
     """`/engine/status`: unit i, aligned i (0/1), compute ms f, lambda f, dropped inputs i, mode s."""
+    lam = float(unit.lam) if math.isfinite(unit.lam) else 0.0
     builder = OscMessageBuilder(STATUS_ADDRESS)
     builder.add_arg(int(unit.index), OscMessageBuilder.ARG_TYPE_INT)
     builder.add_arg(int(bool(unit.aligned)), OscMessageBuilder.ARG_TYPE_INT)
     builder.add_arg(float(unit.compute_ms), OscMessageBuilder.ARG_TYPE_FLOAT)
-    builder.add_arg(float(unit.lam), OscMessageBuilder.ARG_TYPE_FLOAT)
+    builder.add_arg(lam, OscMessageBuilder.ARG_TYPE_FLOAT)
     builder.add_arg(int(unit.dropped_inputs), OscMessageBuilder.ARG_TYPE_INT)
     builder.add_arg(str(unit.mode), OscMessageBuilder.ARG_TYPE_STRING)
     return builder.build().dgram
@@ -79,55 +101,275 @@ class _Destinations:
             sock.close()
 
 
-class PartnerSender:
-    """A thread that sends queued partner units frame by frame at the model rate."""
+class _Capture:
+    """A transport for tests and simulations: datagrams go to a function instead of a socket."""
+
+    def __init__(self, send: Callable[[bytes], None]) -> None:
+        self.send = send
+        self.errors = 0
+
+    def close(self) -> None:
+        pass
+
+
+def _robust_high(values: collections.deque) -> float:
+    """Median + 3 scaled MADs: the top of the usual spread, not moved by a few outliers."""
+    a = np.asarray(values, dtype=np.float64)
+    med = float(np.median(a))
+    return med + 3.0 * 1.4826 * float(np.median(np.abs(a - med)))
+
+
+class LeadClock:
+    """Lead time -> this machine's monotonic time: the lower envelope of (lead time, push time).
+
+    `observe(x, y)`: a unit whose first frame has lead time x was ready at local time y.
+    Observations later than the envelope by more than `late_s` are not fitted (they carry
+    lateness, not the clock); the slope comes from a least-squares line through the earliest
+    observation of each eighth of the last `window_s` (once they span `min_span_s`), clamped
+    to `max_skew`; the height from the earliest observation of the last `recent_s`. The
+    model starts over (keeping the rate) when the lead clock goes backwards, leaps ahead by
+    more than `jump_s`, or `shift_units` units in a row, spread over more than `shift_span_s`,
+    were all later than `shift_s` (the lead's clock was set back, or the route got slower:
+    a burst of stale units after a stall always ends with a fresh one, and never starts over).
+    """
 
     def __init__(
         self,
-        destinations: list[tuple[str, int]],
+        *,
+        window_s: float = 30.0,
+        recent_s: float = 8.0,
+        min_span_s: float = 3.0,
+        max_skew: float = 0.02,
+        late_s: float = 0.25,
+        jump_s: float = 1.0,
+        shift_s: float = 0.1,
+        shift_units: int = 4,
+        shift_span_s: float = 0.75,
+    ) -> None:
+        self.window_s, self.recent_s, self.min_span_s = window_s, recent_s, min_span_s
+        self.max_skew, self.late_s, self.jump_s = max_skew, late_s, jump_s
+        self.shift_s, self.shift_span_s = shift_s, shift_span_s
+        self._recent: collections.deque[tuple[float, float]] = collections.deque(maxlen=shift_units)
+        self.restarts = 0
+        self._points: collections.deque[tuple[float, float]] = collections.deque()
+        self._origin: tuple[float, float] | None = None
+        self._rate = 1.0  # local seconds per lead second
+        self._height = 0.0  # local - origin at lead = origin
+        self._last_x: float | None = None
+
+    @property
+    def ready(self) -> bool:
+        """True once there is at least one observation."""
+        return self._origin is not None
+
+    @property
+    def rate(self) -> float:
+        """Local seconds per lead second (1 / (1 + skew))."""
+        return self._rate
+
+    @property
+    def skew_ppm(self) -> float:
+        """How much faster the lead's clock runs than ours, in parts per million."""
+        return (1.0 / self._rate - 1.0) * 1e6
+
+    def local(self, x: float) -> float:
+        """The envelope: the earliest local time a unit starting at lead time x is expected."""
+        x0, y0 = self._origin
+        return y0 + self._height + self._rate * (x - x0)
+
+    def lead(self, y: float) -> float:
+        """The lead time whose unit is expected at local time y (the inverse of `local`)."""
+        x0, y0 = self._origin
+        return x0 + (y - y0 - self._height) / self._rate
+
+    def observe(self, x: float, y: float) -> float | None:
+        """Take one observation; its lateness against the envelope before it (None: a new start)."""
+        if self._origin is None or (self._last_x is not None and x < self._last_x - 1e-9):
+            self._restart(x, y)
+            return None
+        self._last_x = x
+        late = y - self.local(x)
+        if late < -self.jump_s:
+            self._restart(x, y)
+            return None
+        self._recent.append((y, late))
+        full = len(self._recent) == self._recent.maxlen and y - self._recent[0][0] >= self.shift_span_s
+        if full and min(v for _, v in self._recent) > self.shift_s:
+            self._restart(x, y)
+            return None
+        if late <= self.late_s:
+            x0, y0 = self._origin
+            self._points.append((x - x0, y - y0))
+            while self._points and self._points[0][0] < x - x0 - self.window_s:
+                self._points.popleft()
+            self._fit()
+        return late
+
+    def _restart(self, x: float, y: float) -> None:
+        if self._origin is not None:
+            self.restarts += 1
+        self._origin = (x, y)
+        self._points = collections.deque([(0.0, 0.0)])
+        self._height = 0.0
+        self._last_x = x
+        self._recent.clear()
+
+    def _fit(self) -> None:
+        pts = np.asarray(self._points, dtype=np.float64)
+        xs, ys = pts[:, 0], pts[:, 1]
+        rate = self._rate
+        # Points far above the envelope that fresher ones drew were stale when they came (a
+        # backlog read in one burst looks early, point by point): they are no clock data.
+        recent = xs >= xs[-1] - self.recent_s
+        above = ys - rate * xs - np.min(ys[recent] - rate * xs[recent]) > self.late_s
+        if above.any():
+            xs, ys = xs[~above], ys[~above]
+            self._points = collections.deque(zip(xs.tolist(), ys.tolist(), strict=True))
+        span = xs[-1] - xs[0]
+        if span >= self.min_span_s:
+            bins = np.minimum(((xs - xs[0]) / span * 8).astype(int), 7)
+            resid = ys - rate * xs
+            mx, my = [], []
+            for b in np.unique(bins):
+                i = np.flatnonzero(bins == b)
+                j = i[np.argmin(resid[i])]
+                mx.append(xs[j])
+                my.append(ys[j])
+            if len(mx) >= 3:
+                mx, my = np.asarray(mx), np.asarray(my)
+                slope, icept = np.polyfit(mx, my, 1)
+                keep = my - (slope * mx + icept) < 0.02  # a bin of only late units is no minimum
+                if 3 <= keep.sum() < len(mx):
+                    slope, icept = np.polyfit(mx[keep], my[keep], 1)
+                rate = float(np.clip(slope, 1.0 - self.max_skew, 1.0 + self.max_skew))
+        self._rate = rate
+        recent = xs >= xs[-1] - self.recent_s
+        self._height = float(np.min(ys[recent] - rate * xs[recent]))
+
+
+@dataclass
+class _Queued:
+    unit: UnitResult
+    next: int = 0  # the next frame to consider
+    end: int = 0  # frames from end on were replaced (a waiting unit the lead's return overtook)
+    started: bool = False  # its status has gone out
+
+
+class PartnerSender:
+    """A thread that sends queued partner units frame by frame, each at its slot or not at all."""
+
+    def __init__(
+        self,
+        destinations: list[tuple[str, int]] | None,
         fps: float,
         *,
-        capacity_units: int = 4,
-        max_lag: float = 0.5,
+        capacity_units: int = 8,
         clock=time.monotonic,
+        send: Callable[[bytes], None] | None = None,
+        lead_clock: LeadClock | None = None,
+        tolerance_frames: float = 0.5,
+        min_margin_s: float = 0.01,
+        start_margin_s: float = 0.06,
+        bridge_s: float = 2.0,
+        seam_frames: int = 8,
     ) -> None:
         if fps <= 0:
             raise ValueError(f"fps must be positive, got {fps}")
         if capacity_units < 1:
             raise ValueError(f"capacity_units must be at least 1, got {capacity_units}")
         self.fps = float(fps)
-        self.max_lag = float(max_lag)
-        self._dest = _Destinations(destinations)
+        self.period = 1.0 / self.fps
+        self._dest = _Capture(send) if send is not None else _Destinations(destinations or [])
         self._clock = clock
-        self._queue: collections.deque[UnitResult] = collections.deque()
+        self.lead_clock = lead_clock or LeadClock()
+        self.tolerance = tolerance_frames * self.period
+        self.min_margin = float(min_margin_s)
+        self.start_margin = max(float(start_margin_s), self.min_margin)
+        self.bridge_frames_max = max(1, int(round(bridge_s * self.fps)))
+        self.seam_frames = int(seam_frames)
+        self._lateness: collections.deque[float] = collections.deque(maxlen=64)
+        self.margin = self.start_margin  # seconds after the envelope a frame is due
+        self._queue: collections.deque[_Queued] = collections.deque()
         self._capacity = capacity_units
         self._cond = threading.Condition()
         self._stopping = False
         self._drain = False
-        self._offset: float | None = None  # local clock minus lead clock, plus latency
         self._thread: threading.Thread | None = None
-        self.sent_frames = 0
+        # what went out last: frame index, lead time (None: the lead's time base restarted), pose
+        self._last_index: int | None = None
+        self._last_time: float | None = None
+        self._last_pose: np.ndarray | None = None
+        self._last_unit: tuple[int, int, bool] | None = None  # (unit index, frame j, waiting)
+        self._bridged_run = 0  # consecutive bridge frames
+        self._seam: np.ndarray | None = None  # the jump being faded out
+        self._seam_left = 0
+        self.sent_frames = 0  # partner frames sent (bridge frames included)
+        self.bridged_frames = 0  # slots with nothing to send, filled by holding the last pose
+        self.late_frames = 0  # frames dropped because their slot had passed
+        self.late_units = 0  # units dropped whole: every frame's slot had passed
+        self.stale_frames = 0  # frames not after the last one sent (a bridge or waiting unit had it)
         self.dropped_units = 0  # oldest units dropped because the queue was full
-        self.late_frames = 0  # frames sent after their slot (catching up)
-        self.reanchors = 0  # times the schedule was reset (lead clock jumped, or far behind)
+        self.statuses = 0  # /engine/status messages sent
+        self.time_resets = 0  # the lead's time went back (its clock restarted): the partner's follows
 
+    # ---- the public side ------------------------------------------------------------------
     @property
     def send_errors(self) -> int:
         """Datagrams the OS refused to send."""
         return self._dest.errors
 
+    @property
+    def clock_restarts(self) -> int:
+        """Times the lead clock model started over (the lead's clock was reset or leapt)."""
+        return self.lead_clock.restarts
+
+    def due(self, lead_time: float) -> float | None:
+        """The local time the frame of this lead time is due; None before the first unit."""
+        with self._cond:
+            if not self.lead_clock.ready:
+                return None
+            return self.lead_clock.local(lead_time) + self.margin
+
     def push(self, unit: UnitResult) -> bool:
         """Queue a unit (partner, frames, times) for sending; False when the oldest queued unit was dropped."""
         if unit.partner is None or unit.frames is None or unit.times is None:
             raise ValueError(f"unit {unit.index}: a unit to send needs partner, frames and times")
+        now = self._clock()
         with self._cond:
+            if unit.mode != WAITING:
+                x = float(unit.times[0])
+                late = self.lead_clock.observe(x, now)
+                if late is None and self._last_time is not None and x <= self._last_time:
+                    # the lead's clock started over behind what went out: a new time base
+                    self._last_time = None
+                    self.time_resets += 1
+                unit_s = len(unit.frames) * self.period
+                if late is not None and late > -0.5 * unit_s:  # a unit far early is a backlog's
+                    self._lateness.append(max(late, 0.0))
+                    self._update_margin(unit_s)
+                self._overtake(float(unit.times[0]))
             room = len(self._queue) < self._capacity
             if not room:
                 self._queue.popleft()
                 self.dropped_units += 1
-            self._queue.append(unit)
+            self._queue.append(_Queued(unit, 0, len(unit.frames)))
             self._cond.notify_all()
             return room
+
+    def _update_margin(self, unit_s: float) -> None:
+        """The margin: the robust top of the lateness spread; generous until 8 units are seen,
+        then eased down (5 ms a unit: pacing never bunches), raised at once."""
+        target = max(_robust_high(self._lateness), self.min_margin)
+        if len(self._lateness) < 8:
+            target = max(target, self.start_margin)
+        target = min(target, unit_s)
+        self.margin = target if target > self.margin else max(target, self.margin - 0.005)
+
+    def send_status(self, unit: UnitResult) -> None:
+        """Send one `/engine/status` now (the session's heartbeat while no unit flows)."""
+        with self._cond:
+            self._dest.send(encode_status(unit))
+            self.statuses += 1
 
     def start(self) -> PartnerSender:
         """Start the sending thread."""
@@ -137,13 +379,15 @@ class PartnerSender:
         return self
 
     def close(self, drain: bool = False, timeout: float | None = 5.0) -> None:
-        """Stop the thread (after sending what is queued when drain) and close the sockets."""
+        """Stop the thread (after sending what is queued, on schedule, when drain) and close the sockets."""
         with self._cond:
             self._stopping, self._drain = True, drain
             self._cond.notify_all()
         if self._thread is not None:
             self._thread.join(timeout)
             self._thread = None
+        with self._cond:
+            self._stopping, self._drain = True, False
         self._dest.close()
 
     def __enter__(self) -> PartnerSender:
@@ -152,49 +396,146 @@ class PartnerSender:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def _next_unit(self) -> UnitResult | None:
+    # ---- sending --------------------------------------------------------------------------
+    def poll(self, now: float) -> float | None:
+        """Send everything due at `now`; the next time something is due (None: nothing until a push)."""
         with self._cond:
-            self._cond.wait_for(lambda: self._queue or self._stopping)
-            if self._stopping and not (self._drain and self._queue):
-                return None
-            return self._queue.popleft()
-
-    def _wait_until(self, deadline: float) -> bool:
-        """Sleep until deadline; False when asked to stop without draining."""
-        with self._cond:
-            while True:
-                if self._stopping and not self._drain:
-                    return False
-                remaining = deadline - self._clock()
-                if remaining <= 0:
-                    return True
-                self._cond.wait(remaining)
-
-    def _deadline(self, lead_time: float) -> float:
-        now = self._clock()
-        if not math.isfinite(lead_time):
-            return now
-        if self._offset is None:
-            self._offset = now - lead_time
-        deadline = lead_time + self._offset
-        # Far off schedule (the lead clock restarted or jumped, or we fell far behind): start over.
-        if abs(deadline - now) > self.max_lag:
-            self._offset = now - lead_time
-            self.reanchors += 1
-            deadline = now
-        return deadline
+            return self._poll(now)
 
     def _run(self) -> None:
-        while (unit := self._next_unit()) is not None:
-            for j in range(len(unit.frames)):
-                deadline = self._deadline(float(unit.times[j]))
-                if not self._wait_until(deadline):
+        with self._cond:
+            while True:
+                if self._stopping and not (self._drain and self._queue):
                     return
-                if self._clock() - deadline > 1.0 / self.fps:
-                    self.late_frames += 1
-                if j == 0:
-                    self._dest.send(encode_status(unit))
-                self._dest.send(
-                    encode_joints(PARTNER_ADDRESS, int(unit.frames[j]), float(unit.times[j]), unit.partner[j])
-                )
-                self.sent_frames += 1
+                nxt = self._poll(self._clock())
+                if self._stopping and not self._queue:
+                    return
+                delay = 0.5 if nxt is None else nxt - self._clock()
+                if delay > 0:
+                    self._cond.wait(delay)
+
+    def _overtake(self, t0: float) -> None:
+        """A unit of the lead is coming: waiting frames from its first lead time on give way."""
+        keep: collections.deque[_Queued] = collections.deque()
+        for q in self._queue:
+            if q.unit.mode == WAITING:
+                times = q.unit.times
+                while q.end > q.next and times[q.end - 1] >= t0 - 1e-9:
+                    q.end -= 1
+                    self.stale_frames += 1
+                if q.end <= q.next and not q.started:
+                    continue
+            keep.append(q)
+        self._queue = keep
+
+    def _due(self, t: float) -> float:
+        return self.lead_clock.local(t) + self.margin
+
+    def _head(self) -> tuple[_Queued, int] | None:
+        """The next queued frame that comes after the last one sent, dropping those that do not."""
+        while self._queue:
+            q = self._queue[0]
+            if q.next >= q.end:
+                self._queue.popleft()
+                if not q.started:  # nothing of it went out: it still says what became of the unit
+                    self._start_unit(q)
+                    if q.unit.mode != WAITING:
+                        self.late_units += 1
+                continue
+            j = q.next
+            if self._last_time is not None and float(q.unit.times[j]) <= self._last_time + 1e-9:
+                q.next += 1
+                self.stale_frames += 1
+                continue
+            return q, j
+        return None
+
+    def _poll(self, now: float) -> float | None:
+        while True:
+            head = self._head()
+            if head is not None:
+                q, j = head
+                t = float(q.unit.times[j])
+                due = self._due(t)
+                if now > due + self.tolerance:
+                    q.next += 1
+                    if q.unit.mode == WAITING:  # the rest began after its first slots: no loss
+                        self.stale_frames += 1
+                    else:
+                        self.late_frames += 1
+                    continue
+                slot = self._bridge_slot(now)
+                if slot is not None and slot[1] < t - 0.5 * self.period:
+                    if now >= slot[2]:  # a hole in the lead time before this frame: hold the pose
+                        self._send_bridge(*slot[:2])
+                        continue
+                    return min(slot[2], due)
+                if now < due:
+                    return due
+                self._send_frame(q, j)
+                q.next += 1
+                continue
+            slot = self._bridge_slot(now)
+            if slot is None:
+                return None
+            if now >= slot[2]:
+                self._send_bridge(*slot[:2])
+                continue
+            return slot[2]
+
+    def _bridge_slot(self, now: float) -> tuple[int, float, float] | None:
+        """(index, lead time, when) of the next slot to bridge; None when bridging has ended."""
+        if self._last_time is None or self._bridged_run >= self.bridge_frames_max or self._stopping:
+            return None
+        index, t = self._last_index, self._last_time
+        step = self.lead_clock.rate * self.period  # local seconds between slots
+        # slots already in the past are skipped, not sent in a burst
+        k = max(1, math.ceil((now - self.tolerance - self._due(t)) / step - 1e-9))
+        while self._due(t + k * self.period) + self.tolerance < now:
+            k += 1
+        return index + k, t + k * self.period, self._due(t + k * self.period) + self.tolerance
+
+    def _send_bridge(self, index: int, t: float) -> None:
+        self._dest.send(encode_joints(PARTNER_ADDRESS, index, t, self._last_pose))
+        self._last_index, self._last_time = index, t
+        self._last_unit = None  # what follows a bridge is a seam
+        self._bridged_run += 1
+        self.bridged_frames += 1
+        self.sent_frames += 1
+
+    def _start_unit(self, q: _Queued) -> None:
+        q.started = True
+        self._dest.send(encode_status(q.unit))
+        self.statuses += 1
+
+    def _send_frame(self, q: _Queued, j: int) -> None:
+        unit = q.unit
+        if not q.started:
+            self._start_unit(q)
+        pose = np.asarray(unit.partner[j], dtype=np.float32)
+        waiting = unit.mode == WAITING
+        follows = self._last_unit is not None and self._last_unit[2] == waiting
+        if follows:
+            prev_unit, prev_j, _ = self._last_unit
+            follows = (prev_unit == unit.index and prev_j == j - 1) or (
+                prev_unit == unit.index - 1 and j == 0 and prev_j == len(unit.frames) - 1
+            )
+        if not follows and self._last_pose is not None and self.seam_frames > 0:
+            # fade out the jump from what went out last (whatever seam was still fading included)
+            self._seam, self._seam_left = self._last_pose - pose, self.seam_frames
+        if self._seam_left > 0:
+            pose = pose + self._seam * (self._seam_left / (self.seam_frames + 1))
+            self._seam_left -= 1
+        t = float(unit.times[j])
+        if self._last_index is None:
+            index = int(unit.frames[j])  # the stream starts at the lead's model-frame number
+        elif self._last_time is None:
+            index = self._last_index + 1  # the lead's time base restarted
+        else:  # one number per slot of the model rate: a skipped slot leaves a gap
+            index = self._last_index + max(1, round((t - self._last_time) * self.fps))
+        self._dest.send(encode_joints(PARTNER_ADDRESS, index, t, pose))
+        self._last_index, self._last_time = index, t
+        self._last_pose = pose
+        self._last_unit = (unit.index, j, waiting)
+        self._bridged_run = 0
+        self.sent_frames += 1

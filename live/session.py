@@ -20,13 +20,18 @@ repeat of stale ones.
 
 Falling behind. The engine's `deadline_ms` is one unit, so after a unit computed too
 slowly it runs fewer steps. If units still pile up (more than one complete unit waiting),
-all but the newest are skipped: the partner holds its last pose for them, their status
-says "skipped", and the newest is computed, so the stream never stalls. A unit whose step
+those that could not be computed before their last frame is due (by the sender's
+schedule; all but the newest before there is one) are skipped: the partner holds its
+last pose for them, their status says "skipped", and the rest are computed, so the
+stream never stalls and spare compute is not thrown away. A unit whose step
 raises is held the same way ("error"), logged and counted; the session goes on.
 
 When the lead stops sending, `LeadStream.poll` ends the segment: the unit in progress is
-completed by holding the lead's last pose and computed, then no units follow until frames
-return.
+completed by holding the lead's last pose and computed; then, while the lead rests,
+"waiting" units keep the partner going at the model rate, settling into a stand
+(`live/idle.py`), and before the lead has ever come a "waiting" status goes out once a
+second, so a receiver can tell a pause from a dead engine. The lead's units after a rest
+are numbered after the waiting ones.
 """
 
 from __future__ import annotations
@@ -45,6 +50,7 @@ from dany.engine.music.layout import SAMPLE_RATE
 from dany.engine.runtime.controls import LIVE_KNOBS
 from dany.engine.runtime.stream import StreamEngine
 from dany.engine.runtime.unit import UnitResult
+from dany.live.idle import IdleFiller
 from dany.live.lead_stream import LeadStream, LeadUnit, ModelFrame, Notice, UnitAssembler
 from dany.live.osc_in import Control, InputHandler
 from dany.live.osc_out import PartnerSender
@@ -155,6 +161,9 @@ class LiveSession:
         self.stats = SessionStats()
         self.last: UnitResult | None = None  # the newest unit, for whoever wants a look
         self._last_partner: np.ndarray | None = None  # (24, 3), held when a unit is skipped
+        self.idle = IdleFiller(cfg.fps, cfg.unit_frames)  # "waiting" units while the lead rests
+        self._shift = 0  # lead-stream unit number -> the number sent (waiting units came between)
+        self._now = 0.0  # the time of the current tick
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.ready = threading.Event()  # set once the engine is warm and frames are taken
@@ -196,8 +205,8 @@ class LiveSession:
     def _warm_up(self) -> None:
         """One throw-away unit, so the first real one is not slowed by lazy initialisation.
 
-        The sender fixes its latency on the first frame it sends, so a slow first unit would
-        raise the latency of the whole session. Any finite pose runs the same kernels.
+        A slow first unit would go out late (its frames dropped, its slots held). Any finite
+        pose runs the same kernels.
         """
         rng = np.random.default_rng(0)
         pose = rng.normal(0.0, 0.2, (self.unit_frames, 24, 3)).astype(np.float32) + np.float32([0, 1, 0])
@@ -211,13 +220,27 @@ class LiveSession:
     # ---- one pass -------------------------------------------------------------------------
     def tick(self, now: float | None = None) -> list[UnitResult]:
         """Take queued frames, apply controls, compute the units they complete; the units out."""
+        self._now = self.clock() if now is None else now
         units: list[LeadUnit] = []
         for frame in self.inputs.frames.drain():
             units += self._take(self.stream.push(frame))
-        units += self._take(self.stream.poll(self.clock() if now is None else now))
+        units += self._take(self.stream.poll(self._now))
         if units:  # until a unit is computed controls wait in their box, the latest per knob
             self._apply_controls(self.inputs.controls.drain())
-        return self._process(units)
+        return self._process(units) + self._rest(self._now if now is not None else self.clock())
+
+    def _rest(self, now: float) -> list[UnitResult]:
+        """While the lead rests: the waiting units due now; before it ever came, a status a second."""
+        lam, dropped = self.engine.controls.lam, self.dropped_inputs()
+        if not self.stream.streaming:
+            self.idle.rest()
+        beat = self.idle.heartbeat(now, lam=lam, dropped_inputs=dropped)
+        if beat is not None and self.sender is not None:
+            self.sender.send_status(beat)
+        music = None if self.music is None else (lambda: self.music.units(1)[0])
+        due = None if self.sender is None else self.sender.due
+        units = self.idle.due_units(now, due, lam=lam, dropped_inputs=dropped, music=music)
+        return [self._emit(u, count=False) for u in units]
 
     def finish(self) -> list[UnitResult]:
         """End the stream: the queued frames, then the unit in progress completed and computed."""
@@ -273,10 +296,29 @@ class LiveSession:
         if not units:
             return []
         music = self.music.units(len(units)) if self.music is not None else [None] * len(units)
-        late = len(units) - 1 if self.skip_late else 0
-        out = [self._held(u, m, "skipped") for u, m in zip(units[:late], music[:late], strict=True)]
-        out += [self._compute(u, m) for u, m in zip(units[late:], music[late:], strict=True)]
+        out = []
+        for i, (u, m) in enumerate(zip(units, music, strict=True)):
+            if self.skip_late and i < len(units) - 1 and self._behind(u, units[-1]):
+                out.append(self._held(u, m, "skipped"))
+            else:
+                out.append(self._compute(u, m))
         return out
+
+    def _behind(self, unit: LeadUnit, newest: LeadUnit) -> bool:
+        """True when an older unit of a pile is not worth computing: done now, none of its frames
+        would go out in time, or the newest unit would be late for it (the sender's schedule)."""
+        due = None if self.sender is None else self.sender.due(float(unit.times[-1]))
+        if due is None:  # no schedule yet: only the newest unit of a pile is computed
+            return True
+        compute = self.stats.median_compute_ms() / 1000.0
+        done = self.clock() + compute
+        return done > due or done + compute > self.sender.due(float(newest.times[0]))
+
+    def _number(self, unit: LeadUnit) -> tuple[int, np.ndarray]:
+        """The unit's number and frame numbers as sent: after any waiting units before it."""
+        if self.last is not None and unit.index + self._shift <= self.last.index:
+            self._shift = self.last.index + 1 - unit.index
+        return unit.index + self._shift, unit.frames + self._shift * self.unit_frames
 
     def _compute(self, unit: LeadUnit, music: np.ndarray | None) -> UnitResult:
         try:
@@ -288,10 +330,11 @@ class LiveSession:
             return self._held(unit, music, "error")
         self.stats.compute_ms.append(result.compute_ms)
         # the unit's number is the lead stream's: the engine counts only the units it computed
+        index, frames = self._number(unit)
         record = replace(
             result,
-            index=unit.index,
-            frames=unit.frames,
+            index=index,
+            frames=frames,
             times=unit.times,
             lead=unit.joints,
             held=unit.held,
@@ -306,8 +349,9 @@ class LiveSession:
             self.stats.skipped += 1
         # Before any partner exists there is nothing to hold; the lead's own pose stands in.
         pose = self._last_partner if self._last_partner is not None else unit.joints[-1]
+        index, frames = self._number(unit)
         record = UnitResult(
-            index=unit.index,
+            index=index,
             aligned=False,
             compute_ms=0.0,
             mode=mode,
@@ -316,18 +360,20 @@ class LiveSession:
             dropped_inputs=self.dropped_inputs(),
             partner=np.repeat(pose[None], len(unit.frames), axis=0).astype(np.float32),
             lead=unit.joints,
-            frames=unit.frames,
+            frames=frames,
             times=unit.times,
             held=unit.held,
             music=music,
         )
         return self._emit(record)
 
-    def _emit(self, record: UnitResult) -> UnitResult:
-        self.stats.units += 1
-        self.stats.aligned += int(record.aligned)
+    def _emit(self, record: UnitResult, count: bool = True) -> UnitResult:
+        if count:  # waiting units are not the lead's
+            self.stats.units += 1
+            self.stats.aligned += int(record.aligned)
         self._last_partner = record.partner[-1]
         self.last = record
+        self.idle.emitted(record, self._now)
         if self.sender is not None:
             self.sender.push(record)
         if self.recorder is not None:

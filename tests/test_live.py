@@ -124,16 +124,24 @@ def test_a_failing_unit_is_held_counted_and_the_session_goes_on(model, lead):
     assert session.stats.errors == 1 and np.isfinite(out[2].partner).all()
 
 
-def test_when_the_lead_stops_its_unit_is_finished_then_nothing_follows(model, lead):
+def test_when_the_lead_stops_its_unit_is_finished_then_the_partner_rests(model, lead):
     session, handler = make_session(model)
     feed(handler, lead, 0, 12)  # one and a half units
     assert len(session.tick(now=0.4)) == 1
     (last,) = session.tick(now=0.4 + 1.0)  # no frame for a second: the lead stopped
     assert last.index == 1 and last.held[4:].all() and not last.held[:4].any()
-    assert session.tick(now=3.0) == [] and session.stats.notices["stopped"] == 1
-    feed(handler, lead, 12, 20, arrival=5.0)  # frames return: a new segment, the next unit number
+    # while it rests, "waiting" units keep the partner going at the model rate (live/idle.py)
+    rest = session.tick(now=3.0)
+    assert rest and {u.mode for u in rest} == {"waiting"} and session.stats.notices["stopped"] == 1
+    assert [u.index for u in rest] == list(range(2, 2 + len(rest))) and all(u.held.all() for u in rest)
+    # at the model rate from now on (slots already past when this tick came are not made)
+    np.testing.assert_allclose(np.diff(np.concatenate([u.times for u in rest])), 1 / FPS)
+    assert rest[0].times[0] > last.times[-1]
+    np.testing.assert_allclose(rest[0].partner[0], last.partner[-1], atol=0.02)  # eases from where it was
+    assert session.stats.units == 2  # waiting units are not the lead's
+    feed(handler, lead, 12, 20, arrival=5.0)  # frames return: a new segment, numbered after the rest
     session.tick(now=5.8)
-    assert session.last.index == 2
+    assert session.last.mode != "waiting" and session.last.index == rest[-1].index + 1
 
 
 def test_the_engine_thread_feeds_observers_and_the_recorder_and_stops_cleanly(model, lead, tmp_path):
@@ -370,7 +378,7 @@ def test_live_and_replay_processes_on_loopback(tiny_model_path, lead, tmp_path, 
         sent = 60  # 2 s at 30 fps
         expected = -(-sent // F) * F  # the last unit completed by holding the lead's last pose
         rx.wait_for(expected, 10)
-        time.sleep(0.3)  # nothing more may come
+        time.sleep(1.5)  # the lead rests: the partner keeps going, waiting
         live.proc.send_signal(signal.SIGINT)  # Ctrl-C
         assert live.proc.wait(30) == 0, live.output
     finally:
@@ -378,24 +386,58 @@ def test_live_and_replay_processes_on_loopback(tiny_model_path, lead, tmp_path, 
         replay.kill()
         rx.close()
 
-    frames = [p[0] for p in rx.partner]
-    assert frames == list(range(expected)), "partner frames lost, repeated or out of order"
-    np.testing.assert_allclose([p[1] for p in rx.partner], np.arange(expected) / FPS, atol=1e-9)
-    partner_sent = np.array([p[2:74] for p in rx.partner], dtype=np.float32).reshape(-1, 24, 3)
-    units = [s[0] for s in rx.status]
-    assert units == list(range(expected // F))
+    check_sent_stream(rx)
+    np.testing.assert_allclose([p[1] for p in rx.partner[:48]], np.arange(48) / FPS, atol=1e-9)
+    before = [s for s in rx.status if s[0] == -1]  # before the lead came: a waiting status a second
+    assert all(s[5] == "waiting" for s in before)
+    status = [s for s in rx.status if s[0] != -1]
+    units = [s[0] for s in status]
+    assert units == list(range(len(units))), [s[0::5] for s in status]  # one per unit, waiting too
+    modes_sent = [s[5] for s in status]
+    assert "waiting" not in modes_sent[: expected // F] and set(modes_sent[expected // F :]) == {"waiting"}
     assert rx.status[-1][4] == 11  # dropped inputs, as reported in /engine/status
+    # alive while the lead rests: frames at the model rate and a waiting status or more a second
+    arrivals = np.array([p[-1] for p in rx.partner])
+    assert (arrivals > arrivals[-1] - 1.0).sum() >= 25
 
     take = load_take(record)
     with np.load(record) as f:
         held, modes, stats = f["held"], list(f["unit_mode"]), json.loads(str(f["stats_json"]))
-    assert len(take) == expected and int((~held).sum()) == sent
+    assert len(take) > expected and int((~held).sum()) == sent  # the rest is recorded, held
     np.testing.assert_allclose(take.lead[:sent], lead[:sent], atol=1e-6)
-    np.testing.assert_array_equal(take.partner, partner_sent)
-    assert take.aligned is not None and 0 < take.aligned.mean() < 1
+    assert take.aligned is not None and 0 < take.aligned[:expected].mean() < 1
     # A starved CPU may make the engine skip a unit; its frames are still sent (held).
-    assert set(modes) <= {"full", "fewer-steps", "skipped"}
+    assert set(modes[: expected // F]) <= {"full", "fewer-steps", "skipped"}
+    assert set(modes[expected // F :]) == {"waiting"}
     assert stats["rejected"] == {"undecodable": 5, "non_finite": 5, "arity": 1}
+    matched, same = sent_as_recorded(rx, record)
+    # the lead's units went out as recorded; the last one, completed when the lead had been
+    # silent for max_gap, was past its slots (held frames bridged them) and seams fade jumps
+    assert matched >= expected - 2 * F and same >= matched - F, (matched, same)
+
+
+def check_sent_stream(rx: Receiver) -> None:
+    """Partner frames in order, none twice, their time never going back."""
+    frames = [p[0] for p in rx.partner]
+    times = [p[1] for p in rx.partner]
+    assert np.all(np.diff(frames) > 0), "partner frames repeated or out of order"
+    assert np.all(np.diff(times) > 0), "the partner's time went back"
+
+
+def sent_as_recorded(rx: Receiver, record: Path) -> tuple[int, int]:
+    """(frames of the lead's units that went out, how many of them exactly as recorded)."""
+    with np.load(record) as f:
+        times, partner = f["time"], f["partner"]
+        lead_frames = np.repeat(f["unit_mode"] != "waiting", F)
+    sent = {round(p[1], 9): np.array(p[2:74], dtype=np.float32).reshape(24, 3) for p in rx.partner}
+    matched = same = 0
+    for t, pose, is_lead in zip(times, partner, lead_frames, strict=True):
+        got = sent.get(round(float(t), 9))
+        if got is None or not is_lead:
+            continue
+        matched += 1
+        same += int(np.array_equal(got, pose))
+    return matched, same
 
 
 def test_sigterm_flushes_the_recording_with_everything_so_far(lead, cut_live):
@@ -413,7 +455,8 @@ def test_sigterm_flushes_the_recording_with_everything_so_far(lead, cut_live):
     with np.load(record) as f:
         partner, held = f["partner"], f["held"]
     # The unit in progress was completed (holding the lead's last pose) and recorded.
-    assert len(partner) % F == 0 and len(partner) >= len(rx.partner) >= 2 * F
+    assert len(partner) % F == 0 and len(rx.partner) >= 2 * F
     assert int((~held).sum()) <= k + 1
-    received = np.array([p[2:74] for p in rx.partner], dtype=np.float32).reshape(-1, 24, 3)
-    np.testing.assert_array_equal(partner[: len(received)], received)
+    check_sent_stream(rx)
+    matched, same = sent_as_recorded(rx, record)
+    assert matched >= 2 * F and same >= matched - F, (matched, same)

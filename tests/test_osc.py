@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import socket
 import struct
+import time
 
 import numpy as np
 import pytest
@@ -293,6 +294,8 @@ def test_paced_sender_sends_one_datagram_per_frame_in_order():
     dests = [rx1.getsockname(), rx2.getsockname()]
     with PartnerSender(dests, fps) as sender:
         for u in range(3):
+            if u:
+                time.sleep(8 / fps)  # units come at the lead's pace (a burst would mean stale ones)
             frames = np.arange(8 * u, 8 * u + 8)
             joints = np.stack([pose(f) for f in frames])
             unit = UnitResult(
@@ -320,24 +323,41 @@ def test_paced_sender_sends_one_datagram_per_frame_in_order():
                 [1, 0, 1, "normal"],
                 [2, 1, 2, "normal"],
             ]
-    assert sender.sent_frames == 24 and sender.dropped_units == 0
+    assert sender.sent_frames - sender.bridged_frames == 24 and sender.dropped_units == 0
+    assert sender.late_frames == 0
     rx1.close()
     rx2.close()
 
 
-def test_sender_schedule_follows_lead_time_and_catches_up():
-    """With a fake clock: frames go out at their lead time + offset, overdue ones at once."""
+def test_sender_schedule_follows_lead_time_and_drops_what_is_late():
+    """With a fake clock: frames go out at their slot; overdue ones are dropped, not sent at once
+    (tests/test_timing.py drives the whole session through stalls, gaps and clock skew)."""
 
     class Clock:
         now = 0.0
 
     clock = Clock()
-    sender = PartnerSender([("127.0.0.1", 9)], 30.0, clock=lambda: clock.now)
-    assert sender._deadline(10.0) == 0.0  # first frame fixes the offset: -10 s
-    assert sender._deadline(10.5) == pytest.approx(0.5)
-    clock.now = 0.7
-    assert sender._deadline(10.6) == pytest.approx(0.6)  # overdue: sent now, schedule kept
-    assert sender._deadline(500.0) == 0.7 and sender.reanchors == 1  # lead clock jumped
+    sent = []
+    sender = PartnerSender(None, 30.0, clock=lambda: clock.now, send=sent.append)
+    assert sender.due(10.0) is None  # no schedule before the first unit
+
+    def unit(k: int, t0: float) -> UnitResult:
+        frames = np.arange(8 * k, 8 * k + 8)
+        partner = np.stack([pose(f) for f in frames])
+        return UnitResult(
+            k, False, 1.0, lam=0.5, partner=partner, frames=frames, times=t0 + np.arange(8) / 30
+        )
+
+    sender.push(unit(0, 10.0))  # ready at 0: frame 10.0 is due one margin later
+    assert sender.due(10.0) == pytest.approx(sender.margin) and sender.due(10.5) == pytest.approx(
+        0.5 + sender.margin
+    )
+    assert sender.poll(0.0) == pytest.approx(sender.margin) and sent == []
+    sender.poll(sender.margin)
+    assert len(sent) == 2  # the status, then frame 0
+    clock.now = 0.2 + sender.margin  # the thread woke late: 6 slots passed, frames 1..5 were due
+    sender.poll(clock.now)
+    assert sender.late_frames == 5 and len(sent) == 3  # frame 6 is on time; 1..5 were dropped
     sender.close()
 
 

@@ -389,6 +389,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--osc-out {exc}") from exc
     audio = None
     recorder = Recorder(args.record, fps, name=args.record.stem).start() if args.record else None
+    if recorder is not None and recorder.recovered:
+        print(f"live: {recorder.recovered}", file=sys.stderr, flush=True)
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if main_thread else None
     session = None
@@ -436,7 +438,8 @@ def run(args: argparse.Namespace) -> int:
             if recorder is not None:
                 recorder.close()
         except OSError as exc:
-            print(f"live: error: cannot write {args.record}: {exc}", file=sys.stderr)
+            kept = f"; what was recorded stays in {recorder.chunks}, recovered at the next start"
+            print(f"live: error: cannot write {args.record}: {exc}{kept}", file=sys.stderr)
         if main_thread:
             signal.signal(signal.SIGTERM, previous)
             signal.signal(signal.SIGINT, old_int)
