@@ -356,6 +356,21 @@ class PartnerSender:
             self._cond.notify_all()
             return room
 
+    def detail(self) -> str:
+        """' (n late, not sent; n slots held; ...)' for the status line; '' when all went out on time."""
+        parts = [
+            f"{self.late_frames} late, not sent" if self.late_frames else "",
+            f"{self.late_units} units wholly late" if self.late_units else "",
+            f"{self.bridged_frames} slots held" if self.bridged_frames else "",
+            f"{self.dropped_units} units over the queue" if self.dropped_units else "",
+            f"{self.send_errors} send errors" if self.send_errors else "",
+        ]
+        skew = self.lead_clock.skew_ppm
+        if abs(skew) >= 100:
+            parts.append(f"lead clock {skew:+.0f} ppm")
+        text = "; ".join(p for p in parts if p)
+        return f" ({text})" if text else ""
+
     def _update_margin(self, unit_s: float) -> None:
         """The margin: the robust top of the lateness spread; generous until 8 units are seen,
         then eased down (5 ms a unit: pacing never bunches), raised at once."""

@@ -272,7 +272,7 @@ class _Status:
         return (
             f"live: {s.units} units ({share:.0%} aligned{extra}) | compute {s.median_compute_ms():.1f} ms"
             f" | dropped inputs {self.session.dropped_inputs()}{f', {clamped} controls clamped' if clamped else ''}"
-            f" | sent {self.sender.sent_frames} frames | {lead}"
+            f" | sent {self.sender.sent_frames} frames{self.sender.detail()} | {lead}"
         )
 
 
@@ -350,7 +350,7 @@ def _summary(session, sender, recorder: Recorder | None) -> str:
         else "no units"
     )
     text = (
-        f"live: {s.units} units, {sender.sent_frames} partner frames sent, {timing}, "
+        f"live: {s.units} units, {sender.sent_frames} partner frames sent{sender.detail()}, {timing}, "
         f"{session.dropped_inputs()} dropped inputs{_input_detail(session)}"
     )
     if recorder is not None:
