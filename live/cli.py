@@ -25,6 +25,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "send a recorded lead over OSC at its real pace, like a mocap rig",
     ),
     "view": ("dany.live.commands.view", "see the couple dance: window, PNG, video or GIF"),
+    "export": (
+        "dany.live.commands.export",
+        "a motion file as BVH (one dancer, or the couple as two files), or played as a VMC performer",
+    ),
     "evaluate": (
         "dany.live.commands.evaluate",
         "the paper's metrics, duet metrics, baselines and the lambda study",

@@ -126,12 +126,20 @@ def _send(
     *,
     stop: threading.Event | None = None,
     on_frame: Callable[[int, float, object], None] | None = None,
+    encode: Callable[[int, float, object], bytes] | None = None,
 ) -> tuple:
     """Send frames on schedule until n_total, Ctrl-C or `stop`; (frames sent, send errors, seconds).
 
-    on_frame(frame, time, joints) sees every frame as it goes out (the viewer's feed).
+    on_frame(frame, time, joints) sees every frame as it goes out (the viewer's feed);
+    encode(frame, time, item) makes each datagram (default: `/lead/joints` of the joints;
+    `dany export --vmc` sends VMC bundles on the same schedule).
     """
     from dany.live.osc_out import encode_joints
+
+    if encode is None:
+
+        def encode(frame: int, t: float, joints) -> bytes:
+            return encode_joints(LEAD_ADDRESS, frame, t, joints)
 
     socks = {info[0]: socket.socket(info[0], socket.SOCK_DGRAM) for info in targets}
     sent, errors = 0, 0
@@ -146,7 +154,7 @@ def _send(
             elif delay > 0:
                 time.sleep(delay)
             joints = lead[sent % len(lead)]
-            dgram = encode_joints(LEAD_ADDRESS, sent, slot, joints)
+            dgram = encode(sent, slot, joints)
             for family, _, _, _, sockaddr in targets:
                 try:
                     socks[family].sendto(dgram, sockaddr)
