@@ -20,8 +20,11 @@ Arrays beside the contract's lead/partner/aligned/fps/joint_names:
   time (T,) lead time of each frame on the sender's clock; frame (T,) model-frame index;
   held (T,) the lead had stopped (or rested) and its last pose was held;
   unit_index, unit_compute_ms, unit_mode (str), unit_steps, unit_lam, unit_aligned,
-  unit_dropped_inputs (U,); notices (N,) str; stats_json () str, input counters;
-  recording_id () str, the session's id (also in the chunk folder's meta.json).
+  unit_dropped_inputs (U,); unit_arrival_s, unit_ready_s, unit_due_s (U,) the live timing
+  on the monotonic clock: the lead data completing the unit arrived, the unit was ready,
+  its first frame was due (latency of that frame = due - arrival + the unit's span);
+  notices (N,) str; stats_json () str, input counters; flush_ms (C,) what each chunk's
+  write cost; recording_id () str, the session's id (also in the chunk folder's meta.json).
 `music` (T, 419) is written when every unit had music features.
 """
 
@@ -172,7 +175,8 @@ class Recorder:
         self._closed = True
         if not self.chunks.exists():
             return False
-        written = join_chunks(self.chunks, self.path, recording_id=self.id)
+        flush_ms = np.asarray(self.flush_seconds, dtype=np.float64) * 1000.0
+        written = join_chunks(self.chunks, self.path, recording_id=self.id, extra={"flush_ms": flush_ms})
         shutil.rmtree(self.chunks, ignore_errors=True)
         return written
 
@@ -223,6 +227,9 @@ def _arrays(units: list[UnitResult], notices: list[str], stats: dict) -> dict[st
         "unit_lam": per_unit([u.lam for u in units], np.float64),
         "unit_aligned": per_unit([u.aligned for u in units], bool),
         "unit_dropped_inputs": per_unit([u.dropped_inputs for u in units], np.int64),
+        "unit_arrival_s": per_unit([u.arrival for u in units], np.float64),
+        "unit_ready_s": per_unit([u.ready for u in units], np.float64),
+        "unit_due_s": per_unit([u.due for u in units], np.float64),
         "notices": per_unit(notices, str),
         "stats_json": np.asarray(json.dumps(stats, sort_keys=True)),
     }
@@ -265,7 +272,9 @@ def _chunk_files(folder: Path) -> list[Path]:
     return sorted(folder.glob("chunk_*.npz"))
 
 
-def join_chunks(folder: Path, path: Path, *, recording_id: str | None = None) -> bool:
+def join_chunks(
+    folder: Path, path: Path, *, recording_id: str | None = None, extra: dict[str, np.ndarray] | None = None
+) -> bool:
     """Join a chunk folder into one .npz at `path` (temporary file, atomic rename); False when empty.
 
     The big per-frame members are streamed chunk by chunk (raw bytes, no decoding), so
@@ -305,6 +314,8 @@ def join_chunks(folder: Path, path: Path, *, recording_id: str | None = None) ->
         _write_member(out, "fps", np.asarray(fps, dtype=np.float64))
         _write_member(out, "joint_names", np.asarray(JOINT_NAMES))
         _write_member(out, "recording_id", np.asarray(rid))
+        for key, value in (extra or {}).items():
+            _write_member(out, key, value)
     with open(tmp, "rb+") as f:  # the zip is complete once closed: on disk before the rename
         os.fsync(f.fileno())
     os.replace(tmp, path)

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import collections
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -164,6 +165,7 @@ class LiveSession:
         self.idle = IdleFiller(cfg.fps, cfg.unit_frames)  # "waiting" units while the lead rests
         self._shift = 0  # lead-stream unit number -> the number sent (waiting units came between)
         self._now = 0.0  # the time of the current tick
+        self._arrival: dict[int, float] = {}  # lead-stream unit number -> arrival of its last frame
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.ready = threading.Event()  # set once the engine is warm and frames are taken
@@ -223,7 +225,10 @@ class LiveSession:
         self._now = self.clock() if now is None else now
         units: list[LeadUnit] = []
         for frame in self.inputs.frames.drain():
-            units += self._take(self.stream.push(frame))
+            done = self._take(self.stream.push(frame))
+            for unit in done:  # the arrival of the lead data that completed it (timing figures)
+                self._arrival[unit.index] = math.nan if frame.arrival is None else frame.arrival
+            units += done
         units += self._take(self.stream.poll(self._now))
         if units:  # until a unit is computed controls wait in their box, the latest per knob
             self._apply_controls(self.inputs.controls.drain())
@@ -333,6 +338,7 @@ class LiveSession:
         index, frames = self._number(unit)
         record = replace(
             result,
+            arrival=self._arrival.pop(unit.index, math.nan),
             index=index,
             frames=frames,
             times=unit.times,
@@ -351,6 +357,7 @@ class LiveSession:
         pose = self._last_partner if self._last_partner is not None else unit.joints[-1]
         index, frames = self._number(unit)
         record = UnitResult(
+            arrival=self._arrival.pop(unit.index, math.nan),
             index=index,
             aligned=False,
             compute_ms=0.0,
@@ -372,10 +379,13 @@ class LiveSession:
             self.stats.units += 1
             self.stats.aligned += int(record.aligned)
         self._last_partner = record.partner[-1]
-        self.last = record
-        self.idle.emitted(record, self._now)
+        record = replace(record, ready=self.clock())
         if self.sender is not None:
             self.sender.push(record)
+            due = self.sender.due(float(record.times[0]))
+            record = replace(record, due=math.nan if due is None else due)
+        self.last = record
+        self.idle.emitted(record, self._now)
         if self.recorder is not None:
             self.recorder.add(record)
             self.recorder.set_stats(self.input_stats())

@@ -95,5 +95,11 @@ def test_sigkill_before_ten_seconds_loses_at_most_two_and_the_next_start_recover
     (recovered,) = tmp_path.glob("show.recovered-*.npz")
     with np.load(recovered) as f:
         frames = int((~f["held"]).sum())
+        lead_units = f["unit_mode"] != "waiting"
+        # the latency of each unit's first frame, from the recording alone (the soak reads it so)
+        latency = (f["unit_due_s"] - f["unit_arrival_s"])[lead_units] + 7 / 30
+        late = (f["unit_ready_s"] > f["unit_due_s"])[lead_units]
+    assert 0.24 < np.nanmedian(latency) < 0.36, latency
+    assert late.sum() <= 2
     assert frames >= 120 - 2 * 30 - 16, frames  # at most the last 2 s (and the unit in progress) lost
     assert not chunk_dir(record).exists()

@@ -39,6 +39,12 @@ class UnitResult:
     music: np.ndarray | None = None  # (f, MUSIC_DIM) features the unit was generated with
     partner_codes: tuple[int, int] | None = None  # (upper, lower) code indices
     lead_codes: tuple[int, int] | None = None
+    # live timing, on this machine's monotonic clock (NaN offline): when the lead data that
+    # completed the unit arrived, when the unit was ready for the sender, when its first frame
+    # was due to go out (a unit ready after that went out late or not at all)
+    arrival: float = math.nan
+    ready: float = math.nan
+    due: float = math.nan
 
     def __post_init__(self) -> None:
         arrays = {
