@@ -32,7 +32,7 @@ import math
 import socket
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -272,6 +272,7 @@ class PartnerSender:
         start_margin_s: float = 0.06,
         bridge_s: float = 2.0,
         seam_frames: int = 8,
+        frame_sinks: Sequence = (),
     ) -> None:
         if fps <= 0:
             raise ValueError(f"fps must be positive, got {fps}")
@@ -280,6 +281,9 @@ class PartnerSender:
         self.fps = float(fps)
         self.period = 1.0 / self.fps
         self._dest = _Capture(send) if send is not None else _Destinations(destinations or [])
+        # other kinds of destination, each frame given as (index, time, pose) (a VMC performer: live/vmc.py)
+        self._sinks = list(frame_sinks)
+        self.sink_errors = 0
         self._clock = clock
         self.lead_clock = lead_clock or LeadClock()
         self.tolerance = tolerance_frames * self.period
@@ -315,8 +319,8 @@ class PartnerSender:
     # ---- the public side ------------------------------------------------------------------
     @property
     def send_errors(self) -> int:
-        """Datagrams the OS refused to send."""
-        return self._dest.errors
+        """Datagrams the OS refused to send (and frames a frame sink failed on)."""
+        return self._dest.errors + self.sink_errors + sum(getattr(s, "errors", 0) for s in self._sinks)
 
     @property
     def clock_restarts(self) -> int:
@@ -366,7 +370,7 @@ class PartnerSender:
             f"{self.send_errors} send errors" if self.send_errors else "",
         ]
         skew = self.lead_clock.skew_ppm
-        if abs(skew) >= 100:
+        if abs(skew) >= 500:  # below that the fit's own noise
             parts.append(f"lead clock {skew:+.0f} ppm")
         text = "; ".join(p for p in parts if p)
         return f" ({text})" if text else ""
@@ -404,6 +408,8 @@ class PartnerSender:
         with self._cond:
             self._stopping, self._drain = True, False
         self._dest.close()
+        for sink in self._sinks:
+            sink.close()
 
     def __enter__(self) -> PartnerSender:
         return self.start()
@@ -510,8 +516,17 @@ class PartnerSender:
             k += 1
         return index + k, t + k * self.period, self._due(t + k * self.period) + self.tolerance
 
+    def _out(self, index: int, t: float, pose: np.ndarray) -> None:
+        """One partner frame to every destination: /partner/joints, then each frame sink."""
+        self._dest.send(encode_joints(PARTNER_ADDRESS, index, t, pose))
+        for sink in self._sinks:
+            try:
+                sink.send_frame(index, t, pose)
+            except Exception:  # a sink's trouble must not stop /partner/joints
+                self.sink_errors += 1
+
     def _send_bridge(self, index: int, t: float) -> None:
-        self._dest.send(encode_joints(PARTNER_ADDRESS, index, t, self._last_pose))
+        self._out(index, t, self._last_pose)
         self._last_index, self._last_time = index, t
         self._last_unit = None  # what follows a bridge is a seam
         self._bridged_run += 1
@@ -548,7 +563,7 @@ class PartnerSender:
             index = self._last_index + 1  # the lead's time base restarted
         else:  # one number per slot of the model rate: a skipped slot leaves a gap
             index = self._last_index + max(1, round((t - self._last_time) * self.fps))
-        self._dest.send(encode_joints(PARTNER_ADDRESS, index, t, pose))
+        self._out(index, t, pose)
         self._last_index, self._last_time = index, t
         self._last_pose = pose
         self._last_unit = (unit.index, j, waiting)
