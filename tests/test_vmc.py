@@ -281,3 +281,45 @@ def test_root_position_rotation_and_scale_move_the_whole_body(bones, partner):
     r = xyzw_to_matrix([0.0, s, 0.0, s])
     expect = np.array([1.0, 0.0, 2.0]) + r @ (2.0 * pelvis_unity)
     np.testing.assert_allclose(frame.joints[0], expect * [-1, 1, 1], atol=1e-5)
+
+
+def test_the_partner_sender_sends_vmc_with_every_partner_frame_on_the_same_schedule(partner):
+    from dany.engine.runtime.unit import UnitResult
+    from dany.live.osc_in import parse_joints, read_header
+    from dany.live.osc_out import PartnerSender
+
+    class Clock:
+        now = 0.0
+
+    clock = Clock()
+    osc: list[tuple[float, bytes]] = []
+    vmc: list[tuple[float, bytes]] = []
+    sink = VmcSink([], send=lambda d: vmc.append((clock.now, d)))
+    sender = PartnerSender(
+        None, 30.0, clock=lambda: clock.now, send=lambda d: osc.append((clock.now, d)), frame_sinks=[sink]
+    )
+    for k in range(len(partner) // 8):
+        frames = np.arange(8 * k, 8 * k + 8)
+        clock.now = (8 * k + 8) / 30.0
+        sender.push(
+            UnitResult(k, False, 1.0, lam=0.5, partner=partner[frames], frames=frames, times=frames / 30.0)
+        )
+        end = (8 * k + 16) / 30.0
+        while clock.now < end:
+            nxt = sender.poll(clock.now)
+            if nxt is None or nxt >= end:
+                break
+            clock.now = nxt
+    partner_frames = []
+    for t, d in osc:
+        address, tags, offset = read_header(d)
+        if address == "/partner/joints":
+            partner_frames.append((t, parse_joints(d, tags, offset)))
+    sender.close()
+    assert len(vmc) == len(partner_frames) > 100
+    assert [t for t, _ in vmc] == [t for t, _ in partner_frames]  # sent at the same instants
+    decoder = VmcDecoder()
+    decoded = [r for _, d in vmc for r in decoder(d, 0.0, SRC)]
+    sent_joints = np.array([f.joints for _, f in partner_frames])
+    err = np.linalg.norm(np.array([f.joints for f in decoded]) - sent_joints, axis=-1)
+    assert err.max() < 0.03
