@@ -9,6 +9,8 @@ from __future__ import annotations
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 9010  # dany live listens here for /lead/joints and /ctl/*
 DEFAULT_OUT_PORT = 9011  # and sends /partner/joints and /engine/status here
+DEFAULT_VMC_PORT = 39539  # VMC: where performers send and receivers listen (dany live --vmc-in)
+DEFAULT_VMC_OUT_PORT = 39540  # dany's VMC partner, beside a VMC performer on the same machine
 LEAD_ADDRESS = "/lead/joints"
 PARTNER_ADDRESS = "/partner/joints"
 STATUS_ADDRESS = "/engine/status"

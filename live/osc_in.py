@@ -637,6 +637,8 @@ class InputHandler:
         self._shared: _Peer | None = None  # the budget of sources beyond max_sources
         self._last_reset = -math.inf
         self._say = _Say()
+        # The parser of the OSC port's datagrams (an --osc-map decoder puts itself in front of it).
+        self.parse: Callable[..., list] = parse_datagram
 
     def _peer(self, src, now: float) -> _Peer:
         peer = self._peers.get(src)
@@ -658,15 +660,16 @@ class InputHandler:
         if admitted is not None:
             self.handle_admitted(dgram, admitted, now)
 
-    def admit(self, source, now: float) -> tuple | None:
-        """The checks made before a datagram is even copied: the allow-list and the source's
-        datagram budget. (source key, its budgets) to pass to handle_admitted, or None (counted)."""
+    def admit(self, source, now: float, trusted: bool = False) -> tuple | None:
+        """The checks made before a datagram is even copied: the allow-list (unless trusted: a feed
+        inside this process) and the source's datagram budget. (source key, its budgets) to pass to
+        handle_admitted, or None (counted)."""
         src = self._keys.get(source, _MISSING) if source is not None else None
         if src is _MISSING:
             if len(self._keys) > 4096:
                 self._keys.clear()
             src = self._keys[source] = source_key(source)
-        if self.allow is not None and (src is None or src[0] not in self.allow):
+        if self.allow is not None and not trusted and (src is None or src[0] not in self.allow):
             self.stats.drop("not_allowed")
             self._say(
                 ("allow", src), now, lambda: f"ignoring OSC from {source_text(src)}: not in the allow-list"
@@ -682,10 +685,10 @@ class InputHandler:
             return None
         return src, peer
 
-    def handle_admitted(self, dgram: bytes, admitted: tuple, now: float) -> None:
-        """Parse an admitted datagram and route what it holds."""
+    def handle_admitted(self, dgram: bytes, admitted: tuple, now: float, parse=None) -> None:
+        """Parse an admitted datagram (with `parse`, default `self.parse`) and route what it holds."""
         src, peer = admitted
-        for result in parse_datagram(dgram, now, src):
+        for result in (parse or self.parse)(dgram, now, src):
             if isinstance(result, Rejected):
                 self.stats.count(result)
             elif isinstance(result, LeadFrame):
@@ -800,6 +803,22 @@ def _kernel_drops(socks: list[socket.socket]) -> int:
     return total
 
 
+@dataclass
+class ExtraInput:
+    """Another socket the receiver reads beside its OSC port, through the same InputHandler.
+
+    parse: its datagrams' parser, `parse_datagram`'s signature (default: the handler's);
+    source: a fixed source every datagram counts as from (a feed inside this process);
+    trusted: not subject to the allow-list (such a feed). A VMC port (live/vmc.py) and the
+    webcam's feed (live/webcam.py) are ExtraInputs.
+    """
+
+    sock: socket.socket
+    parse: Callable[..., list] | None = None
+    source: tuple | None = None
+    trusted: bool = False
+
+
 class OscReceiver:
     """`/lead/joints` and `/ctl/*` over UDP on its own thread, into `frames` and `controls`.
 
@@ -845,6 +864,7 @@ class OscReceiver:
         self.lanes = 0  # lanes opened so far
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._extra: list[ExtraInput] = []  # other sockets read by the same thread (add_input)
         self.handler.stats.read_drops("kernel", self._kernel)
 
     @staticmethod
@@ -898,6 +918,8 @@ class OscReceiver:
             self._stop.set()
             self._thread.join()
             self._thread = None
+        for extra in self._extra:
+            extra.sock.close()
         self._close_lane()
         self._sock.close()
 
@@ -906,6 +928,11 @@ class OscReceiver:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+    def add_input(self, extra: ExtraInput) -> None:
+        """Read another socket too (before `start`); the receiver closes it."""
+        extra.sock.setblocking(False)
+        self._extra.append(extra)
 
     # ---- the receive thread -----------------------------------------------------------------
     def _serve(self) -> None:
@@ -918,6 +945,7 @@ class OscReceiver:
             # With the lead on its own socket, the shared one waits while its read budget is spent.
             throttled = lane is not None and not shared.ready(self._clock())
             socks = [self._sock] if lane is None else [lane] if throttled else [lane, self._sock]
+            socks += [extra.sock for extra in self._extra]
             try:
                 ready, _, _ = select.select(socks, [], [], 0.005 if throttled else 0.05)
             except (OSError, ValueError):  # a socket closed under us: only at shutdown
@@ -929,8 +957,13 @@ class OscReceiver:
             if self._sock in ready:
                 # Between two batches of everyone else's datagrams, the lead's are read first.
                 self._read(self._sock, buf, view, 64, shared if self._lane is not None else None)
+            for extra in self._extra:
+                if extra.sock in ready:
+                    self._read(extra.sock, buf, view, 64, extra=extra)
 
-    def _read(self, sock: socket.socket, buf: bytearray, view: memoryview, batch: int, budget=None) -> None:
+    def _read(
+        self, sock: socket.socket, buf: bytearray, view: memoryview, batch: int, budget=None, extra=None
+    ) -> None:
         handler, clock = self.handler, self._clock
         for _ in range(batch):
             if budget is not None and not budget.take(clock()):
@@ -942,12 +975,19 @@ class OscReceiver:
             except OSError:  # e.g. an ICMP error queued on the connected socket
                 return
             now = clock()
-            admitted = handler.admit(source, now)  # a flood is dropped before it is even copied
+            if extra is not None and extra.source is not None:
+                source = extra.source
+            trusted = extra is not None and extra.trusted
+            admitted = handler.admit(source, now, trusted)  # a flood is dropped before it is even copied
             if admitted is None:
                 continue
-            handler.handle_admitted(bytes(view[:n]), admitted, now)
+            handler.handle_admitted(bytes(view[:n]), admitted, now, None if extra is None else extra.parse)
             if handler.lock.generation != self._lane_gen:
-                self._follow_lead(source)
+                if extra is None:
+                    self._follow_lead(source)
+                else:  # the lead is on another socket: the OSC port's socket for the lead has no use
+                    self._lane_gen = handler.lock.generation
+                    self._close_lane()
 
     def _follow_lead(self, source) -> None:
         """The lock changed hands (or was released): give the lead its own socket, or none."""

@@ -40,6 +40,7 @@ pose. `VmcSink` is a destination of `PartnerSender`: it sends each partner frame
 
 from __future__ import annotations
 
+import contextlib
 import math
 import socket
 import struct
@@ -57,10 +58,9 @@ from dany.engine.motion.humanoid import (
     humanoid_pose,
     xyzw_to_matrix,
 )
+from dany.live.addresses import DEFAULT_VMC_OUT_PORT, DEFAULT_VMC_PORT  # noqa: F401 (re-exported)
 from dany.live.osc_in import MAX_COORD_M, LeadFrame, Rejected, _decode_args, osc_messages, read_header
 
-DEFAULT_VMC_IN_PORT = 39539  # what VMC receivers (and performers' "send to") default to
-DEFAULT_VMC_OUT_PORT = 39540  # a second port on the same machine, for an avatar app beside a performer
 BONE_ADDRESS = "/VMC/Ext/Bone/Pos"
 ROOT_ADDRESS = "/VMC/Ext/Root/Pos"
 TIME_ADDRESS = "/VMC/Ext/T"
@@ -428,3 +428,26 @@ class VmcSink:
         for sock in self._sockets.values():
             sock.close()
         self._sockets.clear()
+
+
+def open_vmc_input(host: str, port: int):
+    """A UDP socket listening for VMC performers on (host, port), as an ExtraInput for the OSC
+    receiver (its own VmcDecoder); a one-line UserError when the port cannot be had."""
+    from dany.engine.errors import UserError
+    from dany.live.osc_in import ExtraInput
+
+    try:
+        family = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0][0]
+        sock = socket.socket(family, socket.SOCK_DGRAM)
+    except (OSError, UnicodeError) as exc:
+        raise UserError(
+            f"cannot listen for VMC on {host}:{port}: {getattr(exc, 'strerror', None) or exc}"
+        ) from exc
+    try:
+        sock.bind((host, port))
+    except OSError as exc:
+        sock.close()
+        raise UserError(f"cannot listen for VMC on {host}:{port}: {exc.strerror or exc}") from exc
+    with contextlib.suppress(OSError):  # a frame of 55 bones is a few kB: room for bursts
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+    return ExtraInput(sock, parse=VmcDecoder())

@@ -29,6 +29,8 @@ from dany.live.addresses import (
     DEFAULT_HOST,
     DEFAULT_OUT_PORT,
     DEFAULT_PORT,
+    DEFAULT_VMC_OUT_PORT,
+    DEFAULT_VMC_PORT,
     parse_address,
     parse_destinations,
 )
@@ -41,6 +43,7 @@ if TYPE_CHECKING:
 
 DEFAULT_IN = f"{DEFAULT_HOST}:{DEFAULT_PORT}"
 DEFAULT_OUT = f"{DEFAULT_HOST}:{DEFAULT_OUT_PORT}"
+DEFAULT_VMC_IN = f"{DEFAULT_HOST}:{DEFAULT_VMC_PORT}"
 FALLBACK_DEVICE_RATE = 48000  # when the device will not say its own rate
 STATUS_EVERY_S = 1.0
 
@@ -81,6 +84,34 @@ def configure(p: argparse.ArgumentParser) -> None:
         default=DEFAULT_OUT,
         metavar="HOST:PORT[,HOST:PORT]",
         help=f"where to send /partner/joints and /engine/status (default {DEFAULT_OUT})",
+    )
+    rigs = p.add_argument_group("other rigs (docs/rigs.md)")
+    rigs.add_argument(
+        "--vmc-in",
+        nargs="?",
+        const=DEFAULT_VMC_IN,
+        metavar="[HOST:]PORT",
+        help=f"also take a VMC performer (VSeeFace, Virtual Motion Capture, Warudo...) on this port "
+        f"(without a value: {DEFAULT_VMC_IN})",
+    )
+    rigs.add_argument(
+        "--vmc-out",
+        metavar="HOST:PORT[,HOST:PORT]",
+        help=f"also send the partner as a VMC performer, to an avatar app (e.g. {DEFAULT_HOST}:{DEFAULT_VMC_OUT_PORT})",
+    )
+    rigs.add_argument(
+        "--webcam",
+        nargs="?",
+        const="0",
+        metavar="INDEX|VIDEO",
+        help="also take the lead from a camera (OpenCV index, without a value 0) or a video file, by "
+        "MediaPipe Pose (pip install 'dany[webcam]')",
+    )
+    rigs.add_argument(
+        "--osc-map",
+        type=Path,
+        metavar="FILE.toml",
+        help="read another OSC joint layout on --osc-in, as this map describes (docs/osc-maps/)",
     )
     p.add_argument(
         "--audio",
@@ -188,6 +219,91 @@ def _check(args: argparse.Namespace) -> tuple[tuple[str, int], list[tuple[str, i
     if args.play and args.music is None:
         raise UserError("--play needs --music FILE")
     return listen, destinations, allow
+
+
+@dataclass(frozen=True)
+class _Rigs:
+    """The other rigs asked for, checked."""
+
+    vmc_in: tuple[str, int] | None
+    vmc_out: list[tuple[str, int]]
+    osc_map: Any  # an osc_map.OscMap, or None
+    webcam: str | None
+
+    def describe(self) -> str:
+        parts = []
+        if self.vmc_in is not None:
+            parts.append("VMC in on {}:{}".format(*self.vmc_in))
+        if self.webcam is not None:
+            parts.append(f"webcam {self.webcam}")
+        if self.osc_map is not None:
+            parts.append(f"OSC map {self.osc_map.name}")
+        if self.vmc_out:
+            parts.append("VMC partner to " + ",".join(f"{h}:{p}" for h, p in self.vmc_out))
+        return "".join(f", {p}" for p in parts)
+
+
+def _check_rigs(args: argparse.Namespace) -> _Rigs:
+    vmc_in = None
+    if args.vmc_in is not None:
+        try:
+            vmc_in = parse_address(args.vmc_in, listen=True)
+        except ValueError as exc:
+            raise UserError(f"--vmc-in {exc}") from exc
+    vmc_out = []
+    if args.vmc_out is not None:
+        try:
+            vmc_out = parse_destinations(args.vmc_out)
+        except ValueError as exc:
+            raise UserError(f"--vmc-out {exc}") from exc
+    osc_map = None
+    if args.osc_map is not None:
+        from dany.live.osc_map import load_osc_map
+
+        osc_map = load_osc_map(args.osc_map)
+    webcam = None if args.webcam is None else str(args.webcam).strip()
+    if webcam is not None and not webcam.isdigit() and not Path(webcam).exists():
+        raise UserError(f"--webcam {webcam}: no such video file (give a camera index such as 0, or a video)")
+    return _Rigs(vmc_in, vmc_out, osc_map, webcam)
+
+
+def _attach_rigs(receiver, rigs: _Rigs) -> tuple[list, Any, Any]:
+    """The other rigs on the receiver: the OSC map's parser, the VMC port, the webcam's feed.
+    (frame sinks for the sender, the webcam (not started), its feed); one-line errors."""
+    from dany.live.osc_in import parse_datagram
+
+    sinks: list = []
+    webcam = feed = None
+    try:
+        if rigs.osc_map is not None:
+            from dany.live.osc_map import OscMapDecoder
+
+            receiver.handler.parse = OscMapDecoder(rigs.osc_map)
+        if rigs.vmc_in is not None:
+            from dany.live.vmc import open_vmc_input
+
+            receiver.add_input(open_vmc_input(*rigs.vmc_in))
+        if rigs.vmc_out:
+            from dany.live.vmc import VmcSink
+
+            try:
+                sinks.append(VmcSink(rigs.vmc_out))
+            except ValueError as exc:
+                raise UserError(f"--vmc-out {exc}") from exc
+        if rigs.webcam is not None:
+            from dany.live.webcam import LocalFeed, Webcam
+
+            feed = LocalFeed()
+            webcam = Webcam(rigs.webcam, feed.send)
+            receiver.add_input(feed.input())
+    except BaseException:
+        for sink in sinks:
+            sink.close()
+        if feed is not None:
+            feed.close()
+        receiver.handler.parse = parse_datagram
+        raise
+    return sinks, webcam, feed
 
 
 def _device_rate(device: str | None) -> int:
@@ -366,6 +482,7 @@ def run(args: argparse.Namespace) -> int:
     """Run the session until Ctrl-C, SIGTERM, --duration or the window closes; 0 when it ended cleanly."""
     resolve_settings(args)
     (host, port), destinations, allow = _check(args)
+    rigs = _check_rigs(args)
     controls = controls_from(args)
     logging.basicConfig(level=logging.WARNING, format="live: %(message)s")
 
@@ -383,9 +500,17 @@ def run(args: argparse.Namespace) -> int:
     view = _view_source(fps, unit_frames) if args.view else None
     receiver = OscReceiver(host, port, allow=allow)
     try:
-        sender = PartnerSender(destinations, fps)
+        sinks, webcam, feed = _attach_rigs(receiver, rigs)
+    except BaseException:
+        receiver.close()
+        raise
+    try:
+        sender = PartnerSender(destinations, fps, frame_sinks=sinks)
     except ValueError as exc:
         receiver.close()
+        if webcam is not None:
+            webcam.close()
+            feed.close()
         raise UserError(f"--osc-out {exc}") from exc
     audio = None
     recorder = Recorder(args.record, fps, name=args.record.stem).start() if args.record else None
@@ -408,10 +533,12 @@ def run(args: argparse.Namespace) -> int:
         session.start()
         session.ready.wait(60.0)
         receiver.start()
+        if webcam is not None:
+            webcam.start()
         bound = "{}:{}".format(*receiver.address)
         music = "lead-only" if audio is None else audio.description
         print(
-            f"live: listening on {bound}, partner to {args.osc_out}, {music}, "
+            f"live: listening on {bound}, partner to {args.osc_out}{rigs.describe()}, {music}, "
             f"lambda {controls.lam:g}, {controls.steps} steps",
             file=sys.stderr,
             flush=True,
@@ -428,6 +555,9 @@ def run(args: argparse.Namespace) -> int:
             # A second Ctrl-C or SIGTERM must not cut the last flush short.
             signal.signal(signal.SIGTERM, signal.SIG_IGN)
             old_int = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        if webcam is not None:
+            webcam.close()
+            feed.close()
         receiver.close()
         if session is not None:
             session.stop()
