@@ -33,8 +33,8 @@ else
     "$PY" -m pip install -q "$TORCH"
 fi
 
-say "dany and its Python dependencies (editable install, with the test tools)"
-"$PY" -m pip install -q -e '.[dev]'
+say "dany and its Python dependencies (editable install, with the test tools and the webcam's MediaPipe)"
+"$PY" -m pip install -q -e '.[dev,webcam]'
 
 say "done: $("$VENV/bin/dany" --version)"
 cat <<MSG
