@@ -277,6 +277,7 @@ log = logging.getLogger("dany.live")
 # Why a message that parsed (or a datagram, before parsing) was not used; each is counted under one.
 # "queue_full" and "kernel" are read from the frame queue and the sockets when counters are read.
 DROP_REASONS = ("not_allowed", "other_sender", "rate_limited", "reset_limited", "queue_full", "kernel")
+HOP_S, HOP_RATE = 0.25, 240.0  # a hop continues the owner within 0.25 s, counting at most 240/s
 SAY_EVERY_S = 5.0  # the least time between two stderr lines on one topic (clamps, floods, senders)
 RECV_BUFFER = 65536  # a UDP datagram carries at most 65507 bytes: every one is read whole
 
@@ -299,6 +300,7 @@ class InputLimits:
     control_burst: float = 200.0
     reset_interval_s: float = 1.0  # at most one /ctl/reset per this long; the others are counted
     takeover_s: float = 1.0  # another address becomes the lead once the lead is silent this long
+    reset_takeover_s: float = 0.25  # ... or this long, within takeover_s after a /ctl/reset
     max_sources: int = 256  # sources with their own buckets; beyond, new ones share one
     # While the lead has its own socket (OscReceiver, Linux), the shared socket is read at most
     # this fast: a flood then costs the engine thread little, and the kernel drops (and counts) the rest.
@@ -308,7 +310,9 @@ class InputLimits:
     def none(cls) -> InputLimits:
         """No rate limits and no reset interval (offline parsing of recorded datagrams, tests)."""
         inf = math.inf
-        return cls(inf, inf, inf, inf, inf, inf, inf, inf, 0.0, shared_read_rate=inf)
+        rates = ("datagram", "crowd", "lead", "control")
+        budgets = {f"{r}_{k}": inf for r in rates for k in ("rate", "burst")}
+        return cls(**budgets, reset_interval_s=0.0, shared_read_rate=inf)
 
 
 class TokenBucket:
@@ -515,15 +519,22 @@ class InputStats:
         """Report what `read()` returns (a count kept elsewhere) as drops under `reason`."""
         self._read[reason] = read
 
-    def _dropped(self) -> dict[str, int]:
-        out = dict(self.dropped)
+    def _kept_elsewhere(self) -> dict[str, int]:
+        """The counts of read_drops, read without holding the lock (one reads /proc)."""
+        out: dict[str, int] = {}
         for reason, read in list(self._read.items()):
             try:
                 n = int(read())
             except Exception:  # a counter that cannot be read is not worth a failure
                 n = 0
             if n:
-                out[reason] = out.get(reason, 0) + n
+                out[reason] = n
+        return out
+
+    def _dropped(self, elsewhere: dict[str, int]) -> dict[str, int]:
+        out = dict(self.dropped)
+        for reason, n in elsewhere.items():
+            out[reason] = out.get(reason, 0) + n
         return out
 
     @property
@@ -535,23 +546,27 @@ class InputStats:
     @property
     def total_dropped(self) -> int:
         """Everything the input side did not use: rejected by the parser plus every drop reason."""
+        elsewhere = self._kept_elsewhere()
         with self._lock:
-            return sum(self.rejected.values()) + sum(self._dropped().values())
+            return sum(self.rejected.values()) + sum(self._dropped(elsewhere).values())
 
     def snapshot(self) -> dict[str, dict[str, int]]:
         """A consistent copy of all counters."""
+        elsewhere = self._kept_elsewhere()
         with self._lock:
             return {
                 "accepted": dict(self.accepted),
                 "rejected": dict(self.rejected),
-                "dropped": self._dropped(),
+                "dropped": self._dropped(elsewhere),
                 "clamped": dict(self.clamped),
             }
 
 
 class SenderLock:
     """The address the lead comes from: the first sender's, until it has been silent for
-    `takeover_s` or a /ctl/reset releases it; then the next sender's.
+    `takeover_s`, then the next sender's. A /ctl/reset shortens that silence to `reset_s`
+    for the next `takeover_s`: a rig that was stopped or restarted on another port is
+    replaced at once, but a lead that is streaming cannot be taken by a reset.
 
     A sender that opens a new socket for every message (a new port each time, as some OSC
     libraries do when given a fresh address per send) is followed from port to port: a frame
@@ -559,8 +574,10 @@ class SenderLock:
     owner's port has sent just one frame, moves the lock (a "hop", not a change of sender).
     """
 
-    def __init__(self, takeover_s: float = 1.0) -> None:
+    def __init__(self, takeover_s: float = 1.0, reset_s: float = 0.25) -> None:
         self.takeover_s = takeover_s
+        self.reset_s = reset_s
+        self._reset_at = -math.inf
         self.owner: tuple | None = None
         self.held = False
         self.last = -math.inf  # arrival of the owner's newest frame
@@ -569,16 +586,17 @@ class SenderLock:
         self.hopping = False  # the owner came by a hop: it changes port with every message
         self.generation = 0  # increases whenever owner or held changes
         self._frames = 0  # frames from the owner's current port
-        self._newest: tuple[int, float] | None = None  # (counter, clock) of the owner's newest frame
+        self._newest: tuple | None = None  # (counter, clock, pelvis) of the owner's newest frame
 
     def admit(self, source, now: float, frame: LeadFrame | None = None) -> bool:
         """Whether a lead frame from `source` arriving `now` is the lead's."""
-        stamp = None if frame is None else (frame.frame, frame.time)
+        stamp = None if frame is None else (frame.frame, frame.time, frame.joints[0])
         if self.held and source == self.owner:
             self.last, self._newest = now, stamp
             self._frames += 1
             return True
-        if self.held and now - self.last <= self.takeover_s:
+        silence = self.reset_s if now - self._reset_at <= self.takeover_s else self.takeover_s
+        if self.held and now - self.last <= silence:
             if not self._hop(source, stamp):
                 return False
             self.hops += 1
@@ -597,13 +615,17 @@ class SenderLock:
             return False
         if stamp is None or newest is None:
             return False
-        return stamp[0] > newest[0] and 0 < stamp[1] - newest[1] <= self.takeover_s
+        # It must continue the owner's frame as the next frame of one rig would: a little later
+        # on the counter and the clock, the body where it was.
+        dt = stamp[1] - newest[1]
+        if not (0 < dt <= HOP_S and 0 < stamp[0] - newest[0] <= 8 + HOP_RATE * dt):
+            return False
+        return float(np.linalg.norm(stamp[2] - newest[2])) <= 0.5 + 10.0 * dt
 
-    def release(self) -> None:
-        """Let the next sender take the lead (on /ctl/reset)."""
-        if self.held:
-            self.held = False
-            self.generation += 1
+    def release(self, now: float) -> None:
+        """On /ctl/reset: for the next takeover_s, another sender may take the lead once the
+        lead has been silent for reset_s."""
+        self._reset_at = now
 
 
 class InputHandler:
@@ -629,7 +651,7 @@ class InputHandler:
         self.controls = ControlBox()
         self.stats = InputStats()
         self.stats.read_drops("queue_full", lambda: self.frames.dropped)
-        self.lock = SenderLock(self.limits.takeover_s)
+        self.lock = SenderLock(self.limits.takeover_s, self.limits.reset_takeover_s)
         self._clock = clock
         self._peers: dict[tuple | None, _Peer] = {}
         self._keys: dict = {}  # raw socket address -> source_key
@@ -705,7 +727,8 @@ class InputHandler:
                 now,
                 lambda: (
                     f"ignoring /lead/joints from {source_text(src)}: the lead is {source_text(previous)} "
-                    f"(another sender takes over after {self.lock.takeover_s:g} s of silence or a /ctl/reset)"
+                    f"(another takes over after {self.lock.takeover_s:g} s of silence, "
+                    f"{self.lock.reset_s:g} s after a /ctl/reset)"
                 ),
             )
             return
@@ -741,7 +764,7 @@ class InputHandler:
                 )
                 return
             self._last_reset = now
-            self.lock.release()
+            self.lock.release(now)
         self.stats.count(control)
         if control.clamped:
             knob = LIVE_KNOBS[control.name]
@@ -862,6 +885,7 @@ class OscReceiver:
         self._lane_gen = -1
         self._closed_drops = 0  # kernel drops of lanes already closed
         self.lanes = 0  # lanes opened so far
+        self._kernel_read = (-math.inf, 0)  # (when, count) of the last look at the kernel's drops
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._extra: list[ExtraInput] = []  # other sockets read by the same thread (add_input)
@@ -901,8 +925,12 @@ class OscReceiver:
         return self._lane is not None
 
     def _kernel(self) -> int:
-        socks = [self._sock] + ([self._lane] if self._lane is not None else [])
-        return self._closed_drops + _kernel_drops(socks)
+        """Kernel drops so far, read at most every 0.25 s (a unit and a status line both ask)."""
+        now = time.monotonic()
+        if self._sock.fileno() >= 0 and now - self._kernel_read[0] >= 0.25:
+            socks = [self._sock] + ([self._lane] if self._lane is not None else [])
+            self._kernel_read = (now, self._closed_drops + _kernel_drops(socks))
+        return self._kernel_read[1]
 
     def start(self) -> OscReceiver:
         """Start the receive thread."""
@@ -921,7 +949,11 @@ class OscReceiver:
         for extra in self._extra:
             extra.sock.close()
         self._close_lane()
-        self._sock.close()
+        if self._sock.fileno() >= 0:
+            self._drain(self._sock)  # what arrived before the end is handled, not lost
+            self._closed_drops += _kernel_drops([self._sock])  # the count outlives the socket
+            self._sock.close()
+        self._kernel_read = (math.inf, self._closed_drops)
 
     def __enter__(self) -> OscReceiver:
         return self.start()
@@ -1025,17 +1057,20 @@ class OscReceiver:
             if lane is not None:
                 lane.close()
 
+    def _drain(self, sock: socket.socket, limit: int = 8192) -> None:
+        """Handle what is waiting in a socket's buffer (at most `limit` datagrams)."""
+        buf = bytearray(RECV_BUFFER)
+        for _ in range(limit):
+            try:
+                n, source = sock.recvfrom_into(buf)
+            except OSError:  # BlockingIOError: nothing left
+                return
+            self.handler.handle(bytes(buf[:n]), source)
+
     def _close_lane(self) -> None:
         lane, self._lane, self._lane_peer = self._lane, None, None
         if lane is None:
             return
-        # What the old lead sent since its last read is handled, not lost.
-        buf = bytearray(RECV_BUFFER)
-        for _ in range(1024):
-            try:
-                n, source = lane.recvfrom_into(buf)
-            except OSError:
-                break
-            self.handler.handle(bytes(buf[:n]), source)
+        self._drain(lane)  # what the old lead sent since its last read is handled, not lost
         self._closed_drops += _kernel_drops([lane])
         lane.close()

@@ -9,12 +9,14 @@ bundles, resets at 1 kHz, clamped controls, bad settings.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import socket
 import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -193,7 +195,7 @@ def test_a_new_sender_takes_over_after_a_second_of_silence_or_a_reset():
     p.tick()
     assert p.handler.lock.owner == B and p.handler.lock.changes == 1
     assert "sender_switch" in p.kinds()
-    # a /ctl/reset (from anyone) frees the lead for whoever sends next
+    # a /ctl/reset (from anyone) lets another sender take over after 0.25 s of silence, not 1 s
     p.send(ctl_dgram("reset"), ("10.0.0.3", 9000), at=102.5)
     for i in range(30):
         p.send(lead_dgram(100 + i, 500 + i / 60, truth(i / 60)), A, at=102.51 + i / 60)
@@ -204,6 +206,21 @@ def test_a_new_sender_takes_over_after_a_second_of_silence_or_a_reset():
     times = np.array([f.time for f in p.frames])
     assert (np.diff(times) > 0).all()
     assert [f.index for f in p.frames] == list(range(len(p.frames)))
+
+
+def test_a_reset_does_not_hand_a_streaming_lead_to_someone_else():
+    """The hijack by reset: /ctl/reset then frames, from another address, while the lead streams."""
+    p = Pipeline()
+    for i in range(180):
+        p.send(lead_dgram(i, i / 60, truth(i / 60)), A, at=100 + i / 60)
+        p.send(ctl_dgram("reset"), B)
+        for k in range(5):
+            p.send(lead_dgram(10**6 + k, 0.0, np.full((24, 3), 5.0, np.float32)), B)
+        p.tick()
+    assert p.handler.lock.owner == A and p.handler.lock.changes == 0
+    assert p.kinds() == [] and p.wrong_frames(0.0) == [] and p.stream.stats["accepted"] == 180
+    dropped = p.handler.stats.snapshot()["dropped"]
+    assert dropped["other_sender"] == 900 and dropped["reset_limited"] >= 170
 
 
 def test_a_sender_with_a_new_port_for_every_message_is_followed():
@@ -379,6 +396,10 @@ def test_control_flood_is_coalesced_and_the_engine_applies_one_change_per_knob_p
     clamp_lines = [r for r in caplog.records if "clamped to" in r.getMessage()]
     assert 1 <= len(clamp_lines) <= 2  # reported on stderr, but once per 5 s, not per message
     assert session.dropped_inputs() == handler.stats.total_dropped
+    from dany.live.commands.live import _input_detail
+
+    detail = _input_detail(session)  # what the end-of-session line adds to "N dropped inputs"
+    assert "rate_limited" in detail and "controls clamped" in detail
 
 
 def test_a_full_frame_queue_counts_what_it_drops():
@@ -473,6 +494,20 @@ def test_a_flood_from_another_address_does_not_starve_the_lead(kind):
     assert sum(snap["dropped"].values()) + sum(snap["rejected"].values()) > 0.5 * flooded - 1
     if kind == "lambda":
         assert len(rx.controls) <= 1
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the kernel's drop count is read from /proc")
+def test_datagrams_the_kernel_drops_are_counted_and_what_waits_at_close_is_handled():
+    rx = OscReceiver("127.0.0.1", 0)  # not started: nobody reads, the socket buffer overflows
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+        for _ in range(20000):
+            tx.sendto(ctl_dgram("lambda", 0.5), rx.address)
+        time.sleep(0.1)
+        assert rx.stats.snapshot()["dropped"]["kernel"] > 1000
+        rx.close()  # the datagrams still in the buffer go through the handler
+    snap = rx.stats.snapshot()
+    assert snap["accepted"]["control"] + rx.stats.total_dropped == 20000  # every datagram accounted for
+    assert [c.value for c in rx.controls.drain()] == [0.5]
 
 
 def test_a_large_bundle_is_read_whole_over_loopback():
@@ -592,3 +627,105 @@ def test_threads_are_not_left_behind():
     with OscReceiver("127.0.0.1", 0):
         pass
     assert threading.active_count() == before
+
+
+# ---- the real `dany live` on loopback --------------------------------------------------------
+
+ROOT = Path(__file__).resolve().parents[1]
+TAKE = ROOT / "data" / "cmu_salsa" / "take_10.npz"
+
+
+@pytest.mark.skipif(not TAKE.exists(), reason="CMU takes not converted")
+def test_dany_live_under_attack_keeps_the_lead(tiny_model_path, tmp_path):
+    """`dany live` with the lead streaming at 30 Hz for 2 s while another address sends the
+    issue's hijack packets, fuzz, /ctl/reset at 1 kHz and a /ctl/lambda flood."""
+    import json
+    import os
+
+    from dany.engine.motion.files import load_take
+
+    lead = load_take(TAKE, MODEL_FPS).lead
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port_in = s.getsockname()[1]
+    out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    out.bind(("127.0.0.1", 0))
+    out.settimeout(0.1)
+    record = tmp_path / "attacked.npz"
+    cmd = [sys.executable, "-m", "dany", "live", "--osc-in", f"127.0.0.1:{port_in}"]
+    cmd += ["--osc-out", f"127.0.0.1:{out.getsockname()[1]}", "--audio", "none", "--quiet"]
+    cmd += ["--checkpoint", str(tiny_model_path), "--record", str(record)]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    ready = threading.Event()
+
+    def read() -> None:
+        for line in proc.stderr:
+            lines.append(line)
+            if "listening on" in line:
+                ready.set()
+
+    threading.Thread(target=read, daemon=True).start()
+    partner: list[tuple[int, float]] = []
+    listening = threading.Event()
+
+    def collect() -> None:  # the partner's frames, on a thread (they keep coming while the lead rests)
+        while not listening.is_set():
+            with contextlib.suppress(TimeoutError, OSError):
+                msg = OscMessage(out.recv(4096))
+                if msg.address == "/partner/joints":
+                    partner.append((msg.params[0], msg.params[1]))
+
+    collector = threading.Thread(target=collect, daemon=True)
+    collector.start()
+    rng = np.random.default_rng(5)
+    injected = 0
+    n = 60
+    try:
+        assert ready.wait(60), "".join(lines)
+        with (
+            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rig,
+            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as bad,
+        ):
+            start = time.monotonic()
+            for k in range(n):
+                time.sleep(max(0.0, start + k / MODEL_FPS - time.monotonic()))
+                rig.sendto(lead_dgram(k, k / MODEL_FPS, lead[k]), ("127.0.0.1", port_in))
+                attacks = [lead_dgram(2**31 - 1, k / MODEL_FPS, lead[k])]
+                attacks.append(lead_dgram(k + 10**6, k / MODEL_FPS, np.full((24, 3), 5.0, np.float32)))
+                for _ in range(5):
+                    pose = np.clip(lead[k] + rng.normal(0, 1.0, (24, 3)), -19, 19).astype(np.float32)
+                    stamp = float(rng.normal(k / 30, 1))
+                    attacks.append(lead_dgram(int(rng.integers(0, 2**31)), stamp, pose))
+                injected += len(attacks)
+                attacks += [ctl_dgram("reset")] * 33  # ~1 kHz
+                attacks += [ctl_dgram("lambda", float(rng.uniform(-1, 2))) for _ in range(100)]
+                for dgram in attacks:
+                    bad.sendto(dgram, ("127.0.0.1", port_in))
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and len(partner) < 64:
+            time.sleep(0.05)
+        proc.send_signal(2)  # Ctrl-C
+        assert proc.wait(30) == 0, "".join(lines)
+    finally:
+        proc.kill()
+        listening.set()
+        collector.join(5)
+        out.close()
+    frames = [p[0] for p in partner]
+    times = [p[1] for p in partner]
+    assert len(frames) >= 56 and frames == sorted(set(frames)), "partner frames repeated or out of order"
+    assert (np.diff(times) > 0).all(), "the partner's time went back"
+    with np.load(record) as f:
+        rec_lead, held = f["lead"], f["held"]
+        stats = json.loads(str(f["stats_json"]))
+        notices = [str(x) for x in f["notices"]]
+    np.testing.assert_allclose(rec_lead[~held][:n], lead[:n], atol=1e-6)  # only the rig's poses
+    assert stats["dropped"]["other_sender"] >= injected - 2 * n  # a few were rejected by the parser first
+    assert not any(x.startswith(("sender_restart", "second_sender")) for x in notices), notices
+    assert sum(x.startswith("reset") for x in notices) <= 4  # one a second, not 1,980
+    assert sum(x.startswith("control") for x in notices) <= len(rec_lead) // F + 1  # changes, once a unit
+    summary = "".join(lines)
+    assert "dropped inputs (" in summary and "other_sender" in summary, summary
+    assert "Traceback" not in summary
