@@ -126,9 +126,13 @@ class LeadClock:
     Observations later than the envelope by more than `late_s` are not fitted (they carry
     lateness, not the clock); the slope comes from a least-squares line through the earliest
     observation of each eighth of the last `window_s` (once they span `min_span_s`), clamped
-    to `max_skew`; the height from the earliest observation of the last `recent_s`. The
-    model starts over (keeping the rate) when the lead clock goes backwards, leaps ahead by
-    more than `jump_s`, or `shift_units` units in a row, spread over more than `shift_span_s`,
+    to `max_skew`, and kept only when every minimum lies within `fit_tol_s` of the line (a
+    step in the lead's time base is no rate); the height from the earliest observation of
+    the last `recent_s`. Points that fresher ones show to be more than `late_s` late are
+    dropped (a backlog read in one burst looks early, point by point). The model starts
+    over (keeping the rate) when the lead clock goes backwards, leaps ahead by more than
+    `leap_s`, is rebased (`rebase`: the input side restarted or shifted the lead's time
+    base), or `shift_units` units in a row, spread over more than `shift_span_s`,
     were all later than `shift_s` (the lead's clock was set back, or the route got slower:
     a burst of stale units after a stall always ends with a fresh one, and never starts over).
     """
@@ -141,13 +145,15 @@ class LeadClock:
         min_span_s: float = 3.0,
         max_skew: float = 0.02,
         late_s: float = 0.25,
-        jump_s: float = 1.0,
+        leap_s: float = 0.1,
+        fit_tol_s: float = 0.015,
         shift_s: float = 0.1,
         shift_units: int = 4,
         shift_span_s: float = 0.75,
     ) -> None:
         self.window_s, self.recent_s, self.min_span_s = window_s, recent_s, min_span_s
-        self.max_skew, self.late_s, self.jump_s = max_skew, late_s, jump_s
+        self.max_skew, self.late_s, self.leap_s, self.fit_tol_s = max_skew, late_s, leap_s, fit_tol_s
+        self._rebase = False
         self.shift_s, self.shift_span_s = shift_s, shift_span_s
         self._recent: collections.deque[tuple[float, float]] = collections.deque(maxlen=shift_units)
         self.restarts = 0
@@ -182,20 +188,29 @@ class LeadClock:
         x0, y0 = self._origin
         return x0 + (y - y0 - self._height) / self._rate
 
-    def observe(self, x: float, y: float) -> float | None:
-        """Take one observation; its lateness against the envelope before it (None: a new start)."""
-        if self._origin is None or (self._last_x is not None and x < self._last_x - 1e-9):
-            self._restart(x, y)
+    def observe(
+        self, x: float, y: float, usual_late: float = 0.0, shift_s: float | None = None
+    ) -> float | None:
+        """Take one observation; its lateness against the envelope before it (None: a new start).
+
+        usual_late: how late a push usually is; a new start puts the envelope that much
+        before this one observation (the following ones lower it where it is too high).
+        shift_s: the lateness that, held for `shift_units` units, starts over (default `shift_s`;
+        the sender passes the lateness beyond which its frames would be dropped).
+        """
+        y0 = y - max(usual_late, 0.0)
+        if self._origin is None or self._rebase or (self._last_x is not None and x < self._last_x - 1e-9):
+            self._restart(x, y0)
             return None
         self._last_x = x
         late = y - self.local(x)
-        if late < -self.jump_s:
-            self._restart(x, y)
+        if late < -self.leap_s:
+            self._restart(x, y0)
             return None
         self._recent.append((y, late))
         full = len(self._recent) == self._recent.maxlen and y - self._recent[0][0] >= self.shift_span_s
-        if full and min(v for _, v in self._recent) > self.shift_s:
-            self._restart(x, y)
+        if full and min(v for _, v in self._recent) > (self.shift_s if shift_s is None else shift_s):
+            self._restart(x, y0)
             return None
         if late <= self.late_s:
             x0, y0 = self._origin
@@ -205,7 +220,12 @@ class LeadClock:
             self._fit()
         return late
 
+    def rebase(self) -> None:
+        """The lead's time base changed (a restarted sender, a time shift): start over at the next unit."""
+        self._rebase = self._origin is not None
+
     def _restart(self, x: float, y: float) -> None:
+        self._rebase = False
         if self._origin is not None:
             self.restarts += 1
         self._origin = (x, y)
@@ -238,10 +258,8 @@ class LeadClock:
             if len(mx) >= 3:
                 mx, my = np.asarray(mx), np.asarray(my)
                 slope, icept = np.polyfit(mx, my, 1)
-                keep = my - (slope * mx + icept) < 0.02  # a bin of only late units is no minimum
-                if 3 <= keep.sum() < len(mx):
-                    slope, icept = np.polyfit(mx[keep], my[keep], 1)
-                rate = float(np.clip(slope, 1.0 - self.max_skew, 1.0 + self.max_skew))
+                if np.abs(my - (slope * mx + icept)).max() <= self.fit_tol_s:
+                    rate = float(np.clip(slope, 1.0 - self.max_skew, 1.0 + self.max_skew))
         self._rate = rate
         recent = xs >= xs[-1] - self.recent_s
         self._height = float(np.min(ys[recent] - rate * xs[recent]))
@@ -342,9 +360,10 @@ class PartnerSender:
         with self._cond:
             if unit.mode != WAITING:
                 x = float(unit.times[0])
-                late = self.lead_clock.observe(x, now)
-                if late is None and self._last_time is not None and x <= self._last_time:
-                    # the lead's clock started over behind what went out: a new time base
+                usual = float(np.median(self._lateness)) if self._lateness else 0.0
+                late = self.lead_clock.observe(x, now, usual, shift_s=self.margin + self.tolerance)
+                if late is None and self._last_time is not None and x < self._last_time - 1.0:
+                    # the lead's clock started over well behind what went out: a new time base
                     self._last_time = None
                     self.time_resets += 1
                 unit_s = len(unit.frames) * self.period
@@ -383,6 +402,11 @@ class PartnerSender:
             target = max(target, self.start_margin)
         target = min(target, unit_s)
         self.margin = target if target > self.margin else max(target, self.margin - 0.005)
+
+    def rebase(self) -> None:
+        """The lead's time base changed on the input side: the schedule starts over at the next unit."""
+        with self._cond:
+            self.lead_clock.rebase()
 
     def send_status(self, unit: UnitResult) -> None:
         """Send one `/engine/status` now (the session's heartbeat while no unit flows)."""

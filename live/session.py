@@ -61,6 +61,7 @@ log = logging.getLogger("dany.live")
 
 POLL_S = 0.02  # engine thread wake-up without frames: stop detection and controls
 LOGGED_ERRORS = 3  # unit errors logged with a traceback; later ones are only counted
+REBASE_NOTICES = ("sender_restart", "sender_switch", "time_shift")  # the lead's time base changed
 
 
 class MusicAligner:
@@ -288,6 +289,8 @@ class LiveSession:
                     units.append(unit)
             elif isinstance(item, Notice):
                 self._note(item.kind, f"frame {item.index}: {item.detail}")
+                if item.kind in REBASE_NOTICES and self.sender is not None:
+                    self.sender.rebase()  # the lead's time base changed: the schedule starts over
         return units
 
     def _note(self, kind: str, detail: str) -> None:

@@ -91,12 +91,14 @@ class Sim:
         compute=None,
         seed: int = 0,
         min_margin_s: float = 0.01,
+        loop_s: float | None = None,
     ) -> None:
         rng = np.random.default_rng(seed)
         self.clock = FakeClock()
         self.duration = duration
         self.rate = 1.0 + ppm * 1e-6  # lead seconds per real second
         self.lead_t0 = lead_t0
+        self.loop_s = loop_s  # a looping replay: the pose jumps back every loop_s of lead time
         self.receiver_up = receiver_up
         self.kernel_buffer = kernel_buffer
         self.stalls: list[tuple[float, float]] = []
@@ -130,6 +132,9 @@ class Sim:
 
     def due(self, t: float):
         return self.sender.due(t)
+
+    def rebase(self) -> None:
+        self._at(self.clock.t, "rebase")
 
     # ---- the rig -----------------------------------------------------------------------
     def stream(
@@ -202,7 +207,10 @@ class Sim:
             self.clock.t = t
             if kind == "frame":
                 k, lt = payload
-                self.handler.frames.put(LeadFrame(k, lt, sway(lt)[0], arrival=t, source=("10.0.0.2", 9000)))
+                pose = sway(lt)[0]
+                if self.loop_s is not None:  # the take starts over 1.7 m away
+                    pose = pose + np.float32([1.7 * (int((lt - self.lead_t0) // self.loop_s) % 2), 0, 0])
+                self.handler.frames.put(LeadFrame(k, lt, pose, arrival=t, source=("10.0.0.2", 9000)))
                 wake = max(t, busy_until)
                 if wake < next_tick:
                     next_tick = wake
@@ -220,6 +228,8 @@ class Sim:
                 self._at(t, "poll")
             elif kind == "status":
                 self.sender.send_status(payload)
+            elif kind == "rebase":
+                self.sender.rebase()
             elif kind == "poll":
                 if t != next_poll:
                     continue
@@ -459,3 +469,20 @@ def test_the_sender_follows_a_lead_clock_that_went_back():
     assert np.all(np.diff(index) > 0)
     assert (np.diff(times) < 0).sum() == 1 and sender.time_resets == 1 and sender.clock_restarts == 1
     assert sender.late_frames == 0 and len(frames) - sender.bridged_frames == 40 * F  # then held 2 s
+
+
+@pytest.mark.parametrize("step", [0.3, 0.05, -0.05, -0.3])
+def test_steps_of_the_lead_clock_are_no_skew(step):
+    """The rig's clock steps (ahead or back) twice, without a pause, as when the input side
+    restarts the stream and shifts its time base (a looping replay's wrap): the schedule
+    starts over at the new base, never fits a step as a skew, and the stream goes on."""
+    sim = Sim(duration=60.0).stream(0.0, 20.0)
+    sim.stream(20.0, 40.0, lead_from=1000.0 + 20.0 + step).stream(
+        40.0, 60.0, lead_from=1000.0 + 40.0 + 2 * step
+    )
+    sim.run()
+    check_order(sim)
+    sends = np.array([f[0] for f in sim.frames()])
+    assert np.diff(sends[sends > 1.0]).max() < 3.5 / FPS  # at most a couple of slots at a step
+    assert abs(sim.sender.lead_clock.skew_ppm) < 1000
+    assert sim.sender.late_frames <= 6
