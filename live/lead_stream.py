@@ -76,7 +76,7 @@ class ModelFrame:
 class Notice:
     """Something the engine and the user should know about the lead stream."""
 
-    kind: str  # stopped | resumed | sender_restart | second_sender | sender_switch | time_shift
+    kind: str  # stopped | resumed | sender_restart | lead_jump | second_sender | sender_switch | time_shift
     index: int  # the model-frame index it applies from
     detail: str = ""
 
@@ -426,6 +426,22 @@ class LeadStream:
             seg = self._seg
             assert seg is not None
             first, why = cand.frames[0]
+            if why == "pose_jump" and not cand.reported and self._continues(seg, first):
+                # Counter and clock go on, only the body jumped (a looped take, a re-calibrated
+                # rig): the same stream, followed in place. Closing the segment here would pad
+                # its unit with held frames and push the partner's time ahead of the lead's.
+                out.append(
+                    Notice(
+                        "lead_jump",
+                        self._next_index,
+                        f"the lead moved {_moved(seg.last, first):.2f} m at once",
+                    )
+                )
+                self.stats["lead_jumps"] += 1
+                self._cand = None
+                for f, _ in cand.frames:
+                    self._advance(f, out)
+                return
             if cand.reported:
                 kind, detail = "sender_switch", f"frames {first.frame}.. took over the lead"
             elif why == "pose_jump":
@@ -455,6 +471,10 @@ class LeadStream:
             out.append(
                 Notice("second_sender", self._next_index, f"frames {frame.frame} interleave with this lead")
             )
+
+    def _continues(self, seg: _Segment, first: LeadFrame) -> bool:
+        """The candidate run goes on from the segment's counter and clock, within the gap."""
+        return first.frame > seg.last.frame and seg.last.time < first.time <= seg.last.time + self.max_gap
 
     def _discard_candidate(self) -> None:
         if self._cand is not None:

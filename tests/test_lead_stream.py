@@ -215,3 +215,22 @@ def test_constructor_validates():
         LeadStream(0, F)
     with pytest.raises(ValueError):
         LeadStream(30, F, max_gap=0)
+
+
+def test_a_looped_take_jumps_in_place_without_shifting_the_partner_time():
+    """`dany replay --loop`: counter and clock go on, the body jumps back to the take's start."""
+    stream = LeadStream(MODEL_FPS, F)
+    inputs = []
+    for wrap in range(5):  # a 1 s take at 60 Hz, looped: the body walks 1.5 m, then jumps back
+        for i in range(60):
+            k = 60 * wrap + i
+            walked = np.float32(1.5 * i / 59)
+            inputs.append(LeadFrame(k, k / 60, linear_pose(k / 60) + walked, k / 60))
+    out = feed(stream, inputs)
+    assert [n.kind for n in notices_of(out)] == ["lead_jump"] * 4
+    fs = frames_of(out)
+    times = np.array([f.time for f in fs])
+    # one segment, every model frame on the lead's own grid: no held padding, no time shift
+    assert {f.segment for f in fs} == {0} and not any(f.held for f in fs)
+    np.testing.assert_allclose(times, np.arange(len(fs)) / MODEL_FPS, atol=1e-9)
+    assert len(fs) == 150  # 5 s at 30 fps: no frame lost to the jumps
