@@ -39,7 +39,9 @@ def _peak_rss_mb(pid: int) -> float | None:
     return None
 
 
-def _wait_listening(proc: subprocess.Popen, timeout: float) -> list[str]:
+def follow_stderr(proc: subprocess.Popen) -> tuple[list[str], threading.Event]:
+    """A `dany live` child's stderr lines as they come (on a thread), and an event set once it
+    says it is listening."""
     lines: list[str] = []
     ready = threading.Event()
 
@@ -50,6 +52,11 @@ def _wait_listening(proc: subprocess.Popen, timeout: float) -> list[str]:
                 ready.set()
 
     threading.Thread(target=read, daemon=True).start()
+    return lines, ready
+
+
+def _wait_listening(proc: subprocess.Popen, timeout: float) -> list[str]:
+    lines, ready = follow_stderr(proc)
     if not ready.wait(timeout):
         proc.kill()
         raise RuntimeError("dany live did not start: " + "".join(lines[-5:]).strip())

@@ -25,6 +25,7 @@ from pythonosc.osc_message import OscMessage
 from pythonosc.osc_message_builder import OscMessageBuilder
 
 from dany.live.addresses import LEAD_ADDRESS
+from dany.live.e2e import follow_stderr
 from dany.live.lead_stream import LeadStream, ModelFrame, Notice
 from dany.live.osc_in import (
     Control,
@@ -657,16 +658,7 @@ def test_dany_live_under_attack_keeps_the_lead(tiny_model_path, tmp_path):
     cmd += ["--checkpoint", str(tiny_model_path), "--record", str(record)]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True)
-    lines: list[str] = []
-    ready = threading.Event()
-
-    def read() -> None:
-        for line in proc.stderr:
-            lines.append(line)
-            if "listening on" in line:
-                ready.set()
-
-    threading.Thread(target=read, daemon=True).start()
+    lines, ready = follow_stderr(proc)
     partner: list[tuple[int, float]] = []
     listening = threading.Event()
 

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from dany.live.addresses import LEAD_ADDRESS
-from dany.live.e2e import end_to_end
+from dany.live.e2e import end_to_end, follow_stderr
 from dany.live.osc_out import encode_joints
 from dany.live.recorder import chunk_dir
 
@@ -50,16 +50,7 @@ def _live(record: Path, port: int, model: Path) -> tuple[subprocess.Popen, list[
     cmd += ["--audio", "none", "--quiet", "--checkpoint", str(model), "--record", str(record)]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True)
-    lines: list[str] = []
-    ready = threading.Event()
-
-    def read() -> None:
-        for line in proc.stderr:
-            lines.append(line)
-            if "listening on" in line:
-                ready.set()
-
-    threading.Thread(target=read, daemon=True).start()
+    lines, ready = follow_stderr(proc)
     return proc, lines, ready
 
 

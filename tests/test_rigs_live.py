@@ -21,6 +21,7 @@ from dany.engine.motion.rotations import CHILD, rest_skeleton
 from dany.engine.motion.skeleton import BONES, JOINT_NAMES
 from dany.live.addresses import LEAD_ADDRESS
 from dany.live.cli import main
+from dany.live.e2e import follow_stderr
 from dany.live.osc_in import LeadFrame, OscReceiver
 from dany.live.osc_map import OscMapDecoder, load_osc_map
 from dany.live.osc_out import encode_joints
@@ -262,16 +263,7 @@ def test_dany_live_takes_a_vmc_performer_and_sends_the_partner_as_one(tiny_model
     cmd += ["--vmc-in", str(vmc_in), "--vmc-out", f"127.0.0.1:{vmc_out.port}", "--audio", "none", "--quiet"]
     cmd += ["--checkpoint", str(tiny_model_path), "--duration", "30"]
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True)
-    lines: list[str] = []
-    ready = threading.Event()
-
-    def read() -> None:
-        for line in proc.stderr:
-            lines.append(line)
-            if "listening on" in line:
-                ready.set()
-
-    threading.Thread(target=read, daemon=True).start()
+    lines, ready = follow_stderr(proc)
     tx = udp()
     try:
         assert ready.wait(90), "".join(lines)
