@@ -95,6 +95,9 @@ def test_report_has_the_three_tables_and_plots(evaluated):
         "Table 3",
         "Table 4",
         "Table 5",
+        "Partner quality",
+        "Seam ratio",
+        "Facing (°)",
         "Lower bound",
         "w/o DMTD",
         "w/o DPGD",
@@ -117,6 +120,10 @@ def test_known_answers(evaluated):
     assert abs(real["fid_k"]) < 1e-6 and abs(real["fid_cd"]) < 1e-6 and abs(real["mfid"]) < 1e-6
     assert find_run(results, "copy_lead", 0.5)["metrics"]["gen_div"] == 0.0
     assert find_run(results, "random_walk", 0.5)["metrics"]["gen_div"] > 0.0  # seeds differ
+    for run in (copy1, walk1, real):  # the partner-quality metrics are defined on every run
+        assert 0.0 <= run["torso_overlap"] <= 1.0 and run["min_gap_m"] >= 0.0 and run["couple_distance"] > 0.0
+        assert 0.0 <= run["facing_deg"] <= 180.0 and run["accel_p99"] > 0.0 and run["jump_p999_m"] > 0.0
+        assert run["seam_ratio"] > 0.0 and run["last_frame_ratio"] >= 0.0
 
 
 def test_baseline_shapes(model, tiny_data):

@@ -8,14 +8,18 @@ from scipy import linalg
 
 from dany.engine.evaluation.metrics import (
     FeatureStats,
+    acceleration_p99,
     aligned_position_error,
     beat_align_score,
     beat_echo_distance,
+    couple_distance,
     div_cd,
     duet_frame_features,
+    facing,
     fid_cd,
     foot_sliding_rate,
     frame_acceleration,
+    frame_jump_p999,
     frechet_distance,
     gen_div,
     geometric_features,
@@ -23,6 +27,11 @@ from dany.engine.evaluation.metrics import (
     mean_pairwise_distance,
     mfid,
     motion_beats,
+    phase_acceleration,
+    seam_ratios,
+    stature,
+    torso_distance,
+    torso_overlap,
 )
 from dany.engine.motion.skeleton import rotate_y
 
@@ -296,3 +305,82 @@ def test_geometric_features_match_per_frame_aist_relations():
                 row.append(v @ d / np.linalg.norm(d) / tpf > thr)
         rows.append(row)
     np.testing.assert_allclose(geometric_features(motion, fps=120), np.mean(rows, axis=0), atol=1e-6)
+
+
+# --- seams, smoothness and couple placement ------------------------------------
+
+
+def _from_second_differences(d2: np.ndarray) -> np.ndarray:
+    """Positions (T, 24, 3) from the rest pose whose second differences at frames 1..T-2 are `d2`."""
+    p = np.zeros((len(d2) + 2, 24, 3))
+    for k in range(1, len(d2) + 1):
+        p[k + 1] = 2 * p[k] - p[k - 1] + d2[k - 1]
+    return REST[None] + p
+
+
+def test_seam_ratio_of_a_velocity_step_at_every_unit_start():
+    frames = 400
+    t = np.arange(frames)
+    smooth = 0.05 * np.sin(2 * np.pi * t / 37.0)  # a slow sine everywhere
+    velocity = np.where((t // UNIT) % 2 == 0, 0.01, -0.01)  # changes at every 8th frame: seams
+    x = smooth + np.concatenate([[0.0], np.cumsum(velocity[:-1])])
+    joints = REST[None] + x[:, None, None] * np.array([1.0, 0.0, 0.0])
+    seam, _ = seam_ratios(joints, UNIT)
+    assert seam > 10.0
+    a = phase_acceleration(joints, UNIT)
+    assert a[0] == pytest.approx(0.02 * 3600, rel=0.1)  # the 0.02 m/frame velocity flip, in m/s^2
+    shifted, _ = seam_ratios(joints, UNIT, offset=4)  # a grid whose phase 0 misses the seams
+    assert shifted == pytest.approx(1.0, abs=0.3)
+    assert phase_acceleration(joints, UNIT, offset=4)[4] == pytest.approx(a[0])
+
+
+def test_seam_ratio_of_a_smooth_sine_is_one():
+    t = np.arange(2000) / 60.0
+    joints = REST[None] + 0.1 * np.sin(2 * np.pi * 1.3 * t)[:, None, None] * np.array([0.0, 0.0, 1.0])
+    seam, last = seam_ratios(joints, UNIT)
+    assert seam == pytest.approx(1.0, abs=0.05) and last == pytest.approx(1.0, abs=0.05)
+
+
+def test_last_frame_ratio_sees_a_frozen_last_frame():
+    rng = np.random.default_rng(20)
+    d2 = rng.normal(size=(398, 24, 3))
+    d2 *= 1e-3 / np.linalg.norm(d2, axis=-1, keepdims=True)  # every joint accelerates by 1 mm/frame^2
+    d2[np.arange(1, 399) % UNIT == UNIT - 1] = 0.0  # ... except on each unit's last frame
+    joints = _from_second_differences(d2)
+    seam, last = seam_ratios(joints, UNIT)
+    assert seam == pytest.approx(1.0, abs=1e-6) and last == pytest.approx(0.0, abs=1e-6)
+    assert acceleration_p99(joints) == pytest.approx(3.6, rel=1e-6)  # 1e-3 m * 60^2
+
+
+def test_acceleration_and_frame_jump_percentiles():
+    glide = REST[None] + 0.01 * np.arange(1000)[:, None, None] * np.array([1.0, 0.0, 0.0])
+    assert acceleration_p99(glide) == pytest.approx(0.0, abs=1e-6)
+    assert frame_jump_p999(glide) == pytest.approx(0.01)
+    popping = glide.copy()
+    for k in range(50, 1000, 100):  # 10 of 999 steps pop 0.5 m sideways and back
+        popping[k, 20, 2] += 0.5
+    assert frame_jump_p999(popping) == pytest.approx(np.hypot(0.5, 0.01))
+    assert np.isnan(frame_jump_p999(glide[:1])) and np.isnan(acceleration_p99(glide[:2]))
+
+
+def test_torso_overlap_and_minimum_gap():
+    lead = np.repeat(REST[None], 100, axis=0)
+    close = lead + np.array([0.1, 0.0, 0.0])
+    assert torso_overlap(lead, close) == pytest.approx((1.0, 0.1))
+    walking_off = lead + (np.arange(100) / 99.0)[:, None, None] * np.array([0.0, 0.0, 1.0])  # 0 -> 1 m
+    share, gap = torso_overlap(lead, walking_off)
+    assert share == pytest.approx(0.15) and gap == pytest.approx(0.0)
+    assert torso_distance(lead, walking_off)[-1] == pytest.approx(1.0)
+
+
+def test_couple_distance_in_statures_and_facing():
+    lead = np.repeat(REST[None], 30, axis=0)
+    assert stature(lead) == pytest.approx(1.55 - 0.02)
+    facing_lead = rotate_y(lead, np.pi) + np.array([0.0, 0.0, 1.0])  # 1 m in front, facing back
+    assert couple_distance(lead, facing_lead) == pytest.approx(1.0 / 1.53)
+    assert facing(lead, facing_lead) == pytest.approx(0.0, abs=1e-6)
+    same_way = lead + np.array([0.0, 0.0, 1.0])  # in front, back turned to the lead
+    assert facing(lead, same_way) == pytest.approx(180.0)
+    beside = rotate_y(lead, np.pi) + np.array([1.0, 0.0, 0.0])  # to the lead's left, facing -z
+    assert facing(lead, beside) == pytest.approx(90.0)
+    assert np.isnan(facing(lead, lead))

@@ -23,6 +23,16 @@ Definitions (all at the model frame rate, on whole takes cut to `max_frames`):
 - BED: beat echo distance lead -> partner, seconds. Foot sliding: share of foot
   contacts that slide. Aligned error: mean joint error (mm) to the lead target on
   aligned frames.
+- Seams and smoothness (`engine.metrics.seam_ratios`, on the unit grid from frame 0):
+  seam ratio (acceleration on a unit's first frame / on its median phase; ~1.1 for
+  real dancers), last-frame ratio (its last frame / median; ~0 = frozen last
+  frame), acceleration p99 (m/s^2, all joints and frames), frame jump p99.9 (m, the
+  per-step largest joint displacement). Means over takes.
+- Couple: torso overlap share (frames with torso centroids < 0.15 m apart
+  horizontally; mean over takes), minimum gap (m, minimum over takes), couple
+  distance (median horizontal pelvis distance in the lead's statures: median head
+  height minus lowest foot height), facing (median angle, degrees, between the
+  partner's heading and the direction to the lead). Means over takes.
 """
 
 from __future__ import annotations
@@ -44,19 +54,25 @@ from dany.engine.evaluation.baselines import (
 )
 from dany.engine.evaluation.metrics import (
     FeatureStats,
+    acceleration_p99,
     aligned_position_error,
     beat_align_score,
     beat_echo_distance,
     beat_frames,
+    couple_distance,
     div_cd,
     duet_unit_features,
+    facing,
     fid_cd,
     foot_sliding_rate,
+    frame_jump_p999,
     frechet_distance,
     gen_div,
     mean_pairwise_distance,
     mfid,
     motion_features,
+    seam_ratios,
+    torso_overlap,
 )
 from dany.engine.evaluation.metrics.beats import BAILANDO_FPS, BAILANDO_SIGMA, BAILANDO_SMOOTH
 from dany.engine.model.danymodel import DanyModel
@@ -94,6 +110,14 @@ METRICS = (
     "bed_s",
     "foot_sliding",
     "aligned_error_mm",
+    "seam_ratio",
+    "last_frame_ratio",
+    "accel_p99",
+    "jump_p999_m",
+    "torso_overlap",
+    "min_gap_m",
+    "couple_distance",
+    "facing_deg",
 )
 DETERMINISTIC = ("copy_lead", "mirror_lead", "nn_retrieval", "real_partner")
 LAMBDA_FREE = (*BASELINES, "real_partner")  # their output does not depend on lambda, only the mask does
@@ -284,7 +308,26 @@ class Scorer:
         )
         out["foot_sliding"] = _nanmean([foot_sliding_rate(g, self.fps) for g in gens])
         out["aligned_error_mm"] = aligned_position_error(gens, self.targets, masks)
+        out.update(self.partner_metrics(gens))
         return out
+
+    def partner_metrics(self, gens: Sequence[np.ndarray]) -> dict[str, float]:
+        """Seams, smoothness and couple placement: means over takes (the minimum gap: the minimum)."""
+        seams = [seam_ratios(g, self.unit, self.fps) for g in gens]
+        overlaps = [torso_overlap(l, g) for l, g in zip(self.leads, gens, strict=True)]
+        gaps = [gap for _, gap in overlaps if not math.isnan(gap)]
+        return {
+            "seam_ratio": _nanmean([s for s, _ in seams]),
+            "last_frame_ratio": _nanmean([last for _, last in seams]),
+            "accel_p99": _nanmean([acceleration_p99(g, self.fps) for g in gens]),
+            "jump_p999_m": _nanmean([frame_jump_p999(g) for g in gens]),
+            "torso_overlap": _nanmean([share for share, _ in overlaps]),
+            "min_gap_m": min(gaps) if gaps else math.nan,
+            "couple_distance": _nanmean(
+                [couple_distance(l, g) for l, g in zip(self.leads, gens, strict=True)]
+            ),
+            "facing_deg": _nanmean([facing(l, g) for l, g in zip(self.leads, gens, strict=True)]),
+        }
 
     def gen_div(self, samples: Sequence[Partners]) -> float:
         """GenDiv over seeds: per window, the seeds' kinetic features (scaled as FID_k); 0 for one seed."""

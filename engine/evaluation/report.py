@@ -23,6 +23,18 @@ COLUMNS = (
     ("foot_sliding", "Foot slide"),
     ("aligned_error_mm", "Aligned err (mm) ↓"),
 )
+# The partner-quality table ("A partner that dances"): compare each with the real partner's row.
+PARTNER_COLUMNS = (
+    ("seam_ratio", "Seam ratio"),
+    ("last_frame_ratio", "Last-frame ratio"),
+    ("accel_p99", "Accel p99 (m/s²)"),
+    ("jump_p999_m", "Jump p99.9 (m)"),
+    ("foot_sliding", "Foot slide"),
+    ("torso_overlap", "Torso overlap ↓"),
+    ("min_gap_m", "Min gap (m)"),
+    ("couple_distance", "Distance (statures)"),
+    ("facing_deg", "Facing (°)"),
+)
 LAMBDA_COLUMNS = (("mfid_lead", "FID lead half"), ("mfid_partner", "FID partner half"))
 PLOTTED = ("mfid", "gen_div", "bas", "fid_k", "fid_g", "fid_cd", "bed_s", "foot_sliding", "aligned_error_mm")
 
@@ -68,6 +80,26 @@ def table3(results: dict) -> list[str]:
         f"### Table 3: methods at lambda = {lam:g}",
         "",
         *_table(["Method", *(h for _, h in COLUMNS)], rows),
+    ]
+
+
+def partner_table(results: dict) -> list[str]:
+    """Seams, smoothness and couple placement of each method at the table lambda, with the real partner."""
+    lam = results["settings"]["table_lambda"]
+    rows = [
+        _row(LABELS[m], r, PARTNER_COLUMNS)
+        for m in (*BASELINES, "dany", *ABLATIONS, "real_partner")
+        if (r := find_run(results, m, lam))
+    ]
+    return [
+        f"### Partner quality at lambda = {lam:g}",
+        "",
+        "Seam ratio: acceleration on a code unit's first frame over its median phase (real dancers ~1.1); "
+        "last-frame ratio: its last frame over the median (~0: a frozen last frame). Torso overlap: share "
+        "of frames with torsos under 0.15 m apart; distance in the lead's statures; facing: median angle "
+        "between the partner's heading and the direction to the lead. Closest to the real partner is best.",
+        "",
+        *_table(["Method", *(h for _, h in PARTNER_COLUMNS)], rows),
     ]
 
 
@@ -140,6 +172,8 @@ def markdown(results: dict) -> str:
         *settings_text(results),
         "",
         *table3(results),
+        "",
+        *partner_table(results),
         "",
         *table4(results),
         "",

@@ -5,6 +5,14 @@ and states its exact definition and parameters in its docstring.
 """
 
 from dany.engine.evaluation.metrics.beats import beat_align_score, beat_frames, motion_beats, motion_speed
+from dany.engine.evaluation.metrics.couple import (
+    couple_distance,
+    facing,
+    facing_error,
+    stature,
+    torso_distance,
+    torso_overlap,
+)
 from dany.engine.evaluation.metrics.duet import (
     MfidResult,
     aligned_position_error,
@@ -30,29 +38,47 @@ from dany.engine.evaluation.metrics.fid import (
     mean_pairwise_distance,
     motion_features,
 )
+from dany.engine.evaluation.metrics.smoothness import (
+    acceleration_norms,
+    acceleration_p99,
+    frame_jump_p999,
+    phase_acceleration,
+    seam_ratios,
+)
 
 __all__ = [
-    "FeatureStats",
-    "MfidResult",
+    "acceleration_norms",
+    "acceleration_p99",
     "aligned_position_error",
     "beat_align_score",
     "beat_echo_distance",
     "beat_frames",
     "canonical_pose",
+    "couple_distance",
     "div_cd",
     "duet_frame_features",
     "duet_unit_features",
+    "facing",
+    "facing_error",
+    "FeatureStats",
     "fid_cd",
     "foot_sliding_rate",
     "frame_acceleration",
+    "frame_jump_p999",
     "frechet_distance",
     "gen_div",
     "geometric_features",
     "kinetic_features",
     "mean_pairwise_distance",
     "mfid",
+    "MfidResult",
     "motion_beats",
     "motion_features",
     "motion_speed",
+    "phase_acceleration",
+    "seam_ratios",
+    "stature",
+    "torso_distance",
+    "torso_overlap",
     "zero_start",
 ]
