@@ -9,7 +9,7 @@ import pytest
 
 from dany.engine.errors import MotionFormatError
 from dany.engine.motion.bvh import CMU_TO_SMPL, bvh_units, match_bvh, parse_bvh
-from dany.engine.motion.files import read_bvh
+from dany.engine.motion.files import load_pair, read_bvh
 from dany.engine.motion.rigs import common_prefix, normalise
 from dany.engine.motion.skeleton import JOINT_NAMES
 
@@ -363,3 +363,17 @@ def test_common_prefix_is_a_namespace():
     )
     assert common_prefix(["hip", "abdomen", "chest"]) == ""
     assert common_prefix(["mixamorig:Hips", "mixamorig:Spine"]) == ""  # the namespace goes with the ':'
+
+
+def test_a_bvh_pair_in_centimetres_keeps_its_true_size(tmp_path):
+    """load_pair tells the unit as read_bvh does: a Mixamo couple in cm is not rescaled to 1.70 m."""
+    label, joints, unit, _, _ = RIGS[0]
+    lead, partner = tmp_path / "a_lead.bvh", tmp_path / "a_partner.bvh"
+    lead.write_text(bvh_text(joints, scale=1.0 / unit))
+    partner.write_text(bvh_text(joints, scale=1.0 / unit))
+    pair = load_pair("a", lead, partner, 30.0)
+    alone, _ = read_bvh(lead, 30.0)
+    np.testing.assert_allclose(pair.lead, alone, atol=1e-6)
+    assert unit == 0.01 and pair.lead[0, J["head"], 1] == pytest.approx(
+        expected_smpl(joints)[J["head"], 1], abs=1e-3
+    )

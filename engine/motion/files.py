@@ -19,7 +19,7 @@ import numpy as np
 from scipy.signal import resample_poly
 
 from dany.engine.errors import MotionFormatError
-from dany.engine.motion.bvh import bvh_units, load_joint_map, match_bvh, parse_bvh, rest_height, to_smpl
+from dany.engine.motion.bvh import bvh_units, load_joint_map, match_bvh, parse_bvh, to_smpl
 from dany.engine.motion.skeleton import JOINT_NAMES, NUM_JOINTS
 from dany.engine.motion.take import Take
 from dany.engine.music.layout import MUSIC_DIM
@@ -97,9 +97,14 @@ def read_bvh(
     return joints, fps or bvh.fps
 
 
-def bvh_scale(path: str | Path) -> float:
-    """The factor read_bvh applies by default (file units to metres)."""
-    return STATURE_M / rest_height(parse_bvh(path))
+def bvh_scale(path: str | Path, joint_map: str | Path | None = None) -> float:
+    """The factor read_bvh applies by default (file units to metres), by the same unit rule."""
+    bvh = parse_bvh(path)
+    naming = None if joint_map else match_bvh(bvh, str(path)).naming
+    units = bvh_units(bvh, STATURE_M, naming, str(path))
+    if units.notice:
+        warnings.warn(units.notice, stacklevel=2)
+    return units.scale
 
 
 def save_take(path: str | Path, take: Take, **extra: np.ndarray) -> None:
@@ -360,7 +365,7 @@ def load_pair(name: str, lead_path: Path, partner_path: Path | None, fps: float,
         take.name = name
         return take
     # One factor for both dancers keeps their sizes and the distance between them true.
-    scale = 0.5 * (bvh_scale(lead_path) + bvh_scale(partner_path))
+    scale = 0.5 * (bvh_scale(lead_path, kw.get("joint_map")) + bvh_scale(partner_path, kw.get("joint_map")))
     lead, _ = read_bvh(lead_path, fps, kw.get("joint_map"), scale)
     partner, _ = read_bvh(partner_path, fps, kw.get("joint_map"), scale)
     n = min(len(lead), len(partner))
