@@ -56,6 +56,7 @@ from dany.live.osc_in import (
     parse_message,
     read_header,
 )
+from dany.live.toml_file import read_toml
 
 LAYOUTS = ("frame", "joint")
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
@@ -131,22 +132,7 @@ def load_osc_map(path: str | Path) -> OscMap:
     """Read and check a map file; UserError naming the file and the key for anything wrong."""
     path = Path(path)
     where = f"--osc-map {path}"
-    try:
-        import tomllib
-    except ImportError:  # Python 3.10
-        try:
-            import tomli as tomllib
-        except ImportError:
-            raise UserError("--osc-map needs Python 3.11 or the tomli package") from None
-    try:
-        with path.open("rb") as f:
-            data = tomllib.load(f)
-    except FileNotFoundError:
-        raise UserError(f"{where}: no such file") from None
-    except UnicodeDecodeError as exc:
-        raise UserError(f"{where}: not UTF-8 text (byte {exc.start}), so not a TOML file") from None
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise UserError(f"{where}: not a readable TOML file ({exc})") from exc
+    data = read_toml(path, "--osc-map")
     return parse_osc_map(data, where)
 
 

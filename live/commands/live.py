@@ -36,6 +36,7 @@ from dany.live.addresses import (
 )
 from dany.live.commands.common import check_out_file, check_seed
 from dany.live.commands.generate import add_model_options, controls_from, load_model
+from dany.live.toml_file import read_toml
 
 if TYPE_CHECKING:
     from dany.engine.runtime.unit import UnitResult
@@ -140,22 +141,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def _read_config(path: Path) -> dict[str, Any]:
-    try:
-        import tomllib
-    except ImportError:  # Python 3.10
-        try:
-            import tomli as tomllib
-        except ImportError:
-            raise UserError("--config needs Python 3.11 or the tomli package") from None
-    try:
-        with path.open("rb") as f:
-            return tomllib.load(f)
-    except FileNotFoundError:
-        raise UserError(f"--config {path}: no such file") from None
-    except UnicodeDecodeError as exc:
-        raise UserError(f"--config {path}: not UTF-8 text (byte {exc.start}), so not a TOML file") from None
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise UserError(f"--config {path}: not a readable TOML file ({exc})") from exc
+    return read_toml(path, "--config")
 
 
 def _convert(key: str, opt: _Option, value: Any, path: Path) -> Any:
