@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from dany.engine.motion.files import read_npz
-from dany.engine.motion.pose import root_xz, to_model, to_world
+from dany.engine.motion.pose import MODEL_ROWS, ROOT_MOTION, body, root_xz, to_model, to_world, turn, velocity
 from dany.engine.motion.skeleton import (
     BONES,
     JOINT_NAMES,
@@ -158,21 +158,38 @@ def test_root_relative_puts_the_pelvis_at_the_origin(dance):
     np.testing.assert_allclose(rel[:, 15] - rel[:, 7], dance[:, 15] - dance[:, 7], atol=1e-6)
 
 
-def test_model_pose_keeps_pelvis_height_and_drops_floor_position(dance):
-    poses = to_model(dance)
-    np.testing.assert_array_equal(poses[:, 0, [0, 2]], 0.0)
-    np.testing.assert_array_equal(poses[:, 0, 1], dance[:, 0, 1])
-    np.testing.assert_allclose(poses[:, 1:], dance[:, 1:] - dance[:, :1], atol=1e-6)
-    shifted = dance + np.array([3.0, 0.0, -2.0], dtype=np.float32)
-    np.testing.assert_allclose(to_model(shifted), poses, atol=1e-5)
-    assert not np.allclose(to_model(dance + np.array([0, 0.5, 0], dtype=np.float32)), poses)
+def test_model_frame_keeps_pelvis_height_and_drops_floor_position_and_heading(dance):
+    frames = to_model(dance)
+    assert frames.shape == (len(dance), MODEL_ROWS, 3)
+    np.testing.assert_array_equal(frames[:, 0, [0, 2]], 0.0)
+    np.testing.assert_array_equal(frames[:, 0, 1], dance[:, 0, 1])
+    # the body in the dancer's own heading frame: it faces +z on every frame
+    np.testing.assert_allclose(heading(body(frames)), 0.0, atol=1e-5)
+    span = np.linalg.norm(body(frames)[:, 15] - body(frames)[:, 7], axis=-1)  # head to ankle
+    np.testing.assert_allclose(span, np.linalg.norm(dance[:, 15] - dance[:, 7], axis=-1), atol=1e-5)
+    # where the couple stands and which way it faces change nothing but the first frame's step
+    moved = rotate_y(dance, 1.1) + np.array([3.0, 0.0, -2.0], dtype=np.float32)
+    np.testing.assert_allclose(to_model(moved)[1:], frames[1:], atol=1e-4)
+    assert not np.allclose(to_model(dance + np.array([0, 0.5, 0], dtype=np.float32)), frames)
+
+
+def test_root_motion_row_is_the_step_in_the_heading_frame_and_the_turn(dance):
+    fps = 30.0
+    frames = to_model(dance, fps)
+    np.testing.assert_array_equal(frames[0, ROOT_MOTION], 0.0)
+    step = dance[5, 0, [0, 2]] - dance[4, 0, [0, 2]]
+    np.testing.assert_allclose(np.hypot(*velocity(frames[5], fps)), np.hypot(*step), atol=1e-6)
+    h = np.unwrap(heading(dance))
+    np.testing.assert_allclose(np.cumsum(turn(frames, fps)), h - h[0], atol=1e-4)
 
 
 def test_to_world_inverts_to_model(dance):
-    np.testing.assert_allclose(to_world(to_model(dance), root_xz(dance)), dance, atol=1e-5)
+    world = to_world(to_model(dance), root_xz(dance), heading(dance))
+    np.testing.assert_allclose(world, dance, atol=1e-5)
 
 
 def test_to_world_places_the_pose_at_the_given_floor_point(dance):
-    world = to_world(to_model(dance), np.tile([[1.5, -0.5]], (len(dance), 1)))
+    world = to_world(to_model(dance), np.tile([[1.5, -0.5]], (len(dance), 1)), np.zeros(len(dance)))
     np.testing.assert_allclose(world[:, 0, [0, 2]], np.tile([[1.5, -0.5]], (len(dance), 1)), atol=1e-6)
     np.testing.assert_allclose(world[..., 1], dance[..., 1], atol=1e-5)
+    np.testing.assert_allclose(heading(world), 0.0, atol=1e-5)

@@ -39,7 +39,7 @@ def test_a_few_steps_lower_every_loss(tiny_data):
     model.vqvae.eval()
     fit_statistics(model, tiny_data.train)
 
-    codes = CodeWindows(model, tiny_data.train, TINY_MODEL.window_units, rotations=2)
+    codes = CodeWindows(model, tiny_data.train, TINY_MODEL.window_units)
     batch = torch.utils.data.default_collate([codes[i] for i in range(8)])
     abar = cosine_alphas_cumprod()
     for name, make in (("dpgd", dpgd_step), ("dmtd", dmtd_step)):

@@ -17,7 +17,7 @@ from dany.engine.model.denoiser import DenoiserConfig
 from dany.engine.model.vqvae import Codebook, PoseVQVAE, VQVAEConfig
 from dany.engine.motion.files import read_npz
 from dany.engine.motion.placement import Placement
-from dany.engine.motion.pose import to_model
+from dany.engine.motion.pose import MODEL_ROWS, to_model
 from dany.engine.training.loop import TrainConfig
 from dany.engine.training.vqvae_stage import reconstruction_report, train_vqvae
 
@@ -33,7 +33,7 @@ def make_vqvae(seed: int = 0, cfg: VQVAEConfig = TINY) -> PoseVQVAE:
 
 
 def random_poses(batch: int, frames: int, seed: int = 1) -> torch.Tensor:
-    return torch.randn(batch, frames, 24, 3, generator=torch.Generator().manual_seed(seed)) * 0.3
+    return torch.randn(batch, frames, MODEL_ROWS, 3, generator=torch.Generator().manual_seed(seed)) * 0.3
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +58,7 @@ def test_shapes_from_poses_to_codes_and_back():
     assert idx.shape == (3, 6, 2) and idx.dtype == torch.long
     assert int(idx.min()) >= 0 and int(idx.max()) < 32
     assert vectors.shape == (3, 6, 2, 16)
-    assert recon.shape == (3, 48, 24, 3)
+    assert recon.shape == (3, 48, MODEL_ROWS, 3)
     assert torch.equal(model.quantize(vectors), idx)  # code vectors are their own nearest codes
 
 

@@ -26,8 +26,8 @@ from dany.engine.evaluation.metrics import canonical_pose
 from dany.engine.model.danymodel import DanyModel
 from dany.engine.motion.blend import SeamBlender
 from dany.engine.motion.placement import Placer
-from dany.engine.motion.pose import to_model
-from dany.engine.motion.skeleton import heading, mirror, rotate_y
+from dany.engine.motion.pose import to_model, turn_root_motion
+from dany.engine.motion.skeleton import mirror
 from dany.engine.motion.take import Take
 from dany.engine.runtime import offline
 from dany.engine.runtime.controls import Controls
@@ -35,7 +35,7 @@ from dany.engine.runtime.stream import StreamEngine, Window
 
 
 def place(model: DanyModel, poses: np.ndarray, lead: np.ndarray, *, unit: int | None = None) -> np.ndarray:
-    """Model poses (T, 24, 3) stood where the stream engine stands the partner for this lead.
+    """Model frames (T, 25, 3) stood where the stream engine stands the partner for this lead.
 
     The engine's own Placer; with `unit`, also its seam blending at every unit join.
     """
@@ -66,9 +66,7 @@ def mirror_lead(model: DanyModel, lead: np.ndarray) -> np.ndarray:
     Mirroring in the lead's heading frame (not the world's x) keeps the image facing
     the way the lead faces, so the placement turns it towards the lead like a copy.
     """
-    h = heading(lead)
-    canon = rotate_y(to_model(lead), -h)
-    poses = rotate_y(mirror(canon), h + model.placement.relative_heading)
+    poses = turn_root_motion(to_model(mirror(lead), model.cfg.fps), -model.placement.relative_heading)
     return place(model, poses, lead)
 
 
@@ -77,12 +75,12 @@ class NearestNeighbour:
     """Retrieval of real partner units from training pairs by the closest lead unit.
 
     Keys are the training leads' heading-normalised root-relative poses over every
-    unit-long window (all frame offsets); values the partner's model poses over the
-    same window, expressed relative to the training lead's heading.
+    unit-long window (all frame offsets); values the partner's model frames (its own
+    steps and turns) over the same window; the engine's placement stands them.
     """
 
     keys: np.ndarray  # (M, F * 72) canonical lead poses
-    values: np.ndarray  # (M, F, 24, 3) partner model poses turned by minus the lead's heading
+    values: np.ndarray  # (M, F, 25, 3) partner model frames
     unit: int
 
     @classmethod
@@ -96,7 +94,7 @@ class NearestNeighbour:
             if take.partner is None or len(take) < unit:
                 continue
             canon = canonical_pose(take.lead.astype(np.float64)).reshape(len(take), -1)
-            rel = rotate_y(to_model(take.partner.astype(np.float64)), -heading(take.lead))
+            rel = to_model(take.partner.astype(np.float64), take.fps)
             for s in range(len(take) - unit + 1):
                 keys.append(canon[s : s + unit].reshape(-1))
                 values.append(rel[s : s + unit])
@@ -116,8 +114,7 @@ class NearestNeighbour:
         key_sq = (self.keys**2).sum(1)
         # |q - k|^2 up to the query's own norm, which does not change the argmin
         nearest = np.argmin(key_sq[None] - 2.0 * canon @ self.keys.T, axis=1)
-        rel = self.values[nearest].reshape(n_units * u, 24, 3)
-        poses = rotate_y(rel, heading(lead_p)).astype(np.float32)
+        poses = self.values[nearest].reshape(n_units * u, *self.values.shape[2:])
         return place(model, poses, lead_p, unit=u)[: len(lead)]
 
 

@@ -23,8 +23,8 @@ from dany.engine.model.dpgd import DPGD
 from dany.engine.model.tokens import from_tokens, to_tokens
 from dany.engine.model.vqvae import PAPER_VQVAE, PoseVQVAE, VQVAEConfig
 from dany.engine.motion.placement import Placement
-from dany.engine.motion.pose import to_model
-from dany.engine.motion.skeleton import mirror, rotate_y
+from dany.engine.motion.pose import to_model, turn_root_motion
+from dany.engine.motion.skeleton import mirror
 from dany.engine.music.layout import MUSIC_DIM
 
 KIND = "dany"
@@ -115,13 +115,17 @@ class DanyModel(nn.Module):
 
     # ---- poses <-> codes ------------------------------------------------------------------
     def lead_as_partner(self, lead_world: np.ndarray) -> np.ndarray:
-        """The lead's model poses turned (and mirrored) the way an aligned partner copies them."""
+        """The lead's model frames (mirrored if so aligned) the way an aligned partner copies them.
+
+        The body moves as the lead's does in its own heading frame; the travel is the
+        lead's travel in the world, seen from a partner turned by the relative heading.
+        """
         joints = mirror(lead_world) if self.cfg.align == "mirror" else lead_world
-        return rotate_y(to_model(joints), self.placement.relative_heading)
+        return turn_root_motion(to_model(joints, self.cfg.fps), -self.placement.relative_heading)
 
     @torch.no_grad()
     def encode(self, poses: np.ndarray | torch.Tensor) -> torch.Tensor:
-        """Model poses (B, T, 24, 3) -> code indices (B, N, 2), on the model's device."""
+        """Model frames (B, T, 25, 3) -> code indices (B, N, 2), on the model's device."""
         x = torch.as_tensor(poses, dtype=torch.float32, device=self.device)
         return self.vqvae.quantize(self.vqvae.encode(x))
 

@@ -13,12 +13,13 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from dany.engine.motion.pose import MODEL_ROWS, ROOT_MOTION
 from dany.engine.motion.skeleton import LOWER_BODY, UPPER_BODY
 
 
 @dataclass(frozen=True)
 class VQVAEConfig:
-    codebook_size: int = 256  # K
+    codebook_size: int = 128  # K: few enough that a few minutes of dance use most of them
     code_dim: int = 64  # C
     hidden: int = 128
     res_blocks: int = 2  # dilated residual blocks per scale
@@ -186,13 +187,16 @@ class HalfVQVAE(nn.Module):
 
 
 class PoseVQVAE(nn.Module):
-    """Two half-body VQ-VAEs; poses (B, T, 24, 3) <-> codes (B, N, 2) indices or (B, N, 2, C) vectors."""
+    """Two half-body VQ-VAEs; model frames (B, T, 25, 3) <-> codes (B, N, 2) indices or (B, N, 2, C) vectors.
+
+    The lower half carries the root motion row with the legs: steps and travel are one thing.
+    """
 
     def __init__(self, cfg: VQVAEConfig) -> None:
         super().__init__()
         self.cfg = cfg
         self.upper = HalfVQVAE(UPPER_BODY, cfg)
-        self.lower = HalfVQVAE(LOWER_BODY, cfg)
+        self.lower = HalfVQVAE((*LOWER_BODY, ROOT_MOTION), cfg)
 
     @property
     def halves(self) -> tuple[HalfVQVAE, HalfVQVAE]:
@@ -217,9 +221,9 @@ class PoseVQVAE(nn.Module):
         return torch.stack([h.codebook.lookup(indices[:, :, i]) for i, h in enumerate(self.halves)], dim=2)
 
     def decode(self, vectors: torch.Tensor) -> torch.Tensor:
-        """Poses (B, N*d, 24, 3) from code vectors (B, N, 2, C)."""
+        """Model frames (B, N*d, 25, 3) from code vectors (B, N, 2, C)."""
         b, n = vectors.shape[:2]
-        out = vectors.new_zeros(b, n * self.cfg.downsample, 24, 3)
+        out = vectors.new_zeros(b, n * self.cfg.downsample, MODEL_ROWS, 3)
         for i, h in enumerate(self.halves):
             y = h.decoder(vectors[:, :, i].transpose(1, 2))  # (B, 3J, T)
             out[:, :, h.joints] = y.transpose(1, 2).reshape(b, -1, len(h.joints), 3)

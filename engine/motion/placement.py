@@ -1,4 +1,13 @@
-"""Where the partner stands and faces, relative to the lead, learned from pair data."""
+"""Where the partner stands and faces, relative to the lead, learned from pair data.
+
+The decoded partner carries its own root motion (`pose.ROOT_MOTION`): steps in its
+heading frame and turns. `Placer` integrates them, frame by frame and causally,
+and adds three things the codes cannot know: a slow pull towards the offset and
+relative heading the real pairs keep (so the couple does not drift apart), a
+planted foot that stays where it touched down, and a hard floor on the torso
+distance to the lead (the real pairs' closest), so the partner never stands
+inside the lead.
+"""
 
 from __future__ import annotations
 
@@ -9,23 +18,24 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dany.engine.motion.pose import root_xz, to_world
-from dany.engine.motion.skeleton import PELVIS, heading
+from dany.engine.motion.pose import body, root_xz, to_world, turn, velocity, wrap
+from dany.engine.motion.skeleton import FEET, PELVIS, TORSO, heading, rotate_y, torso_xz
 from dany.engine.motion.take import Take
 
 
 @dataclass(frozen=True)
 class Placement:
-    """Partner pelvis offset in the lead's heading frame (metres) and relative heading (radians)."""
+    """Partner pelvis offset in the lead's heading frame (metres), relative heading (radians), spacing."""
 
     lateral: float = 0.0  # towards the lead's left
     forward: float = 0.8  # in front of the lead
     relative_heading: float = math.pi  # partner heading minus lead heading: face to face
     heading_smoothing_s: float = 0.5  # time constant of the lead heading the offset follows
+    min_gap: float = 0.25  # m: the closest the real pairs' torsos come (horizontal); a hard floor
 
     @classmethod
     def fit(cls, takes: Sequence[Take]) -> Placement:
-        """Median offset and circular-mean relative heading over every frame of the pairs."""
+        """Median offset, circular-mean relative heading and the closest torso gap over the pairs."""
         pairs = [t for t in takes if t.partner is not None]
         if not pairs:
             return cls()
@@ -36,7 +46,8 @@ class Placement:
         lateral = off[:, 0] * np.cos(h) - off[:, 1] * np.sin(h)
         forward = off[:, 0] * np.sin(h) + off[:, 1] * np.cos(h)
         rel = float(np.angle(np.exp(1j * (heading(partner) - h)).mean()))
-        return cls(float(np.median(lateral)), float(np.median(forward)), rel)
+        gap = float(np.linalg.norm(torso_xz(partner) - torso_xz(lead), axis=-1).min())
+        return cls(float(np.median(lateral)), float(np.median(forward)), rel, min_gap=gap)
 
     def offset_world(self, lead_heading: np.ndarray) -> np.ndarray:
         """Partner pelvis offset (..., 2) as world (x, z) for the lead heading(s)."""
@@ -65,12 +76,19 @@ class HeadingFilter:
         self.state = None
 
 
-class FootPlanter:
-    """Causal root placement that keeps a supporting foot planted while it touches the floor.
+def _gain(time_s: float, fps: float) -> float:
+    """Per-frame share of an error closed by a first-order pull with this time constant."""
+    return 1.0 - math.exp(-1.0 / max(1e-6, time_s * fps))
 
-    The partner's pelvis is drawn towards its target (the lead's position plus the learned
-    offset) slowly while a foot is planted and quickly while both feet are in the air, so
-    the partner travels by stepping rather than skating.
+
+class FootPlanter:
+    """Causal root placement from the partner's own steps, with the supporting foot planted.
+
+    While a foot touches the floor it stays put and the pelvis moves over it (the
+    root follows from the foot); between supports the root travels with the decoded
+    velocity. Either way a pull towards the target (the lead's position plus the
+    learnt offset) keeps the couple together: slow while planted, faster in the air.
+    A torso closer to the lead's than ``min_gap`` is pushed straight out to it.
     """
 
     def __init__(
@@ -79,13 +97,14 @@ class FootPlanter:
         *,
         contact_height: float = 0.04,  # above the recent floor
         floor_window_s: float = 2.0,
-        planted_time_s: float = 0.5,
-        swing_time_s: float = 0.1,
-        feet: tuple[int, ...] = (7, 8, 10, 11),
+        planted_time_s: float = 2.0,
+        swing_time_s: float = 0.4,
+        feet: tuple[int, ...] = FEET,
     ) -> None:
+        self.fps = fps
         self.contact_height = contact_height
-        self.planted_gain = 1.0 - math.exp(-1.0 / (planted_time_s * fps))
-        self.swing_gain = 1.0 - math.exp(-1.0 / (swing_time_s * fps))
+        self.planted_gain = _gain(planted_time_s, fps)
+        self.swing_gain = _gain(swing_time_s, fps)
         self.feet = list(feet)
         self.floor_frames = max(1, round(floor_window_s * fps))
         self.reset()
@@ -96,10 +115,26 @@ class FootPlanter:
         self.support_xz: np.ndarray | None = None
         self.lows: deque[float] = deque(maxlen=self.floor_frames)
 
-    def __call__(self, poses: np.ndarray, target: np.ndarray) -> np.ndarray:
-        """Pelvis floor positions (T, 2) for model poses (T, 24, 3) and target positions (T, 2)."""
-        out = np.empty((len(poses), 2))
-        for t, (pose, goal) in enumerate(zip(poses, target, strict=True)):
+    def __call__(
+        self,
+        frames: np.ndarray,
+        target,
+        facing: np.ndarray,
+        lead_torso: np.ndarray | None = None,
+        min_gap: float = 0.0,
+    ) -> np.ndarray:
+        """Pelvis floor positions (T, 2) for model frames (T, 25, 3) facing `facing` (T,).
+
+        target: (T, 2) positions to pull towards, or a function (t, root or None) -> (2,).
+        """
+        goal_at = target if callable(target) else (lambda t, _root: target[t])
+        out = np.empty((len(frames), 2))
+        steps = velocity(frames, self.fps).astype(np.float64)
+        torso = body(frames)[:, list(TORSO)].mean(axis=1).astype(np.float64)  # (T, 3) pelvis-relative
+        for t, pose in enumerate(frames):
+            goal = np.asarray(goal_at(t, self.root), dtype=np.float64)
+            turn_to = facing[t]
+            feet = rotate_y(pose[self.feet].astype(np.float64), turn_to)[:, [0, 2]]  # pelvis-relative, world axes
             height = pose[self.feet, 1] + pose[PELVIS, 1]  # world heights of the foot joints
             # Foot joints sit above the floor by a skeleton-dependent amount (ankle and toe markers),
             # so contact is judged against the lowest foot height of the last few seconds.
@@ -112,31 +147,80 @@ class FootPlanter:
             if self.root is None:
                 root = goal.astype(np.float64)
             elif support is not None and support == self.support and self.support_xz is not None:
-                root = self.support_xz - pose[self.feet[support], [0, 2]]  # the foot stays put
+                root = self.support_xz - feet[support]  # the foot stays put, the body moves over it
                 root = root + self.planted_gain * (goal - root)
             else:
-                root = self.root + self.swing_gain * (goal - self.root)
+                c, s = math.cos(turn_to), math.sin(turn_to)
+                vx, vz = steps[t]
+                root = self.root + np.array([c * vx + s * vz, -s * vx + c * vz])
+                root = root + self.swing_gain * (goal - root)
+            if lead_torso is not None and min_gap > 0:
+                root = self._keep_out(root, goal, torso[t], turn_to, lead_torso[t], min_gap)
             self.root = root
             self.support = support
-            self.support_xz = root + pose[self.feet[support], [0, 2]] if support is not None else None
+            self.support_xz = root + feet[support] if support is not None else None
             out[t] = root
         return out
 
+    @staticmethod
+    def _keep_out(
+        root: np.ndarray, goal: np.ndarray, torso: np.ndarray, facing: float, lead: np.ndarray, gap: float
+    ) -> np.ndarray:
+        """The root moved so the torso is at least `gap` from the lead's torso, straight away from it."""
+        mine = root + rotate_y(torso[None, None], facing)[0, 0, [0, 2]]
+        away = mine - lead
+        dist = float(np.hypot(*away))
+        if dist >= gap:
+            return root
+        if dist < 1e-6:  # right on top: step out towards where the partner should stand
+            away = goal - lead
+            norm = float(np.hypot(*away))
+            away = away / norm if norm > 1e-6 else np.array([0.0, 1.0])
+        else:
+            away = away / dist
+        return root + (lead + gap * away - mine)
+
 
 class Placer:
-    """Stands model poses where the partner goes for a lead, frame by frame and causally:
-    the lead's floor position plus the offset along its smoothed heading, feet planted."""
+    """Stands decoded partner frames beside the lead, frame by frame and causally.
 
-    def __init__(self, placement: Placement, fps: float) -> None:
+    Facing: the partner's own turns, pulled towards the lead's smoothed heading plus
+    the learnt relative heading. Position: `FootPlanter` over the partner's own steps,
+    pulled towards the lead's floor position plus the learnt offset, never closer
+    than the learnt gap.
+    """
+
+    def __init__(self, placement: Placement, fps: float, *, turn_time_s: float = 0.6) -> None:
         self.placement = placement
+        self.fps = fps
+        self.turn_gain = _gain(turn_time_s, fps)
         self.heading = HeadingFilter(placement.heading_smoothing_s, fps)
         self.planter = FootPlanter(fps)
+        self.facing: float | None = None
 
-    def __call__(self, poses: np.ndarray, lead: np.ndarray) -> np.ndarray:
-        """World joints (T, 24, 3) for model poses (T, 24, 3) beside lead world joints (T, 24, 3)."""
-        target = root_xz(lead) + self.placement.offset_world(self.heading(heading(lead)))
-        return to_world(poses, self.planter(poses, target)).astype(np.float32)
+    def facings(self, frames: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """The partner's heading (T,) from its own turns, pulled towards goal (T,)."""
+        out = np.empty(len(frames))
+        turns = turn(frames, self.fps)
+        for t in range(len(frames)):
+            if self.facing is None:
+                f = float(goal[t])
+            else:
+                f = self.facing + float(turns[t])
+                f += self.turn_gain * float(wrap(goal[t] - f))
+            self.facing = float(wrap(f))
+            out[t] = self.facing
+        return out
+
+    def __call__(self, frames: np.ndarray, lead: np.ndarray) -> np.ndarray:
+        """World joints (T, 24, 3) for model frames (T, 25, 3) beside lead world joints (T, 24, 3)."""
+        lead_h = self.heading(heading(lead))
+        target = root_xz(lead) + self.placement.offset_world(lead_h)
+        facing = self.facings(frames, lead_h + self.placement.relative_heading)
+        root = self.planter(frames, target, facing, torso_xz(lead), self.placement.min_gap)
+        return to_world(frames, root, facing).astype(np.float32)
 
     def reset(self) -> None:
         self.heading.reset()
         self.planter.reset()
+        self.facing = None

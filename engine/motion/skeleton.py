@@ -75,6 +75,7 @@ HEAD = 15
 FEET = (7, 8, 10, 11)  # ankles and toes, for foot contact
 LEFT_HIP, RIGHT_HIP = 1, 2
 LEFT_SHOULDER, RIGHT_SHOULDER = 16, 17
+TORSO = (0, 3, 6, 9)  # pelvis, spine1, spine2, spine3: where two dancers must not overlap
 
 
 def mirror(joints: np.ndarray) -> np.ndarray:
@@ -87,6 +88,11 @@ def mirror(joints: np.ndarray) -> np.ndarray:
 def root_relative(joints: np.ndarray) -> np.ndarray:
     """Joints (..., 24, 3) relative to the pelvis of the same frame."""
     return joints - joints[..., PELVIS : PELVIS + 1, :]
+
+
+def torso_xz(joints: np.ndarray) -> np.ndarray:
+    """Floor position (..., 2) as (x, z) of the torso centroid (mean of `TORSO`) of joints (..., 24, 3)."""
+    return np.asarray(joints)[..., list(TORSO), :].mean(axis=-2)[..., [0, 2]]
 
 
 def heading(joints: np.ndarray) -> np.ndarray:

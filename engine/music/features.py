@@ -50,6 +50,7 @@ import soxr
 from dany.engine.errors import AudioError
 from dany.engine.music.layout import MUSIC_DIM, N_MFCC, SAMPLE_RATE, TEMPOGRAM_FRAMES
 
+AUDIO_SUFFIXES = (".wav", ".ogg", ".flac", ".mp3", ".m4a", ".aiff", ".aif")  # what load_audio reads
 _OFFLINE_BLOCK_FRAMES = 1024  # frames per block offline: bounds the STFT matrix to ~16 MB
 
 

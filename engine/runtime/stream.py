@@ -82,7 +82,7 @@ class StreamEngine:
         self.index = 0
         self.schedule = LambdaSchedule()
         self.gen = torch.Generator(device="cpu").manual_seed(self.seed)
-        self.lead_frames: deque[np.ndarray] = deque(maxlen=w * f)
+        self.lead_frames: deque[np.ndarray] = deque(maxlen=w * f + 1)  # +1: the oldest frame's step
         self.lead_tokens: deque[torch.Tensor] = deque(maxlen=w)  # (2, C) per unit
         self.partner_tokens: deque[torch.Tensor] = deque(maxlen=w)
         self.partner_vectors: deque[torch.Tensor] = deque(maxlen=w)  # (2, C) code vectors
@@ -142,7 +142,8 @@ class StreamEngine:
 
     def _encode_lead(self, lead_unit: np.ndarray) -> torch.Tensor:
         self.lead_frames.extend(lead_unit)
-        window = self.model.lead_as_partner(np.stack(self.lead_frames))
+        frames = np.stack(self.lead_frames)
+        window = self.model.lead_as_partner(frames)[len(frames) % self.cfg.unit_frames :]
         idx = self.model.encode(window[None])  # (1, n, 2)
         return idx[0, -1].to(self.device)
 
@@ -230,7 +231,7 @@ class StreamEngine:
     def _decode_and_place(self, lead_unit: np.ndarray) -> np.ndarray:
         f = self.cfg.unit_frames
         vectors = torch.stack(list(self.partner_vectors))[None]  # (1, n, 2, C)
-        poses = self.model.vqvae.decode(vectors)[0, -f:].cpu().numpy()  # (8, 24, 3) model poses
+        poses = self.model.vqvae.decode(vectors)[0, -f:].cpu().numpy()  # (8, 25, 3) model frames
         return self.blender(self.placer(poses, lead_unit))
 
     def _adapt(self, compute_ms: float, wanted: int, ran: int) -> None:

@@ -1,8 +1,10 @@
 """Training windows of codes, encoded once per augmented take instead of once per step.
 
-Augmentations (role swap, mirror, rotations about the vertical axis) are applied to
-whole takes and each variant is encoded with the frozen VQ-VAE up front; a training
-window is then a slice of codes, so the diffusion stages pay nothing for the VQ-VAE.
+Augmentations (role swap, mirror) are applied to whole takes and each variant is
+encoded with the frozen VQ-VAE up front; a training window is then a slice of
+codes, so the diffusion stages pay nothing for the VQ-VAE. Model frames are in the
+dancer's own heading frame, so rotating the couple would change nothing. Takes that
+share their motion (one dance under several soundtracks, `variants`) are encoded once.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import torch
 from dany.engine.errors import DanyError
 from dany.engine.model.danymodel import DanyModel
 from dany.engine.motion.pose import to_model
-from dany.engine.motion.skeleton import mirror, rotate_y
+from dany.engine.motion.skeleton import mirror
 from dany.engine.motion.take import Take
 
 
@@ -29,13 +31,13 @@ class CodeWindows(torch.utils.data.Dataset):
         takes: Sequence[Take],
         window_units: int,
         *,
-        rotations: int = 8,
         samples_per_epoch: int = 4096,
         seed: int = 0,
     ) -> None:
         f = model.cfg.unit_frames
         self.window_units = window_units
         self.items: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]] = []
+        encoded: dict[tuple[int, bool, bool], tuple[torch.Tensor, torch.Tensor]] = {}
         with torch.no_grad():
             for take in takes:
                 if take.partner is None or len(take) < window_units * f:
@@ -47,13 +49,13 @@ class CodeWindows(torch.utils.data.Dataset):
                 for swap in (False, True):
                     lead, partner = (take.partner, take.lead) if swap else (take.lead, take.partner)
                     for mirrored in (False, True):
-                        lm, pm = (mirror(lead), mirror(partner)) if mirrored else (lead, partner)
-                        for r in range(rotations):
-                            angle = 2 * np.pi * r / rotations
-                            lr, pr = rotate_y(lm[:n], angle), rotate_y(pm[:n], angle)
-                            lead_codes = model.vqvae.codes(model.encode(model.lead_as_partner(lr)[None]))[0]
-                            partner_codes = model.vqvae.codes(model.encode(to_model(pr)[None]))[0]
-                            self.items.append((lead_codes, partner_codes, music))
+                        key = (id(take.lead), swap, mirrored)
+                        if key not in encoded:
+                            lm, pm = (mirror(lead), mirror(partner)) if mirrored else (lead, partner)
+                            lead_codes = model.vqvae.codes(model.encode(model.lead_as_partner(lm[:n])[None]))[0]
+                            partner_codes = model.vqvae.codes(model.encode(to_model(pm[:n], take.fps)[None]))[0]
+                            encoded[key] = (lead_codes, partner_codes)
+                        self.items.append((*encoded[key], music))
         if not self.items:
             raise DanyError(f"no pair take is at least {window_units * f} frames long")
         lengths = np.array([len(it[0]) - window_units + 1 for it in self.items], dtype=np.float64)

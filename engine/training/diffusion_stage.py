@@ -32,7 +32,7 @@ def fit_statistics(model: DanyModel, takes: Sequence[Take]) -> None:
     for take in takes:
         for joints in [take.lead] + ([take.partner] if take.partner is not None else []):
             n = len(joints) // d * d
-            idx = model.encode(to_model(joints[:n])[None])
+            idx = model.encode(to_model(joints[:n], take.fps)[None])
             vecs.append(model.vqvae.codes(idx)[0])  # (N, 2, C)
     v = torch.cat(vecs)
     model.code_mean.copy_(v.mean(0))

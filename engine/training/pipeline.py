@@ -11,9 +11,11 @@ from dany.engine.checkpoint import load_checkpoint, load_state
 from dany.engine.model.danymodel import DanyModel, ModelConfig
 from dany.engine.motion.placement import Placement
 from dany.engine.motion.take import Take
+from dany.engine.music.features import AUDIO_SUFFIXES
 from dany.engine.music.takemusic import attach_music
 from dany.engine.training import distributed
 from dany.engine.training.dataset import load_takes, split_by_take
+from dany.engine.training.variants import training_variants
 from dany.engine.training.diffusion_stage import fit_statistics, train_stage
 from dany.engine.training.loop import TrainConfig
 from dany.engine.training.vqvae_stage import KIND as VQVAE_KIND
@@ -26,22 +28,36 @@ HELD_OUT_CMU = ("take_03", "take_10")
 @dataclass(frozen=True)
 class PipelineConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
-    vqvae: TrainConfig = field(default_factory=lambda: TrainConfig(steps=1200, batch_size=16, lr=1e-3))
-    dpgd: TrainConfig = field(default_factory=lambda: TrainConfig(steps=3000, batch_size=64, lr=3e-4))
-    dmtd: TrainConfig = field(default_factory=lambda: TrainConfig(steps=6000, batch_size=64, lr=3e-4))
+    vqvae: TrainConfig = field(default_factory=lambda: TrainConfig(steps=8000, batch_size=32, lr=1e-3))
+    dpgd: TrainConfig = field(default_factory=lambda: TrainConfig(steps=6000, batch_size=64, lr=3e-4))
+    dmtd: TrainConfig = field(default_factory=lambda: TrainConfig(steps=12000, batch_size=64, lr=3e-4))
 
 
 @dataclass
 class Data:
     train: list[Take]
     held_out: list[Take]
+    tracks: list[Path] = field(default_factory=list)  # recordings to fit to the training takes
+
+    def diffusion_takes(self, run_dir: Path, progress=None) -> list[Take]:
+        """The training takes as the diffusion stages see them: time-warped, under several soundtracks."""
+        return training_variants(self.train, self.tracks, run_dir, progress=progress)
 
 
-def prepare_data(folder: str | Path, fps: float, held_out: Sequence[str]) -> Data:
+def music_tracks(folder: str | Path | None) -> list[Path]:
+    """The audio files in a folder (sorted), none for None or a missing folder."""
+    if folder is None or not Path(folder).is_dir():
+        return []
+    return sorted(p for p in Path(folder).iterdir() if p.suffix.lower() in AUDIO_SUFFIXES)
+
+
+def prepare_data(
+    folder: str | Path, fps: float, held_out: Sequence[str], tracks: Sequence[Path] = ()
+) -> Data:
     """Takes at the model rate, split by take, with music features (percussion where none)."""
     takes = attach_music(load_takes(folder, fps))
     train, test = split_by_take(takes, [h for h in held_out if h in {t.name for t in takes}])
-    return Data(train, test)
+    return Data(train, test, list(tracks))
 
 
 def run_stage(
@@ -62,14 +78,20 @@ def run_stage(
         )
     vq = load_checkpoint(run_dir / "vqvae.pt", VQVAE_KIND)
     load_state(model.vqvae, vq["state"], run_dir / "vqvae.pt")
-    fit_statistics(model, data.train)
+    takes = data.diffusion_takes(run_dir, progress=_progress) if stage in ("dpgd", "dmtd") else data.train
+    fit_statistics(model, takes)
     if stage in ("dmtd",) and (run_dir / "dpgd.pt").exists():
         load_state(model, load_checkpoint(run_dir / "dpgd.pt", "dpgd")["state"], run_dir / "dpgd.pt")
     if stage in ("dpgd", "dmtd"):
-        train_stage(model, stage, data.train, getattr(cfg, stage), run_dir / f"{stage}.pt", resume=resume)
+        train_stage(model, stage, takes, getattr(cfg, stage), run_dir / f"{stage}.pt", resume=resume)
     if distributed.is_main():
         (run_dir / f"{stage}.seconds").write_text(f"{time.time() - started:.0f}\n")
     return model.eval()
+
+
+def _progress(done: int, total: int) -> None:
+    if distributed.is_main() and (done == total or done % 5 == 0):
+        print(f"training variants (time warps x soundtracks): {done}/{total} takes", flush=True)
 
 
 def vqvae_report(model: DanyModel, data: Data) -> ReconReport:

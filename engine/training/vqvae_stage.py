@@ -11,7 +11,7 @@ import torch
 
 from dany.engine.config import to_dict
 from dany.engine.model.vqvae import PoseVQVAE, VQVAEConfig
-from dany.engine.motion.pose import to_model
+from dany.engine.motion.pose import body, to_model
 from dany.engine.motion.take import Take
 from dany.engine.training.dataset import Augment, PairWindows
 from dany.engine.training.loop import TrainConfig, fit
@@ -53,7 +53,7 @@ def train_vqvae(
 
 @dataclass(frozen=True)
 class ReconReport:
-    mpjpe_mm: float  # mean per-joint position error, root-relative, held-out takes
+    mpjpe_mm: float  # mean per-joint position error, root-relative in the heading frame, held-out takes
     usage_upper: float  # share of upper-body codes used on the held-out takes
     usage_lower: float
     frames: int
@@ -74,10 +74,10 @@ def reconstruction_report(model: PoseVQVAE, takes: Sequence[Take]) -> ReconRepor
     for take in takes:
         for joints in [take.lead] + ([take.partner] if take.partner is not None else []):
             n = len(joints) // d * d
-            poses = torch.from_numpy(to_model(joints[:n]))[None]
+            poses = torch.from_numpy(to_model(joints[:n], take.fps))[None]
             idx = model.quantize(model.encode(poses))
             recon = model.decode(model.codes(idx))
-            errors.append((recon - poses).norm(dim=-1).mean(dim=-1)[0].numpy())
+            errors.append((body(recon) - body(poses)).norm(dim=-1).mean(dim=-1)[0].numpy())
             used_u.update(idx[0, :, 0].tolist())
             used_l.update(idx[0, :, 1].tolist())
             frames += n

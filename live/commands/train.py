@@ -38,6 +38,13 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=int, help="training steps for every stage (default: per-stage defaults)")
     p.add_argument("--batch-size", type=int, help="batch size for every stage")
     p.add_argument("--fps", type=float, help="model frame rate (default 30)")
+    p.add_argument(
+        "--music",
+        type=Path,
+        default=Path("data/music/train"),
+        help="folder of recordings fitted to the takes' footwork beats for training (default %(default)s; "
+        "a missing folder: percussion only)",
+    )
     p.add_argument("--fresh", action="store_true", help="start over instead of resuming from checkpoints")
 
 
@@ -62,7 +69,14 @@ def _config(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     from dany.engine.training import distributed
-    from dany.engine.training.pipeline import HELD_OUT_CMU, STAGES, prepare_data, run_stage, vqvae_report
+    from dany.engine.training.pipeline import (
+        HELD_OUT_CMU,
+        STAGES,
+        music_tracks,
+        prepare_data,
+        run_stage,
+        vqvae_report,
+    )
 
     if args.stage not in (*STAGES, "all"):
         raise UserError(f"unknown stage {args.stage!r}; choose from {', '.join(STAGES)} or all")
@@ -75,10 +89,11 @@ def run(args: argparse.Namespace) -> int:
         check_out_file(args.out)
     cfg = _config(args)
     held_out = HELD_OUT_CMU if args.held_out is None else [h for h in args.held_out.split(",") if h]
-    data = prepare_data(args.data, cfg.model.fps, held_out)
+    data = prepare_data(args.data, cfg.model.fps, held_out, music_tracks(args.music))
     if distributed.is_main():
         names = ", ".join(t.name for t in data.held_out) or "none"
         print(f"{len(data.train)} training takes, held out: {names}")
+        print("training music: " + (", ".join(p.name for p in data.tracks) or "percussion only"))
     stages = STAGES if args.stage == "all" else (args.stage,)
     for stage in stages:
         model = run_stage(stage, data, cfg, args.run_dir, resume=not args.fresh)

@@ -8,9 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from dany.engine.motion.skeleton import FEET, HEAD, PELVIS, heading
+from dany.engine.motion.skeleton import FEET, HEAD, PELVIS, heading, torso_xz
 
-TORSO = (0, 3, 6, 9)  # pelvis, spine1, spine2, spine3
 OVERLAP_DISTANCE = 0.15  # m: torsos closer than this interpenetrate
 
 
@@ -24,8 +23,7 @@ def _pair(lead: np.ndarray, partner: np.ndarray) -> tuple[np.ndarray, np.ndarray
 def torso_distance(lead: np.ndarray, partner: np.ndarray) -> np.ndarray:
     """Per frame (T,), m: horizontal distance between the torso centroids (mean of pelvis..spine3)."""
     lead, partner = _pair(lead, partner)
-    diff = partner[:, TORSO].mean(axis=1) - lead[:, TORSO].mean(axis=1)
-    return np.linalg.norm(diff[:, [0, 2]], axis=-1)
+    return np.linalg.norm(torso_xz(partner) - torso_xz(lead), axis=-1)
 
 
 def torso_overlap(
