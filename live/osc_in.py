@@ -189,14 +189,14 @@ def read_header(dgram: bytes) -> tuple[str, str, int] | Rejected:
     return address, tag_string[1:], offset
 
 
-STATUS_FIELDS = ("index", "aligned", "compute_ms", "lam", "dropped_inputs", "mode")
-_STATUS_TAGS = ("ih", "ihTF", "ifd", "ifd", "ih", "s")  # what each field may be sent as
+STATUS_FIELDS = ("index", "aligned", "compute_ms", "lam", "dropped_inputs", "mode", "tempo_bpm")
+_STATUS_TAGS = ("ih", "ihTF", "ifd", "ifd", "ih", "s", "ifd")  # what each field may be sent as
 
 
 def parse_status(dgram: bytes, tags: str, offset: int) -> UnitResult | Rejected:
     """`/engine/status` as a UnitResult of the status fields: unit, aligned, compute ms, lambda,
-    dropped inputs and (from engines that send it) mode. Later arguments, which a newer
-    engine may add, are decoded and ignored."""
+    dropped inputs and (from engines that send them) mode and tempo (0: none). Later arguments,
+    which a newer engine may add, are decoded and ignored."""
     if len(tags) < 5:
         return Rejected("arity", f"{len(tags)} arguments, expected at least 5")
     if any(t not in allowed for t, allowed in zip(tags, _STATUS_TAGS, strict=False)):
@@ -208,6 +208,9 @@ def parse_status(dgram: bytes, tags: str, offset: int) -> UnitResult | Rejected:
         return Rejected("non_finite", "NaN or Inf in compute ms or lambda")
     fields = dict(zip(STATUS_FIELDS, args, strict=False))
     fields["aligned"] = bool(fields["aligned"])
+    if "tempo_bpm" in fields:
+        tempo = float(fields["tempo_bpm"])
+        fields["tempo_bpm"] = tempo if math.isfinite(tempo) and tempo > 0 else math.nan
     return UnitResult(**fields)
 
 

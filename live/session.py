@@ -349,8 +349,13 @@ class LiveSession:
             held=unit.held,
             dropped_inputs=self.dropped_inputs(),
             music=music,
+            tempo_bpm=self.tempo_bpm(),
         )
         return self._emit(record)
+
+    def tempo_bpm(self) -> float:
+        """The music's tempo as the streaming beat tracker follows it; NaN without music."""
+        return self.music.features.tempo_bpm if self.music is not None else math.nan
 
     def _held(self, unit: LeadUnit, music: np.ndarray | None, mode: str) -> UnitResult:
         """The partner holding its last pose for a unit that was not computed."""

@@ -20,7 +20,7 @@ from dany.engine.evaluation.evaluate import METHODS, METRICS, find_run
 from dany.engine.evaluation.metrics import canonical_pose
 from dany.engine.model.danymodel import DanyModel
 from dany.engine.motion.files import save_take
-from dany.engine.motion.skeleton import mirror, root_relative
+from dany.engine.motion.skeleton import mirror, torso_xz
 from dany.engine.motion.take import Take
 from dany.engine.runtime.controls import Controls
 from dany.live.cli import main
@@ -147,7 +147,8 @@ def test_nn_retrieval_finds_the_real_partner_of_a_training_lead(model, tiny_data
     take = tiny_data.train[0]
     nn = NearestNeighbour.fit([take], model.cfg.unit_frames)
     out = nn(model, take.lead[:8])
-    np.testing.assert_allclose(root_relative(out), root_relative(take.partner[:8]), atol=1e-4)
+    # the retrieved unit is the real partner's pose; where it stands and faces is the placement's
+    np.testing.assert_allclose(canonical_pose(out), canonical_pose(take.partner[:8]), atol=1e-4)
 
 
 def test_copy_is_the_lead_target_and_mirror_its_mirror_image(model, tiny_data):
@@ -155,9 +156,8 @@ def test_copy_is_the_lead_target_and_mirror_its_mirror_image(model, tiny_data):
     copy = copy_lead(model, lead)
     # seen facing its own way, the copy dances the lead's own pose, standing where the partner stands
     np.testing.assert_allclose(canonical_pose(copy), canonical_pose(lead), atol=1e-4)
-    gap = np.linalg.norm((copy[:, 0] - lead[:, 0])[:, [0, 2]], axis=-1)
-    offset = np.hypot(model.placement.forward, model.placement.lateral)
-    np.testing.assert_allclose(np.median(gap), offset, atol=0.05)
+    gap = np.linalg.norm(torso_xz(copy) - torso_xz(lead), axis=-1)
+    assert gap.min() >= model.placement.min_gap - 1e-4
     # seen facing its own way, the mirror partner is the lead's left/right mirror image
     np.testing.assert_allclose(
         canonical_pose(mirror_lead(model, lead)), mirror(canonical_pose(lead)), atol=1e-4

@@ -369,11 +369,12 @@ def test_unit_shape_is_checked():
 def test_status_message_layout():
     from dany.live.osc_out import encode_status
 
-    msg = OscMessage(encode_status(UnitResult(5, True, 33.0, "fewer_steps", lam=0.25, dropped_inputs=2)))
+    unit = UnitResult(5, True, 33.0, "fewer_steps", lam=0.25, dropped_inputs=2, tempo_bpm=118.5)
+    msg = OscMessage(encode_status(unit))
     assert msg.address == "/engine/status"
-    assert msg.params == [5, 1, 33.0, 0.25, 2, "fewer_steps"]
+    assert msg.params == [5, 1, 33.0, 0.25, 2, "fewer_steps", 118.5]
     # the type tags are the contract's, and the strict parser reads the unit back
-    assert msg.dgram[16:24] == b",iiffis\x00"
+    assert msg.dgram[16:28] == b",iiffisf\x00\x00\x00\x00"
     header = read_header(msg.dgram)
     status = parse_status(msg.dgram, header[1], header[2])
     assert (
@@ -383,6 +384,7 @@ def test_status_message_layout():
         status.lam,
         status.dropped_inputs,
         status.mode,
+        status.tempo_bpm,
     ) == (
         5,
         True,
@@ -390,6 +392,7 @@ def test_status_message_layout():
         0.25,
         2,
         "fewer_steps",
+        118.5,
     )
 
 

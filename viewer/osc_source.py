@@ -7,6 +7,7 @@ into a `LiveSource`; older frames are dropped, since the window only draws the l
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 
@@ -106,5 +107,6 @@ class OscSource(LiveSource):
         self.update(**fields)
 
     def on_status(self, status: UnitResult) -> None:
-        """`/engine/status`: lambda and whether the current unit is aligned."""
-        self.update(lam=status.lam, aligned=status.aligned)
+        """`/engine/status`: lambda, whether the current unit is aligned, the music's tempo."""
+        tempo = status.tempo_bpm if math.isfinite(status.tempo_bpm) else None
+        self.update(lam=status.lam, aligned=status.aligned, tempo_bpm=tempo)

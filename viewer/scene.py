@@ -45,6 +45,7 @@ class ViewState:
     num_frames: int | None = None
     time: float | None = None  # seconds
     latency_ms: float | None = None
+    tempo_bpm: float | None = None  # the music's tracked tempo, live
     paused: bool = False
     note: str = ""  # extra overlay text, e.g. "follow"
 
@@ -69,6 +70,8 @@ class ViewState:
         second = []
         if self.latency_ms is not None:
             second.append(f"latency {self.latency_ms:.0f} ms")
+        if self.tempo_bpm is not None:
+            second.append(f"{self.tempo_bpm:.0f} BPM")
         if self.aligned:
             second.append("aligned")
         if self.paused:

@@ -75,6 +75,9 @@ from dany.engine.evaluation.metrics import (
     torso_overlap,
 )
 from dany.engine.evaluation.metrics.beats import BAILANDO_FPS, BAILANDO_SIGMA, BAILANDO_SMOOTH
+from dany.engine.evaluation.metrics.couple import torso_distance
+from dany.engine.evaluation.metrics.smoothness import phase_acceleration
+from dany.engine.evaluation.musicality import NULL_SHIFTS, alignment_row
 from dany.engine.model.danymodel import DanyModel
 from dany.engine.model.lam import aligned_units
 from dany.engine.motion.take import Take
@@ -329,6 +332,24 @@ class Scorer:
             "facing_deg": _nanmean([facing(l, g) for l, g in zip(self.leads, gens, strict=True)]),
         }
 
+    def profiles(self, samples: Sequence[Partners]) -> dict[str, list[float]]:
+        """What the partner-quality plots draw, over takes and seeds: the acceleration per phase of
+        the unit over its median phase, and the histogram of torso distances to the lead."""
+        phases, dists = [], []
+        for partners in samples:
+            for (g, _), lead in zip(partners, self.leads, strict=True):
+                a = phase_acceleration(g, self.unit, self.fps)
+                med = float(np.nanmedian(a)) if np.isfinite(a).any() else float("nan")
+                if med > 0:
+                    phases.append(a / med)
+                dists.append(torso_distance(lead, g))
+        counts, _ = np.histogram(np.concatenate(dists), bins=PROFILE_BINS)
+        return {
+            "phase_acceleration": np.nanmean(phases, axis=0).tolist() if phases else [],
+            "torso_distance_bins": PROFILE_BINS.tolist(),
+            "torso_distance_share": (counts / max(1, counts.sum())).tolist(),
+        }
+
     def gen_div(self, samples: Sequence[Partners]) -> float:
         """GenDiv over seeds: per window, the seeds' kinetic features (scaled as FID_k); 0 for one seed."""
         if len(samples) < 2:
@@ -336,6 +357,9 @@ class Scorer:
         per_seed = [segments([p for p, _ in s], self.segment, self.hop) for s in samples]
         groups = [list(g) for g in zip(*per_seed, strict=True)]
         return gen_div(groups, self.fps, feature="kinetic", stats=self.stats_k)
+
+
+PROFILE_BINS = np.linspace(0.0, 2.0, 41)  # m: torso distance histogram bins
 
 
 def _nanmean(values: Sequence[float]) -> float:
@@ -419,7 +443,12 @@ def evaluate(
                 "std": {k: std[k] for k in METRICS},
             }
         )
-    return {"settings": _settings(model, takes, cfg), "runs": runs}
+    profiles = {
+        method: scorer.profiles(samples)
+        for (method, lam), samples in outputs.items()
+        if abs(lam - cfg.table_lambda) < 1e-9
+    }
+    return {"settings": _settings(model, takes, cfg), "runs": runs, "profiles": profiles}
 
 
 def _settings(model: DanyModel, takes: Sequence[Take], cfg: EvalConfig) -> dict:
@@ -444,6 +473,46 @@ def _settings(model: DanyModel, takes: Sequence[Take], cfg: EvalConfig) -> dict:
         "mfid_feature": "canonical_pose",
         "metrics": list(METRICS),
     }
+
+
+MUSIC_METHODS = ("dany", "nn_retrieval", "real_partner")  # the baselines cannot hear; they show chance
+
+
+def music_study(
+    model: DanyModel,
+    takes: Sequence[Take],
+    beats: Sequence[np.ndarray],
+    train: Sequence[Take],
+    cfg: EvalConfig | None = None,
+    *,
+    device: str = "cpu",
+    lambdas: Sequence[float] | None = None,
+) -> dict:
+    """Beat alignment of each method's partner to the music's beats (`musicality`), per lambda.
+
+    `takes` carry the music's features; `beats` are its beat frames per take. DanY
+    runs with the music and, for the same seeds, without it. Returns
+    {"lambdas", "rows": [{method, lambda, bas, bas_null, lift_over_null, ...}]}.
+    """
+    cfg = cfg or EvalConfig()
+    lambdas = sorted({0.0, cfg.table_lambda} if lambdas is None else set(lambdas))
+    takes = cut(takes, cfg.max_frames)
+    quiet = [Take(t.name, t.lead, t.fps, t.partner) for t in takes]
+    methods = [m for m in MUSIC_METHODS if m in cfg.methods or m == "dany"]
+    runner = Runner(model, takes, train, replace(cfg, methods=tuple(methods)), device)
+    silent = Runner(model, quiet, train, replace(cfg, methods=("dany",)), device)
+    beats = [np.asarray(b)[np.asarray(b) < len(t)] for b, t in zip(beats, takes, strict=True)]
+    rows = []
+    for method in methods:
+        for lam in lambdas if method == "dany" else [cfg.table_lambda]:
+            per_seed = []
+            for seed in runner.seeds(method):
+                heard = [p for p, _ in runner.run(method, lam, seed)]
+                unheard = [p for p, _ in silent.run(method, lam, seed)] if method == "dany" else None
+                per_seed.append(alignment_row(heard, unheard, beats, model.cfg.fps))
+            mean, _ = _summary(per_seed)
+            rows.append({"method": method, "label": LABELS[method], "lambda": lam, **mean})
+    return {"lambdas": list(lambdas), "null_shifts": list(NULL_SHIFTS), "rows": rows}
 
 
 def find_run(results: dict, method: str, lam: float) -> dict | None:

@@ -6,6 +6,8 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
+
 from dany.engine.evaluation.evaluate import ABLATIONS, BASELINES, LABELS, find_run
 
 # (key, column header) of every metric, in table order; arrows say which way is better
@@ -164,6 +166,46 @@ def settings_text(results: dict) -> list[str]:
     return [f"- {line}" for line in lines]
 
 
+def music_table(results: dict) -> list[str]:
+    """The music study: each method's beat alignment with the music, against the null and without music."""
+    study = results.get("music")
+    if not study:
+        return []
+    shifts = ", ".join(f"{f:g}" for f in study["null_shifts"])
+    lines = [
+        "### Dancing to the music",
+        "",
+        f"Music: {study['music']}. Beat Align Score of the partner's motion beats against the music's beats; "
+        f"null: the same against the beats shifted by {shifts} of a beat; without music: the same partner "
+        "(same seeds) generated with no music, against the same beats.",
+        "",
+    ]
+    rows = [
+        [
+            r["label"],
+            f"{r['lambda']:g}",
+            _fmt(r["bas"]),
+            _fmt(r["bas_null"]),
+            _fmt(r["lift_over_null"]),
+            _fmt(r.get("bas_without_music")),
+            _fmt(r.get("lift_over_no_music")),
+        ]
+        for r in study["rows"]
+    ]
+    lines += _table(
+        ["method", "lambda", "BAS", "BAS null", "lift over null", "BAS without music", "lift over no music"],
+        rows,
+    )
+    t = study.get("tracker")
+    if t:
+        lines += [
+            "",
+            f"Streaming beat tracker against librosa's offline beats over {t['seconds']:.1f} s: "
+            f"precision {t['precision']:.2f}, recall {t['recall']:.2f}, F1 {t['f1']:.2f} (+-70 ms).",
+        ]
+    return lines + [""]
+
+
 def markdown(results: dict) -> str:
     """The whole report as Markdown."""
     parts = [
@@ -175,10 +217,13 @@ def markdown(results: dict) -> str:
         "",
         *partner_table(results),
         "",
+        *[f"![{p}]({p})" for p in results.get("partner_plots", [])],
+        "",
         *table4(results),
         "",
         *table5(results),
         "",
+        *music_table(results),
     ]
     if results.get("plots"):
         parts += ["### Plots against lambda", ""] + [f"![{p}]({p})" for p in results["plots"]] + [""]
@@ -217,4 +262,57 @@ def plot_lambda(results: dict, out_dir: str | Path) -> list[str]:
         fig.savefig(out_dir / name, dpi=100)
         plt.close(fig)
         names.append(name)
+    return names
+
+
+def plot_partner(results: dict, out_dir: str | Path) -> list[str]:
+    """Partner-quality plots at the table lambda: acceleration per phase of the unit, torso distances."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    profiles = results.get("profiles") or {}
+    if not profiles:
+        return []
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    lam = results["settings"].get("table_lambda", 0.5)
+    order = [m for m in ("dany", *BASELINES, "real_partner") if m in profiles]
+    names = []
+
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    for method in order:
+        a = profiles[method]["phase_acceleration"]
+        if a:
+            style = "o-" if method == "dany" else (".-" if method == "real_partner" else ".--")
+            ax.plot(range(len(a)), a, style, label=LABELS[method])
+    ax.axhline(1.0, color="grey", lw=0.5)
+    ax.set_xlabel("frame within the unit (0 = first frame after a seam)")
+    ax.set_ylabel("acceleration / median phase")
+    ax.set_title(f"Acceleration per phase of the unit (lambda {lam:g})")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out_dir / "seams.png", dpi=100)
+    plt.close(fig)
+    names.append("seams.png")
+
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    for method in order:
+        bins = np.asarray(profiles[method]["torso_distance_bins"])
+        share = profiles[method]["torso_distance_share"]
+        centres = 0.5 * (bins[1:] + bins[:-1])
+        style = "-" if method in ("dany", "real_partner") else "--"
+        ax.plot(centres, share, style, label=LABELS[method], lw=2 if method == "dany" else 1)
+    ax.axvline(0.15, color="red", lw=0.8, ls=":", label="overlap (0.15 m)")
+    ax.set_xlabel("torso distance to the lead (m, horizontal)")
+    ax.set_ylabel("share of frames")
+    ax.set_title(f"Couple spacing (lambda {lam:g})")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out_dir / "spacing.png", dpi=100)
+    plt.close(fig)
+    names.append("spacing.png")
     return names

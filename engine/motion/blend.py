@@ -32,7 +32,9 @@ class SeamBlender:
             s = t / n
             fade = (1.0 - 3.0 * s**2 + 2.0 * s**3)[:, None, None]
             out += (offset[None] + slope[None] * t[:, None, None]) * fade
-        self.last = (out[-3:] if self.last is None or n >= 3 else np.concatenate([self.last, out])[-3:]).copy()
+        self.last = (
+            out[-3:] if self.last is None or n >= 3 else np.concatenate([self.last, out])[-3:]
+        ).copy()
         return out
 
     def reset(self) -> None:

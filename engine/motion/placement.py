@@ -32,6 +32,7 @@ class Placement:
     relative_heading: float = math.pi  # partner heading minus lead heading: face to face
     heading_smoothing_s: float = 0.5  # time constant of the lead heading the offset follows
     min_gap: float = 0.25  # m: the closest the real pairs' torsos come (horizontal); a hard floor
+    distance: float = 0.8  # m: the real pairs' median pelvis distance, which the pull keeps
 
     @classmethod
     def fit(cls, takes: Sequence[Take]) -> Placement:
@@ -47,7 +48,8 @@ class Placement:
         forward = off[:, 0] * np.sin(h) + off[:, 1] * np.cos(h)
         rel = float(np.angle(np.exp(1j * (heading(partner) - h)).mean()))
         gap = float(np.linalg.norm(torso_xz(partner) - torso_xz(lead), axis=-1).min())
-        return cls(float(np.median(lateral)), float(np.median(forward)), rel, min_gap=gap)
+        distance = float(np.median(np.linalg.norm(off, axis=-1)))
+        return cls(float(np.median(lateral)), float(np.median(forward)), rel, min_gap=gap, distance=distance)
 
     def offset_world(self, lead_heading: np.ndarray) -> np.ndarray:
         """Partner pelvis offset (..., 2) as world (x, z) for the lead heading(s)."""
@@ -97,8 +99,8 @@ class FootPlanter:
         *,
         contact_height: float = 0.04,  # above the recent floor
         floor_window_s: float = 2.0,
-        planted_time_s: float = 2.0,
-        swing_time_s: float = 0.4,
+        planted_time_s: float = 3.0,
+        swing_time_s: float = 1.0,
         feet: tuple[int, ...] = FEET,
     ) -> None:
         self.fps = fps
@@ -134,7 +136,9 @@ class FootPlanter:
         for t, pose in enumerate(frames):
             goal = np.asarray(goal_at(t, self.root), dtype=np.float64)
             turn_to = facing[t]
-            feet = rotate_y(pose[self.feet].astype(np.float64), turn_to)[:, [0, 2]]  # pelvis-relative, world axes
+            feet = rotate_y(pose[self.feet].astype(np.float64), turn_to)[
+                :, [0, 2]
+            ]  # pelvis-relative, world axes
             height = pose[self.feet, 1] + pose[PELVIS, 1]  # world heights of the foot joints
             # Foot joints sit above the floor by a skeleton-dependent amount (ankle and toe markers),
             # so contact is judged against the lowest foot height of the last few seconds.
@@ -184,40 +188,68 @@ class FootPlanter:
 class Placer:
     """Stands decoded partner frames beside the lead, frame by frame and causally.
 
-    Facing: the partner's own turns, pulled towards the lead's smoothed heading plus
-    the learnt relative heading. Position: `FootPlanter` over the partner's own steps,
-    pulled towards the lead's floor position plus the learnt offset, never closer
-    than the learnt gap.
+    Position: `FootPlanter` over the partner's own steps, pulled towards a point at
+    the real pairs' median distance from the lead, in a direction halfway between
+    where the partner is and where the learnt offset would put it (so the partner
+    may circle the lead, but drifts back in front of it), never closer than the
+    learnt torso gap. Facing: the partner's own turns, pulled halfway between facing
+    the lead and the lead's smoothed heading plus the learnt relative heading.
     """
 
-    def __init__(self, placement: Placement, fps: float, *, turn_time_s: float = 0.6) -> None:
+    def __init__(
+        self, placement: Placement, fps: float, *, turn_time_s: float = 0.6, free_bearing: float = 0.5
+    ) -> None:
         self.placement = placement
         self.fps = fps
         self.turn_gain = _gain(turn_time_s, fps)
+        self.free_bearing = free_bearing
         self.heading = HeadingFilter(placement.heading_smoothing_s, fps)
         self.planter = FootPlanter(fps)
         self.facing: float | None = None
 
-    def facings(self, frames: np.ndarray, goal: np.ndarray) -> np.ndarray:
-        """The partner's heading (T,) from its own turns, pulled towards goal (T,)."""
-        out = np.empty(len(frames))
-        turns = turn(frames, self.fps)
-        for t in range(len(frames)):
-            if self.facing is None:
-                f = float(goal[t])
-            else:
-                f = self.facing + float(turns[t])
-                f += self.turn_gain * float(wrap(goal[t] - f))
-            self.facing = float(wrap(f))
-            out[t] = self.facing
-        return out
+    def _goal(self, lead_root: np.ndarray, offset: np.ndarray, root: np.ndarray | None) -> np.ndarray:
+        learnt = offset / max(1e-6, float(np.hypot(*offset)))
+        if root is None:
+            return lead_root + self.placement.distance * learnt
+        here = root - lead_root
+        norm = float(np.hypot(*here))
+        here = here / norm if norm > 1e-6 else learnt
+        way = self.free_bearing * here + (1.0 - self.free_bearing) * learnt
+        way = way / max(1e-6, float(np.hypot(*way)))
+        return lead_root + self.placement.distance * way
+
+    def _facing(self, t: int, turns: np.ndarray, lead_root: np.ndarray, along: float, root) -> float:
+        goal = complex(math.cos(along), math.sin(along))
+        if root is not None:
+            to_lead = lead_root - root
+            if float(np.hypot(*to_lead)) > 1e-6:
+                goal += complex(*reversed(to_lead / np.hypot(*to_lead)))  # (z, x) -> angle atan2(x, z)
+        g = math.atan2(goal.imag, goal.real)
+        if self.facing is None:
+            return g
+        f = self.facing + float(turns[t])
+        return float(wrap(f + self.turn_gain * float(wrap(g - f))))
 
     def __call__(self, frames: np.ndarray, lead: np.ndarray) -> np.ndarray:
         """World joints (T, 24, 3) for model frames (T, 25, 3) beside lead world joints (T, 24, 3)."""
         lead_h = self.heading(heading(lead))
-        target = root_xz(lead) + self.placement.offset_world(lead_h)
-        facing = self.facings(frames, lead_h + self.placement.relative_heading)
-        root = self.planter(frames, target, facing, torso_xz(lead), self.placement.min_gap)
+        lead_root = root_xz(lead).astype(np.float64)
+        offsets = self.placement.offset_world(lead_h)
+        along = lead_h + self.placement.relative_heading
+        turns = turn(frames, self.fps)
+        lead_torso = torso_xz(lead)
+        facing = np.empty(len(frames))
+        root = np.empty((len(frames), 2))
+        for t in range(len(frames)):
+            self.facing = self._facing(t, turns, lead_root[t], along[t], self.planter.root)
+            facing[t] = self.facing
+            root[t] = self.planter(
+                frames[t : t + 1],
+                lambda _t, r, t=t: self._goal(lead_root[t], offsets[t], r),
+                facing[t : t + 1],
+                lead_torso[t : t + 1],
+                self.placement.min_gap,
+            )[0]
         return to_world(frames, root, facing).astype(np.float32)
 
     def reset(self) -> None:

@@ -20,14 +20,19 @@ run see the same numbers:
   in the tempogram window, and no onset was marked in the last `peak_wait_s`.
   There is no look-ahead, so the mark lands on the frame where the flux first
   peaks, not later.
-- Beat: a phase-locked flywheel. The period is the peak of the frame's
-  tempogram row over [min_bpm, max_bpm] under librosa's log-normal tempo prior,
-  refined to a fraction of a frame. An onset within `beat_tolerance` of a period
-  after the last beat is the next beat (and sets the phase); with no such onset
-  the beat is marked where the period runs out, and an onset arriving within the
-  tolerance just after such a coasted beat moves the phase to it without a new
-  mark. After `max_coast_beats` coasted beats in a row the tracker waits for an
-  onset again. There are no beats until the tempogram has a period.
+- Beat: a comb over the trailing onset strengths. The period is the peak of a
+  moving average of the tempogram rows (`tempo_smoothing` per frame) over
+  [min_bpm, max_bpm] under librosa's log-normal tempo prior, refined to a
+  fraction of a frame. Each frame, a comb of `comb_beats` teeth one period apart
+  (older teeth weighted down by `comb_decay`) is laid back from every phase of the
+  last period; frame t is a beat when the best-scoring comb has its newest tooth
+  on t itself and the last beat is at least `beat_refractory` periods back. So
+  beats come from the pulse of the last few seconds, not from single onsets, and
+  stay on the grid through a bar without onsets. There are no beats until the
+  tempogram has a period. On the two CC BY recordings in data/music its beats
+  meet librosa's offline tracker's within +-70 ms at F1 0.30 (Vibe Ace, where the
+  two disagree on the tempo: 129 against 100 BPM) and 0.40 (Let's Go Fishin'), and
+  0.90 on the 808 kick loop (the flywheel it replaced: 0.21, 0.40, 0.84).
 
 The offline function runs the streaming extractor over the whole signal, so the
 two agree to float rounding from frame 0, whatever the chunk sizes.
@@ -74,8 +79,10 @@ class MusicConfig:
     min_bpm: float = 40.0
     max_bpm: float = 240.0
     start_bpm: float = 120.0
-    beat_tolerance: float = 0.2  # fraction of a period
-    max_coast_beats: int = 8
+    tempo_smoothing: float = 0.9  # per-frame weight of the old tempogram in the tempo estimate
+    comb_beats: int = 6  # teeth of the beat comb
+    comb_decay: float = 0.85  # weight of each older tooth
+    beat_refractory: float = 0.6  # the least spacing of two beats, in periods
 
     def __post_init__(self) -> None:
         if self.fps <= 0 or self.sample_rate <= 0 or self.sample_rate % self.fps:
@@ -189,7 +196,13 @@ class StreamingMusicFeatures:
         self._frame = 0  # index of the next frame to emit
         self._last_peak = -(10**9)
         self._last_beat: float | None = None
-        self._coasted = 0  # coasted beats since the last onset-locked one
+        self._tempo_rows: np.ndarray | None = None  # moving average of the tempogram rows
+        self._tempo_bpm = math.nan
+
+    @property
+    def tempo_bpm(self) -> float:
+        """The tempo the beat tracker follows now (BPM); NaN before the tempogram shows a pulse."""
+        return self._tempo_bpm
 
     @property
     def frames_out(self) -> int:
@@ -227,7 +240,7 @@ class StreamingMusicFeatures:
         beats = np.zeros(k)
         for i in range(k):
             peaks[i] = self._is_onset(windows[i])
-            beats[i] = self._beat(tempogram[i], bool(peaks[i]))
+            beats[i] = self._beat(tempogram[i], windows[i])
             self._frame += 1
 
         out = np.concatenate(
@@ -261,28 +274,28 @@ class StreamingMusicFeatures:
                 return lag + 0.5 * (a - d) / denom
         return float(lag)
 
-    def _beat(self, tempogram_row: np.ndarray, onset: bool) -> bool:
-        """Advance the beat tracker by one frame; True when this frame is a beat."""
+    def _beat(self, tempogram_row: np.ndarray, onsets: np.ndarray) -> bool:
+        """Advance the beat tracker by one frame (trailing onset strengths `onsets`, newest last)."""
+        c = self.config
+        rows = self._tempo_rows
+        self._tempo_rows = (
+            tempogram_row
+            if rows is None
+            else c.tempo_smoothing * rows + (1 - c.tempo_smoothing) * tempogram_row
+        )
+        period = self._period(self._tempo_rows)
+        self._tempo_bpm = 60.0 * c.fps / period if period else math.nan
+        if not period or period < 1.0:
+            return False
         t = float(self._frame)
-        period = self._period(tempogram_row)
-        if period is None or self._last_beat is None:
-            self._last_beat = t if onset else self._last_beat
-            self._coasted = 0
+        phases = np.arange(int(math.ceil(period)))
+        teeth = np.arange(c.comb_beats)
+        at = len(onsets) - 1 - np.round(phases[:, None] + period * teeth[None, :]).astype(int)
+        strength = np.where(at >= 0, onsets[np.clip(at, 0, None)], 0.0) @ (c.comb_decay**teeth)
+        if int(np.argmax(strength)) != 0 or strength[0] <= 0:
             return False
-        since = t - self._last_beat
-        tol = self.config.beat_tolerance * period
-        if onset and self._coasted and since <= tol:
-            self._last_beat, self._coasted = t, 0  # late onset after a coasted beat: re-phase only
+        if self._last_beat is not None and t - self._last_beat < c.beat_refractory * period:
             return False
-        if onset and since >= period - tol:
-            self._last_beat, self._coasted = t, 0
-            return True
-        if since >= period:
-            if self._coasted >= self.config.max_coast_beats:
-                self._last_beat, self._coasted = None, 0
-                return False
-            # Whole periods, so a period that shrank while waiting gives one beat, not a burst.
-            self._last_beat += period * math.floor(since / period)
-            self._coasted += 1
-            return True
+        self._last_beat = t
+        return True
         return False

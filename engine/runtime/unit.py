@@ -37,6 +37,7 @@ class UnitResult:
     times: np.ndarray | None = None  # (f,) float lead times of those frames (live)
     held: np.ndarray | None = None  # (f,) bool: the lead had stopped, its last pose held (live)
     music: np.ndarray | None = None  # (f, MUSIC_DIM) features the unit was generated with
+    tempo_bpm: float = math.nan  # the music's tempo as the streaming beat tracker follows it (live)
     partner_codes: tuple[int, int] | None = None  # (upper, lower) code indices
     lead_codes: tuple[int, int] | None = None
     # live timing, on this machine's monotonic clock (NaN offline): when the lead data that

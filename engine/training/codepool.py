@@ -52,8 +52,12 @@ class CodeWindows(torch.utils.data.Dataset):
                         key = (id(take.lead), swap, mirrored)
                         if key not in encoded:
                             lm, pm = (mirror(lead), mirror(partner)) if mirrored else (lead, partner)
-                            lead_codes = model.vqvae.codes(model.encode(model.lead_as_partner(lm[:n])[None]))[0]
-                            partner_codes = model.vqvae.codes(model.encode(to_model(pm[:n], take.fps)[None]))[0]
+                            lead_codes = model.vqvae.codes(model.encode(model.lead_as_partner(lm[:n])[None]))[
+                                0
+                            ]
+                            partner_codes = model.vqvae.codes(model.encode(to_model(pm[:n], take.fps)[None]))[
+                                0
+                            ]
                             encoded[key] = (lead_codes, partner_codes)
                         self.items.append((*encoded[key], music))
         if not self.items:

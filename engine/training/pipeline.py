@@ -15,9 +15,9 @@ from dany.engine.music.features import AUDIO_SUFFIXES
 from dany.engine.music.takemusic import attach_music
 from dany.engine.training import distributed
 from dany.engine.training.dataset import load_takes, split_by_take
-from dany.engine.training.variants import training_variants
 from dany.engine.training.diffusion_stage import fit_statistics, train_stage
 from dany.engine.training.loop import TrainConfig
+from dany.engine.training.variants import training_variants
 from dany.engine.training.vqvae_stage import KIND as VQVAE_KIND
 from dany.engine.training.vqvae_stage import ReconReport, reconstruction_report, train_vqvae
 

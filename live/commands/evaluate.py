@@ -43,7 +43,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--music",
         type=Path,
-        help="music file for takes without music (default: percussion on the couple's footwork beat)",
+        help="music file the held-out takes are danced to (from its start; takes with their own music keep "
+        "it); adds the music study: beat alignment against the music, a shifted-beat null and the partner "
+        "without music (default: percussion on the couple's footwork beat, no music study)",
     )
     p.add_argument(
         "--methods",
@@ -159,11 +161,42 @@ def _load_folder(folder: Path, fps: float, what: str) -> list[Take]:
     return load_takes(folder, fps)
 
 
+def _music_study(
+    args: argparse.Namespace, model, takes: list[Take], train: list[Take], cfg: EvalConfig
+) -> dict:
+    """Music beats per take (offline tracker on --music, else the take's beat column), the study, the tracker F1."""
+    import numpy as np
+
+    from dany.engine.evaluation.evaluate import music_study
+    from dany.engine.evaluation.metrics import beat_frames
+    from dany.engine.evaluation.musicality import beat_f1, offline_beats
+    from dany.engine.music.features import load_audio
+    from dany.engine.music.layout import BEAT, SAMPLE_RATE
+
+    fps = model.cfg.fps
+    tracker = None
+    if args.music is not None:
+        audio = load_audio(args.music, SAMPLE_RATE)
+        reference = offline_beats(audio, SAMPLE_RATE, fps)
+        beats = [reference for _ in takes]
+        longest = max(len(t) for t in takes)
+        stream = np.flatnonzero(takes[int(np.argmax([len(t) for t in takes]))].music[:, BEAT] > 0.5)
+        ref = reference[reference < longest]
+        p, r, f1 = beat_f1(stream / fps, ref / fps)
+        tracker = {"precision": p, "recall": r, "f1": f1, "seconds": longest / fps, "reference": "librosa"}
+    else:
+        beats = [beat_frames(t.music[:, BEAT]) for t in takes]
+    study = music_study(model, takes, beats, train, cfg, device=args.device)
+    study["tracker"] = tracker
+    study["music"] = str(args.music) if args.music else "the takes' own"
+    return study
+
+
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from dany.engine.evaluation.evaluate import evaluate
-    from dany.engine.evaluation.report import markdown, plot_lambda
+    from dany.engine.evaluation.report import markdown, plot_lambda, plot_partner
     from dany.engine.model.danymodel import DEFAULT_MODEL
     from dany.engine.music.takemusic import features_for
 
@@ -180,6 +213,7 @@ def run(args: argparse.Namespace) -> int:
     solo = [t.name for t in test if t.partner is None]
     if solo:
         raise UserError(f"held-out takes without a partner cannot be scored: {', '.join(solo)}")
+    own_music = [t.name for t in test if t.music is not None]
     for take in test:
         if take.music is None:
             take.music = features_for(take, args.music)
@@ -212,6 +246,9 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(str(exc)) from exc
     finally:
         bar.close()
+    if args.music is not None or own_music:
+        print("music study: the partner's beats against the music's, a shifted null, and without music")
+        results["music"] = _music_study(args, model, test, train, cfg)
     results["settings"].update(
         held_out_note=note,
         music=music,
@@ -221,7 +258,9 @@ def run(args: argparse.Namespace) -> int:
     )
     args.out.mkdir(exist_ok=True)
     results["plots"] = plot_lambda(results, args.out)
+    results["partner_plots"] = plot_partner(results, args.out)
     (args.out / "metrics.json").write_text(json.dumps(_json_ready(results), indent=2, allow_nan=False) + "\n")
     (args.out / "report.md").write_text(markdown(results))
-    print(f"wrote {args.out / 'metrics.json'}, {args.out / 'report.md'} and {len(results['plots'])} plots")
+    n_plots = len(results["plots"]) + len(results["partner_plots"])
+    print(f"wrote {args.out / 'metrics.json'}, {args.out / 'report.md'} and {n_plots} plots")
     return 0

@@ -371,6 +371,9 @@ class _Status:
         lead = "lead streaming" if self.session.stream.streaming else "waiting for the lead"
         extra = "".join(f", {n} {what}" for n, what in ((s.skipped, "skipped"), (s.errors, "errors")) if n)
         clamped = sum(self.session.inputs.stats.snapshot()["clamped"].values())
+        tempo = self.session.tempo_bpm()
+        if self.session.music is not None:
+            lead += f" | music {tempo:.0f} BPM" if math.isfinite(tempo) else " | music: no pulse yet"
         return (
             f"live: {s.units} units ({share:.0%} aligned{extra}) | compute {s.median_compute_ms():.1f} ms"
             f" | dropped inputs {self.session.dropped_inputs()}{f', {clamped} controls clamped' if clamped else ''}"

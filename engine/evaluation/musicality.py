@@ -1,0 +1,84 @@
+"""Does the partner dance to the music? Beat alignment against the music, a shifted null, and no music.
+
+- Music beats: librosa's offline beat tracker on the recording (`offline_beats`),
+  in frames at the model rate; for takes that carry only features, their beat column.
+- Alignment: Bailando's Beat Align Score of the partner's motion beats against them
+  (`beat_align_score`).
+- Null: the same score against the music's beats shifted by a quarter, a half and
+  three quarters of the median beat period (their mean). A partner that follows
+  the music scores higher on the true beats than on shifted ones; motion that
+  ignores the music scores about the same on both.
+- Without music: the same partner (same seed) generated with no music, scored
+  against the same beats. Its difference to the partner with music is what the
+  music changed.
+- The streaming tracker: beat F1 (mir_eval's F-measure: one-to-one matches within
+  +-70 ms) of the causal features' beat column against the offline beats.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import librosa
+import numpy as np
+
+from dany.engine.evaluation.metrics import beat_align_score
+
+NULL_SHIFTS = (0.25, 0.5, 0.75)  # fractions of a beat
+F1_TOLERANCE_S = 0.07  # mir_eval's beat F-measure window
+
+
+def offline_beats(audio: np.ndarray, sample_rate: int, fps: float) -> np.ndarray:
+    """Beat frame indices (at fps) of a recording by librosa's offline tracker."""
+    _, beats = librosa.beat.beat_track(y=np.asarray(audio, np.float32), sr=sample_rate, units="time")
+    return np.round(np.asarray(beats, np.float64) * fps).astype(int)
+
+
+def beat_period(beats: np.ndarray) -> float:
+    """Median spacing of beat frames; NaN under two beats."""
+    return float(np.median(np.diff(beats))) if len(beats) >= 2 else float("nan")
+
+
+def shifted(beats: np.ndarray, fraction: float, period: float | None = None) -> np.ndarray:
+    """The beats moved later by `fraction` of the beat period (frames, rounded)."""
+    period = beat_period(beats) if period is None else period
+    return np.round(np.asarray(beats, np.float64) + fraction * period).astype(int)
+
+
+def null_alignment(joints: np.ndarray, beats: np.ndarray, fps: float) -> float:
+    """Mean Beat Align Score of the motion against the beats shifted by `NULL_SHIFTS`."""
+    period = beat_period(beats)
+    if not np.isfinite(period):
+        return float("nan")
+    return float(np.nanmean([beat_align_score(joints, shifted(beats, f, period), fps) for f in NULL_SHIFTS]))
+
+
+def beat_f1(estimated_s: Sequence[float], reference_s: Sequence[float], tolerance: float = F1_TOLERANCE_S):
+    """(precision, recall, F1) of estimated beat times against reference times, one-to-one within tolerance."""
+    est = np.sort(np.asarray(estimated_s, np.float64))
+    ref = np.sort(np.asarray(reference_s, np.float64))
+    if len(est) == 0 or len(ref) == 0:
+        return 0.0, 0.0, 0.0
+    used = np.zeros(len(est), dtype=bool)
+    hits = 0
+    for r in ref:  # greedy nearest unused estimate; beats are far apart compared with the window
+        d = np.abs(est - r)
+        d[used] = np.inf
+        j = int(np.argmin(d))
+        if d[j] <= tolerance:
+            used[j] = True
+            hits += 1
+    precision, recall = hits / len(est), hits / len(ref)
+    f1 = 0.0 if hits == 0 else 2 * precision * recall / (precision + recall)
+    return precision, recall, f1
+
+
+def alignment_row(with_music: Sequence[np.ndarray], without: Sequence[np.ndarray] | None, beats, fps) -> dict:
+    """Per method: alignment with music, against the null, without music, and the two lifts (means over takes)."""
+    bas = np.nanmean([beat_align_score(p, b, fps) for p, b in zip(with_music, beats, strict=True)])
+    null = np.nanmean([null_alignment(p, b, fps) for p, b in zip(with_music, beats, strict=True)])
+    row = {"bas": float(bas), "bas_null": float(null), "lift_over_null": float(bas - null)}
+    if without is not None:
+        quiet = np.nanmean([beat_align_score(p, b, fps) for p, b in zip(without, beats, strict=True)])
+        row.update(bas_without_music=float(quiet), lift_over_no_music=float(bas - quiet))
+    return row

@@ -1,0 +1,89 @@
+"""Where the partner stands: its own steps integrated, feet planted, never inside the lead; seams joined."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dany.engine.evaluation.metrics import foot_sliding_rate
+from dany.engine.evaluation.metrics.couple import torso_distance
+from dany.engine.motion.blend import SeamBlender
+from dany.engine.motion.files import read_npz
+from dany.engine.motion.placement import Placement, Placer
+from dany.engine.motion.pose import root_xz, to_model
+from dany.engine.motion.skeleton import torso_xz
+
+TAKE = Path(__file__).resolve().parents[1] / "data" / "cmu_salsa" / "take_10.npz"
+FPS = 30.0
+
+
+@pytest.fixture(scope="module")
+def couple() -> tuple[np.ndarray, np.ndarray]:
+    take = read_npz(TAKE)
+    return take.lead[:240].astype(np.float32), take.partner[:240].astype(np.float32)
+
+
+def test_fit_learns_the_pairs_spacing(couple):
+    lead, partner = couple
+    from dany.engine.motion.take import Take
+
+    p = Placement.fit([Take("t", lead, FPS, partner)])
+    gaps = np.linalg.norm(torso_xz(partner) - torso_xz(lead), axis=-1)
+    assert p.min_gap == pytest.approx(gaps.min(), abs=1e-6)
+    assert p.distance == pytest.approx(np.median(np.linalg.norm(root_xz(partner) - root_xz(lead), axis=-1)))
+    assert abs(abs(p.relative_heading) - np.pi) < 0.6  # face to face, roughly
+
+
+def test_unit_by_unit_placement_equals_the_whole_take(couple):
+    lead, partner = couple
+    frames = to_model(partner, FPS)
+    whole = Placer(Placement(), FPS)(frames, lead)
+    placer = Placer(Placement(), FPS)
+    units = np.concatenate([placer(frames[k : k + 8], lead[k : k + 8]) for k in range(0, len(lead), 8)])
+    np.testing.assert_array_equal(units, whole)
+
+
+def test_the_partner_never_stands_inside_the_lead(couple):
+    lead, partner = couple
+    # a placement that wants the partner exactly where the lead is
+    inside = Placement(lateral=0.0, forward=0.0, distance=0.0, min_gap=0.3)
+    world = Placer(inside, FPS)(to_model(partner, FPS), lead)
+    assert torso_distance(lead, world).min() >= 0.3 - 1e-4
+
+
+def test_planted_feet_slide_no_more_than_the_real_partners(couple):
+    lead, partner = couple
+    world = Placer(Placement(), FPS)(to_model(partner, FPS), lead)
+    real = foot_sliding_rate(partner, FPS)
+    assert foot_sliding_rate(world, FPS) <= 1.3 * real
+
+
+def test_the_partner_travels_with_its_own_steps(couple):
+    lead, partner = couple
+    world = Placer(Placement(), FPS)(to_model(partner, FPS), lead)
+
+    def path(j):
+        return np.linalg.norm(np.diff(root_xz(j), axis=0), axis=-1).sum()
+
+    assert 0.7 * path(partner) < path(world) < 1.3 * path(partner)
+    # with the partner's steps frozen out, it only follows the pull: a much shorter path
+    still = to_model(np.repeat(partner[:1], len(partner), axis=0), FPS)
+    assert path(Placer(Placement(), FPS)(still, lead)) < 0.5 * path(partner)
+
+
+def test_seams_are_continuous_in_position_and_velocity():
+    t = np.arange(32, dtype=np.float32) / FPS
+    curve = np.zeros((32, 24, 3), np.float32)
+    curve[..., 0] = np.sin(2 * t)[:, None]
+    jumped = curve.copy()
+    jumped[8:16] += 0.05  # the second unit is 5 cm off
+    jumped[16:24] -= 0.03
+    blender = SeamBlender()
+    out = np.concatenate([blender(jumped[k : k + 8]) for k in range(0, 32, 8)])
+    step = np.abs(np.diff(out[:, 0, 0]))
+    assert step.max() < 0.1  # the raw jump is 5 cm + motion; joined steps are the motion's size
+    acc = np.abs(np.diff(out[:, 0, 0], 2))
+    assert acc[[6, 14, 22]].min() > 0  # no frozen last frame before a seam
+    assert acc.max() < 0.02
