@@ -262,6 +262,27 @@ def test_cli_max_frames_cuts_a_gif(egl, tmp_path, capsys):
     assert iio.imread(out, index=None).shape[0] == 5
 
 
+def test_cli_contact_sheet_has_a_row_per_take_and_a_column_per_frame(egl, tmp_path, capsys):
+    import imageio.v3 as iio
+
+    from dany.live.cli import main
+
+    real = write_take(tmp_path / "real.npz", frames=40)
+    other = write_take(tmp_path / "other.npz", frames=30)
+    out = tmp_path / "sheet.png"
+    args = ["view", str(real), "--sheet", str(out), "--compare", str(other), "--size", "80x60"]
+    assert main([*args, "--sheet-frames", "3"]) == 0
+    assert capsys.readouterr().out.startswith(f"wrote {out} (240x120: 2 rows x 3 frames")
+    img = iio.imread(out)
+    assert img.shape == (120, 240, 3)
+    for row in range(2):
+        for col in range(3):
+            tile = img[row * 60 : (row + 1) * 60, col * 80 : (col + 1) * 80]
+            assert lead_mask(tile).sum() > 5 and partner_mask(tile).sum() > 5, (row, col)
+    assert main(["view", str(real), "--compare", str(other), "--png", str(tmp_path / "x.png")]) == 2
+    assert "--compare goes with --sheet" in capsys.readouterr().err
+
+
 def test_file_source_plays_by_the_clock_pauses_and_steps():
     from dany.viewer.window import FileSource
 

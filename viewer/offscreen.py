@@ -143,3 +143,36 @@ def export(
             seconds.append(time.perf_counter() - start)
             writer.append_data(pixels)
     return seconds
+
+
+def contact_sheet(
+    path: str | Path,
+    rows: list[tuple[str, Clip]],
+    frames: list[int],
+    tile: tuple[int, int],
+    *,
+    ctx: moderngl.Context | None = None,
+) -> tuple[int, int]:
+    """A PNG grid: one row per (label, clip), one column per frame, each tile framed on its couple.
+
+    Every row keeps the camera side of its own first clip's couple, so rows of the same
+    lead (a real follower and a generated partner) are seen from the same place.
+    Returns the sheet's (width, height).
+    """
+    import imageio.v3 as iio
+
+    w, h = tile
+    sheet = np.zeros((h * len(rows), w * len(frames), 3), np.uint8)
+    with Offscreen(tile, ctx=ctx) as off:
+        aspect = w / h
+        yaw = side_yaw(rows[0][1].lead, rows[0][1].partner)
+        for r, (label, clip) in enumerate(rows):
+            for c, i in enumerate(frames):
+                state = clip.state(i, note=label)
+                off.camera.yaw = yaw
+                points = state.points()
+                if len(points):
+                    off.camera.frame(points, aspect, margin=1.3)
+                sheet[r * h : (r + 1) * h, c * w : (c + 1) * w] = off.render(state)
+    iio.imwrite(path, sheet)
+    return sheet.shape[1], sheet.shape[0]

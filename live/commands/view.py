@@ -30,6 +30,23 @@ def configure(parser: argparse.ArgumentParser) -> None:
     out.add_argument("--video", type=Path, metavar="OUT.mp4", help="write the whole take to an MP4")
     out.add_argument("--gif", type=Path, metavar="OUT.gif", help="write the whole take to a GIF (<= 50 fps)")
     out.add_argument("--osc", metavar="HOST:PORT", help="live: listen for /lead/joints, /partner/joints")
+    out.add_argument(
+        "--sheet",
+        type=Path,
+        metavar="OUT.png",
+        help="write a contact sheet: a row of frames of FILE (and one of each --compare file)",
+    )
+    parser.add_argument(
+        "--compare",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="with --sheet: another take of the same lead for a row below (repeatable)",
+    )
+    parser.add_argument(
+        "--sheet-frames", type=int, default=6, metavar="N", help="with --sheet: frames per row (default 6)"
+    )
     parser.add_argument(
         "--frame", type=int, default=0, metavar="N", help="the frame for --png, or where the window starts"
     )
@@ -56,10 +73,15 @@ def run(args: argparse.Namespace) -> int:
         raise UserError("give a motion FILE (.npz, .bvh) to view, or --osc HOST:PORT for a live stream")
     if args.max_frames is not None and args.max_frames < 1:
         raise UserError("--max-frames must be at least 1")
-    out = args.png or args.video or args.gif
+    if args.compare and args.sheet is None:
+        raise UserError("--compare goes with --sheet")
+    out = args.png or args.video or args.gif or args.sheet
     if out is not None:
-        check_out_file(out, "--png" if args.png else "--video" if args.video else "--gif")
+        flag = "--png" if args.png else "--video" if args.video else "--gif" if args.gif else "--sheet"
+        check_out_file(out, flag)
     clip = load_clip(args.file, allow_pickle=args.aist_m)
+    if args.sheet is not None:
+        return _sheet(args, clip)
     if not 0 <= args.frame < len(clip):
         raise UserError(f"--frame {args.frame} is outside the take (0..{len(clip) - 1})")
     if args.png is not None:
@@ -76,6 +98,27 @@ def run(args: argparse.Namespace) -> int:
     from dany.viewer.window import FileSource
 
     return _window(FileSource(clip, start=args.frame), args, title=f"dany: {args.file.name}")
+
+
+def _sheet(args, clip) -> int:
+    """A contact sheet of FILE and every --compare file, frames evenly over the shortest take."""
+    import numpy as np
+
+    from dany.viewer.offscreen import contact_sheet
+
+    if not 1 <= args.sheet_frames <= 24:
+        raise UserError("--sheet-frames must lie in 1..24")
+    rows = [(args.file.stem, clip)]
+    for other in args.compare:
+        rows.append((other.stem, load_clip(other, allow_pickle=args.aist_m)))
+    n = min(len(c) for _, c in rows)
+    start = min(args.frame, n - 1)
+    frames = np.linspace(start, n - 1, args.sheet_frames + 2)[1:-1].round().astype(int).tolist()
+    if args.sheet_frames == 1:
+        frames = [start]
+    size = contact_sheet(args.sheet, rows, frames, _size(args.size, (320, 360)))
+    print(f"wrote {args.sheet} ({size[0]}x{size[1]}: {len(rows)} rows x {len(frames)} frames {frames})")
+    return 0
 
 
 def load_clip(path: Path, *, allow_pickle: bool = False):
