@@ -77,7 +77,7 @@ from dany.engine.evaluation.metrics import (
 from dany.engine.evaluation.metrics.beats import BAILANDO_FPS, BAILANDO_SIGMA, BAILANDO_SMOOTH
 from dany.engine.evaluation.metrics.couple import torso_distance
 from dany.engine.evaluation.metrics.smoothness import phase_acceleration
-from dany.engine.evaluation.musicality import NULL_SHIFTS, alignment_row
+from dany.engine.evaluation.musicality import NULL_SHIFTS, alignment_row, follow_time, step_rate
 from dany.engine.model.danymodel import DanyModel
 from dany.engine.model.lam import aligned_units
 from dany.engine.motion.take import Take
@@ -513,6 +513,37 @@ def music_study(
             mean, _ = _summary(per_seed)
             rows.append({"method": method, "label": LABELS[method], "lambda": lam, **mean})
     return {"lambdas": list(lambdas), "null_shifts": list(NULL_SHIFTS), "rows": rows}
+
+
+def tempo_study(
+    model: DanyModel,
+    lead: np.ndarray,
+    music: np.ndarray,
+    change_s: float,
+    cfg: EvalConfig | None = None,
+    *,
+    device: str = "cpu",
+    lambdas: Sequence[float] = (0.0, 0.5),
+) -> dict:
+    """The partner's step rate before and after a tempo change in `music` (features) at change_s.
+
+    Per lambda, means over seeds of `musicality.follow_time`; the same partner without
+    music beside it, which shows what the lead alone does to the step rate.
+    """
+    cfg = cfg or EvalConfig()
+    fps = model.cfg.fps
+    rows = []
+    for lam in lambdas:
+        for heard in (True, False):
+            per_seed = []
+            for seed in range(cfg.seed, cfg.seed + cfg.samples):
+                engine = StreamEngine(model, replace(cfg.controls, lam=lam), seed=seed, device=device)
+                partner, _ = run_engine(engine, lead, music if heard else None)
+                per_seed.append(follow_time(step_rate(partner, fps), fps, change_s))
+            mean, _ = _summary(per_seed)
+            followed = sum(np.isfinite(r["follow_s"]) for r in per_seed)
+            rows.append({"lambda": lam, "music": heard, **mean, "followed": f"{followed}/{len(per_seed)}"})
+    return {"change_s": change_s, "rows": rows}
 
 
 def find_run(results: dict, method: str, lam: float) -> dict | None:

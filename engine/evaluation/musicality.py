@@ -13,6 +13,10 @@
   music changed.
 - The streaming tracker: beat F1 (mir_eval's F-measure: one-to-one matches within
   +-70 ms) of the causal features' beat column against the offline beats.
+- Tempo following: the recording played as is, then faster from a point on
+  (`tempo_stepped`); the partner's step rate (motion beats per second over a
+  trailing window, `step_rate`) before and after, and how long after the change it
+  takes to pass half-way (`follow_time`).
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ import librosa
 import numpy as np
 
 from dany.engine.evaluation.metrics import beat_align_score
+from dany.engine.evaluation.metrics.beats import motion_beats
 
 NULL_SHIFTS = (0.25, 0.5, 0.75)  # fractions of a beat
 F1_TOLERANCE_S = 0.07  # mir_eval's beat F-measure window
@@ -82,3 +87,49 @@ def alignment_row(with_music: Sequence[np.ndarray], without: Sequence[np.ndarray
         quiet = np.nanmean([beat_align_score(p, b, fps) for p, b in zip(without, beats, strict=True)])
         row.update(bas_without_music=float(quiet), lift_over_no_music=float(bas - quiet))
     return row
+
+
+def step_rate(joints: np.ndarray, fps: float, *, window_s: float = 2.0) -> np.ndarray:
+    """Motion beats per second (T,) over the trailing `window_s` at every frame (NaN before one window)."""
+    beats = np.zeros(len(joints))
+    moves = motion_beats(joints, fps)
+    beats[moves[moves < len(joints)]] = 1.0
+    w = max(1, int(round(window_s * fps)))
+    counts = np.convolve(beats, np.ones(w), mode="full")[: len(joints)]
+    out = counts * fps / w
+    out[: w - 1] = np.nan
+    return out
+
+
+def tempo_stepped(audio: np.ndarray, sample_rate: int, change_s: float, rate: float) -> np.ndarray:
+    """The recording as is until change_s, then the rest played `rate` times faster (pitch kept)."""
+    cut = int(round(change_s * sample_rate))
+    rest = librosa.effects.time_stretch(np.asarray(audio[cut:], np.float32), rate=rate)
+    return np.concatenate([audio[:cut], rest]).astype(np.float32)
+
+
+def follow_time(rate: np.ndarray, fps: float, change_s: float, *, settle_s: float = 4.0) -> dict:
+    """How the step rate answered a tempo change at change_s.
+
+    before: median rate over the `settle_s` before the change; after: median over the
+    frames from change + settle_s on; follow_s: the first time after the change from
+    which the rate stays past the midpoint between the two for most (80 %) of the
+    next `settle_s` (NaN when before and after differ by under 5 %: the rate did not
+    change, or it never settles past the midpoint).
+    """
+    t = np.arange(len(rate)) / fps
+    pre = rate[(t >= change_s - settle_s) & (t < change_s)]
+    post = rate[t >= change_s + settle_s]
+    before = float(np.nanmedian(pre)) if np.isfinite(pre).any() else float("nan")
+    after = float(np.nanmedian(post)) if np.isfinite(post).any() else float("nan")
+    out = {"before": before, "after": after, "follow_s": float("nan")}
+    if not (np.isfinite(before) and np.isfinite(after)) or abs(after - before) < 0.05 * before:
+        return out
+    mid = 0.5 * (before + after)
+    past = (rate - mid) * np.sign(after - before) > 0
+    hold = max(1, int(round(settle_s * fps)))
+    for i in np.flatnonzero(t >= change_s):
+        if i + hold <= len(rate) and past[i : i + hold].mean() >= 0.8:
+            out["follow_s"] = float(t[i] - change_s)
+            break
+    return out

@@ -203,6 +203,31 @@ def music_table(results: dict) -> list[str]:
             f"Streaming beat tracker against librosa's offline beats over {t['seconds']:.1f} s: "
             f"precision {t['precision']:.2f}, recall {t['recall']:.2f}, F1 {t['f1']:.2f} (+-70 ms).",
         ]
+    tempo = study.get("tempo")
+    if tempo:
+        lines += [
+            "",
+            f"Tempo following on {tempo['take']}: the music {tempo['rate']:g}x faster from "
+            f"{tempo['change_s']:.1f} s on. Step rate: motion beats per second over the trailing 2 s; "
+            "before: median over the 4 s before the change, after: from 4 s after it; follow: seconds "
+            "until the rate stays past half-way (seeds that got there).",
+            "",
+        ]
+        trows = [
+            [
+                f"{r['lambda']:g}",
+                "yes" if r["music"] else "no",
+                _fmt(r["before"]),
+                _fmt(r["after"]),
+                _fmt(r["after"] / r["before"] if _number(r["before"]) and r["before"] else None),
+                _fmt(r["follow_s"]),
+                r["followed"],
+            ]
+            for r in tempo["rows"]
+        ]
+        lines += _table(
+            ["lambda", "music", "steps/s before", "after", "ratio", "follow (s)", "followed"], trows
+        )
     return lines + [""]
 
 

@@ -48,6 +48,14 @@ def configure(p: argparse.ArgumentParser) -> None:
         "without music (default: percussion on the couple's footwork beat, no music study)",
     )
     p.add_argument(
+        "--tempo-step",
+        type=float,
+        default=1.25,
+        metavar="RATE",
+        help="with --music: also play the music RATE times faster from the middle of the longest take on, "
+        "and measure how the partner's step rate follows (default %(default)s; 1: skip)",
+    )
+    p.add_argument(
         "--methods",
         help="comma-separated methods (default: all: the baselines, dany, its ablations and real_partner)",
     )
@@ -189,6 +197,18 @@ def _music_study(
     study = music_study(model, takes, beats, train, cfg, device=args.device)
     study["tracker"] = tracker
     study["music"] = str(args.music) if args.music else "the takes' own"
+    if args.music is not None and args.tempo_step != 1.0:
+        from dany.engine.evaluation.evaluate import tempo_study
+        from dany.engine.evaluation.musicality import tempo_stepped
+        from dany.engine.music.features import MusicConfig, music_features
+
+        take = max(takes, key=len)
+        change = len(take) / fps / 2
+        stepped = tempo_stepped(audio, SAMPLE_RATE, change, args.tempo_step)
+        feats = music_features(stepped, MusicConfig(fps=int(round(fps))), n_frames=len(take))
+        tempo = tempo_study(model, take.lead, feats, change, cfg, device=args.device)
+        tempo.update(take=take.name, rate=args.tempo_step)
+        study["tempo"] = tempo
     return study
 
 
@@ -201,6 +221,8 @@ def run(args: argparse.Namespace) -> int:
     from dany.engine.music.takemusic import features_for
 
     cfg = _config(args)
+    if not 0.5 <= args.tempo_step <= 2.0:
+        raise UserError(f"--tempo-step {args.tempo_step}: give a rate in 0.5..2")
     if args.music is not None and not args.music.is_file():
         raise UserError(f"--music {args.music}: no such file")
     check_out_dir(args.out)
