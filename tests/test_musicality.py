@@ -1,0 +1,128 @@
+"""Music for training and for judging: fitting a recording to a beat grid, time warps, beat alignment."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dany.engine.evaluation.musicality import (
+    NULL_SHIFTS,
+    alignment_row,
+    beat_f1,
+    follow_time,
+    null_alignment,
+    shifted,
+    step_rate,
+)
+from dany.engine.motion.take import Take
+from dany.engine.motion.timewarp import time_warp, warp_take
+from dany.engine.music.beatgrid import BeatGrid, render_percussion
+from dany.engine.music.features import load_audio
+from dany.engine.music.fitting import TrackBeats, fit_to_grid, stretch_rate
+
+FPS = 30.0
+SR = 24000
+KICK = Path(__file__).resolve().parent / "data" / "808kick120bpm.mp3"
+
+
+def bouncing(beat_frames: np.ndarray, n: int) -> np.ndarray:
+    """A dancer (T,24,3) whose body bobs down and comes to rest on each beat frame (speed minima there)."""
+    t = np.arange(n, dtype=np.float64)
+    speed = np.ones(n)
+    for b in beat_frames:
+        speed -= 0.9 * np.exp(-0.5 * ((t - b) / 1.5) ** 2)
+    y = np.cumsum(speed) * 0.01
+    joints = np.zeros((n, 24, 3))
+    joints[:, :, 1] = y[:, None]
+    return joints
+
+
+def test_beat_f1_counts_one_to_one_matches_inside_the_window():
+    ref = np.arange(0, 10, 0.5)
+    assert beat_f1(ref + 0.03, ref) == (1.0, 1.0, 1.0)
+    p, r, f = beat_f1(ref + 0.2, ref)  # every beat outside +-70 ms
+    assert f == 0.0
+    doubled = np.sort(np.concatenate([ref, ref + 0.25]))
+    p, r, f = beat_f1(doubled, ref)
+    assert (p, r) == (0.5, 1.0) and f == pytest.approx(2 / 3)
+
+
+def test_motion_on_the_beat_beats_the_shifted_null_and_motion_off_it_does_not():
+    beats = np.arange(15, 600, 15)  # 120 BPM at 30 fps
+    on = bouncing(beats, 600)
+    off = bouncing(shifted(beats, 0.5), 600)
+    row = alignment_row([on], [off], [beats], FPS)
+    assert row["bas"] > 0.7 and row["lift_over_null"] > 0.3
+    assert row["lift_over_no_music"] > 0.3  # "without music" here: the off-beat dancer
+    assert null_alignment(off, beats, FPS) > 0.3  # the off-beat dancer sits on a shifted grid
+    assert len(NULL_SHIFTS) == 3
+
+
+def test_step_rate_and_follow_time_see_a_change_of_pace():
+    beats = np.concatenate([np.arange(10, 450, 15), np.arange(450, 900, 10)])  # 2 -> 3 beats/s at 15 s
+    rate = step_rate(bouncing(beats, 900), FPS)
+    res = follow_time(rate, FPS, change_s=15.0)
+    assert res["before"] == pytest.approx(2.0, abs=0.3) and res["after"] == pytest.approx(3.0, abs=0.3)
+    assert 0.0 <= res["follow_s"] <= 2.0
+    steady = follow_time(step_rate(bouncing(np.arange(10, 900, 15), 900), FPS), FPS, change_s=15.0)
+    assert np.isnan(steady["follow_s"])
+
+
+def test_time_warp_plays_the_same_motion_faster():
+    x = np.linspace(0, 1, 101)[:, None]
+    fast = time_warp(x, 1.25)
+    assert len(fast) == 81 and fast[-1, 0] == pytest.approx(1.0)
+    np.testing.assert_allclose(np.diff(fast[:, 0]), 0.0125, atol=1e-9)
+    lead = np.zeros((100, 24, 3), np.float32)
+    take = warp_take(Take("t", lead, FPS, lead.copy()), 0.8)
+    assert len(take) == 124 and take.partner.shape == take.lead.shape and take.name == "t@0.8"
+
+
+def test_stretch_rate_picks_one_or_two_steps_per_beat():
+    assert stretch_rate(100.0, 110.0) == pytest.approx(1.1)
+    assert stretch_rate(104.0, 175.0) == pytest.approx(175.0 / 208.0)  # a beat for every two steps
+
+
+def test_a_fitted_recording_puts_its_beats_on_the_grid():
+    audio = load_audio(KICK, SR)  # the 808 loop: a kick every 0.5 s
+    track = TrackBeats.track(audio, SR)
+    assert track.bpm == pytest.approx(120.0, rel=0.03)
+    grid = BeatGrid(bpm=150.0, phase_s=0.3, beat_times=np.arange(0.3, 6.0, 0.4))
+    fitted = fit_to_grid(track, grid, 6.0)
+    assert len(fitted) == 6 * SR
+    again = TrackBeats.track(fitted, SR)
+    assert again.bpm == pytest.approx(150.0, rel=0.05)
+    # the fitted kicks land near the grid's beats
+    _, _, f1 = beat_f1(again.beat_times, grid.beat_times, tolerance=0.08)
+    assert f1 > 0.7
+
+
+def test_percussion_and_fitted_music_are_not_the_same_soundtrack():
+    grid = BeatGrid(bpm=150.0, phase_s=0.3, beat_times=np.arange(0.3, 4.0, 0.4))
+    track = TrackBeats.track(load_audio(KICK, SR), SR)
+    perc = render_percussion(grid.beat_times, 4.0, SR)
+    music = fit_to_grid(track, grid, 4.0, first_beat=3)
+    assert len(perc) == len(music) and not np.allclose(perc, music)
+
+
+def test_training_variants_warp_each_take_under_every_soundtrack_and_cache_them(tmp_path, monkeypatch):
+    from dany.engine.motion.files import read_npz
+    from dany.engine.training import variants
+
+    take = read_npz(Path(__file__).resolve().parents[1] / "data" / "cmu_salsa" / "take_10.npz")
+    take = Take("t10", take.lead[:150], take.fps, take.partner[:150])
+    cfg = variants.VariantConfig(time_warps=(1.0, 1.25))
+    out = variants.training_variants([take], [KICK], tmp_path, cfg)
+    assert [t.name for t in out] == ["t10#0", "t10#1", "t10#2", "t10@1.25#0", "t10@1.25#1", "t10@1.25#2"]
+    assert all(t.music.shape == (len(t), 419) for t in out)
+    assert len(out[3]) == 120 and out[3].lead is out[4].lead  # one warped dance under three soundtracks
+    assert not np.allclose(out[0].music, out[1].music)  # percussion, the kick loop, the loop over percussion
+
+    def no_features(*_a, **_k):
+        raise AssertionError("recomputed a cached soundtrack")
+
+    monkeypatch.setattr(variants, "music_features", no_features)
+    again = variants.training_variants([take], [KICK], tmp_path, cfg)
+    np.testing.assert_array_equal(again[2].music, out[2].music)
