@@ -319,9 +319,9 @@ def test_paced_sender_sends_one_datagram_per_frame_in_order():
             assert [m.params[1] for m in joints_msgs] == [100.0 + f / fps for f in range(24)]
             assert all(len(m.params) == 74 for m in joints_msgs)
             assert [m.params[:2] + m.params[4:] for m in status_msgs] == [
-                [0, 1, 0, "normal"],
-                [1, 0, 1, "normal"],
-                [2, 1, 2, "normal"],
+                [0, 1, 0, "normal", 0.0],  # tempo 0: no music
+                [1, 0, 1, "normal", 0.0],
+                [2, 1, 2, "normal", 0.0],
             ]
     assert sender.sent_frames - sender.bridged_frames == 24 and sender.dropped_units == 0
     assert sender.late_frames == 0
