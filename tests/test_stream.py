@@ -55,6 +55,27 @@ def test_causal_future_lead_changes_nothing_before(model, take):
     assert not np.allclose(a[80:], b[80:])
 
 
+def test_forecasting_makes_each_units_partner_a_unit_early_in_order(model, take):
+    engine = StreamEngine(model, Controls(lam=0.5), seed=3, forecast=True)
+    units = _units(take.lead)
+    out = []
+    for k, (lu, mu) in enumerate(zip(units, _units(take.music), strict=True)):
+        result = engine.step(lu, mu)
+        if k == 0:
+            out.append(engine.opening)
+        out.append(result)
+    assert [r.index for r in out] == list(range(len(units) + 1))  # every unit once, in order
+    assert np.isnan(out[1].forecast_error_mm) and all(r.forecast_error_mm > 0 for r in out[2:])
+    # offline runs the same engine; the partner of unit k+1 is made before lead unit k+1 is in
+    partner, _, results = generate(model, take.lead, take.music, Controls(lam=0.5), seed=3, forecast=True)
+    assert np.array_equal(partner, np.concatenate([r.partner for r in out])[: len(take.lead)])
+    lead2 = take.lead.copy()
+    lead2[80:] += np.array([0.5, 0.0, 0.0], dtype=np.float32)  # the lead moves from unit 10 on
+    moved, _, _ = generate(model, lead2, take.music, Controls(lam=0.5), seed=3, forecast=True)
+    assert np.array_equal(moved[:88], partner[:88])  # unit 10's partner was made from unit 9's lead
+    assert not np.allclose(moved[88:], partner[88:])
+
+
 def test_partner_stands_opposite_the_lead_without_jumps(model, take):
     partner, _, _ = generate(model, take.lead, take.music, seed=0)
     dist = np.linalg.norm(partner[:, 0, [0, 2]] - take.lead[:, 0, [0, 2]], axis=1)

@@ -19,10 +19,11 @@ def generate(
     *,
     seed: int = 0,
     device: str = "cpu",
+    forecast: bool = False,
     progress: Callable[[int, int], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, list[UnitResult]]:
     """Partner (T, 24, 3) and per-frame aligned flags (T,) for a lead at the model frame rate."""
-    engine = StreamEngine(model, controls, seed=seed, device=device)
+    engine = StreamEngine(model, controls, seed=seed, device=device, forecast=forecast)
     return run_engine(engine, lead, music, progress=progress)
 
 
@@ -35,7 +36,9 @@ def run_engine(
 ) -> tuple[np.ndarray, np.ndarray, list[UnitResult]]:
     """Any stream engine over a recorded lead, unit by unit.
 
-    The last partial unit is completed by holding the lead's last pose, then trimmed.
+    The last partial unit is completed by holding the lead's last pose, then trimmed. A
+    forecasting engine's first step also gives the first unit (`opening`), and its last
+    unit comes from the step before, so the lead's last unit is not stepped.
     """
     f = engine.cfg.unit_frames
     t = len(lead)
@@ -46,11 +49,17 @@ def run_engine(
     if music is not None:
         music_p = np.concatenate([music, np.repeat(music[-1:], pad, axis=0)]) if pad else music
     results = []
-    for k in range(n_units):
+    for k in range(n_units - 1 if engine.forecast else n_units):
         sl = slice(k * f, (k + 1) * f)
-        results.append(engine.step(lead_p[sl], None if music_p is None else music_p[sl]))
+        result = engine.step(lead_p[sl], None if music_p is None else music_p[sl])
+        if engine.forecast and k == 0:
+            results.append(engine.opening)
+        results.append(result)
         if progress is not None:
             progress(k + 1, n_units)
+    if engine.forecast and n_units == 1:  # one unit: its partner is the opening, nothing to forecast
+        engine.step(lead_p[:f], None if music_p is None else music_p[:f])
+        results = [engine.opening]
     partner = np.concatenate([r.partner for r in results])[:t]
     aligned = np.repeat([r.aligned for r in results], f)[:t]
     return partner, aligned, results

@@ -9,6 +9,7 @@ boundary. Offline generation runs this same engine over a recorded lead.
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from dataclasses import dataclass, replace
@@ -21,6 +22,8 @@ from dany.engine.model.diffusion import cosine_alphas_cumprod, ddim_timesteps, i
 from dany.engine.model.guidance import compose
 from dany.engine.model.lam import LambdaSchedule
 from dany.engine.model.tokens import history_mask, newest, newest_mask, to_tokens, token_mask
+from dany.engine.motion.pose import body
+from dany.engine.motion.skeleton import PELVIS
 from dany.engine.motion.blend import SeamBlender
 from dany.engine.motion.placement import Placer
 from dany.engine.runtime.controls import Controls
@@ -55,7 +58,9 @@ class StreamEngine:
         deadline_ms: float | None = None,
         device: str | torch.device = "cpu",
         batch_guidance: bool = True,
+        forecast: bool = False,
     ) -> None:
+        self.forecast = forecast  # each step makes the next unit's partner (docs/design.md, Forecast)
         self.batch_guidance = batch_guidance  # False: one forward per condition variant (benchmarks)
         self.model = model.eval().to(device)
         self.device = torch.device(device)
@@ -91,11 +96,19 @@ class StreamEngine:
         self.placer = Placer(self.model.placement, self.cfg.fps)
         self.blender = SeamBlender()
         self.fallback_steps: int | None = None
+        self._ahead: np.ndarray | None = None  # the forecast lead unit's decoded body, until it arrives
+        self._last_lead: np.ndarray | None = None
+        self.opening: UnitResult | None = None  # forecasting: the first unit's partner, made lagged
 
     # ---- one unit -------------------------------------------------------------------------
     @torch.no_grad()
     def step(self, lead_unit: np.ndarray, music_unit: np.ndarray | None = None) -> UnitResult:
-        """Partner frames for one complete unit of lead frames (8, 24, 3) in world metres."""
+        """Partner frames for one complete unit of lead frames (8, 24, 3) in world metres.
+
+        Lagged (the default): the partner of this same unit. Forecasting: the partner of
+        the next unit, for the lead's codes as forecast from its codes so far; the first
+        call also makes this unit's partner, the `opening`, so the history is whole.
+        """
         f = self.cfg.unit_frames
         lead_unit = np.asarray(lead_unit, dtype=np.float32)
         if lead_unit.shape != (f, 24, 3):
@@ -109,13 +122,37 @@ class StreamEngine:
         steps, mode = ctl.steps, "full"
         if self.fallback_steps is not None and self.fallback_steps < steps:
             steps, mode = self.fallback_steps, "fewer-steps"
+        music = None if music_unit is None else np.asarray(music_unit, dtype=np.float32)
 
-        aligned = self.schedule.next(ctl.lam)
         lead_idx = self._encode_lead(lead_unit)
-        self.lead_tokens.append(self.model.tokens(self.model.vqvae.codes(lead_idx[None, None]))[0])
-        self.music.append(None if music_unit is None else np.asarray(music_unit, dtype=np.float32))
-        self.aligned.append(aligned)
+        lead_token = self.model.tokens(self.model.vqvae.codes(lead_idx[None, None]))[0]
+        error_mm = math.nan
+        if self._ahead is not None:  # this unit was forecast and its partner already made
+            error_mm = self._forecast_error(lead_unit)
+            self.lead_tokens[-1], self.music[-1] = lead_token, music
+            self._ahead = None
+        else:
+            aligned = self.schedule.next(ctl.lam)
+            self.lead_tokens.append(lead_token)
+            self.music.append(music)
+            self.aligned.append(aligned)
+            result = self._partner_unit(ctl, steps, mode, lead_unit, lead_idx, started)
+            if not self.forecast:
+                return result
+            self.opening = result
+            started = time.perf_counter()
 
+        # Forecast: the lead's next codes, then the partner for them (see docs/design.md).
+        ahead = self._forecast_lead(ctl)
+        self.lead_tokens.append(ahead)
+        self.music.append(music)  # the music of the unit to come is not here yet: the last unit's
+        self.aligned.append(self.schedule.next(ctl.lam))
+        self._ahead = self._decode_lead_newest()
+        result = self._partner_unit(ctl, steps, mode, self._extrapolate(lead_unit), lead_idx, started)
+        return replace(result, forecast_error_mm=error_mm)
+
+    def _partner_unit(self, ctl, steps, mode, lead_world, lead_idx, started) -> UnitResult:
+        """Generate, snap, decode and place the window's newest unit."""
         tokens = self._generate(ctl, steps)  # (2, C) normalised tokens of the new unit
         vectors = self.model.vectors(tokens[None])  # (1, 1, 2, C): a one-unit window
         idx = self.model.vqvae.quantize(vectors)[0, 0]  # (2,) nearest codes
@@ -123,12 +160,12 @@ class StreamEngine:
         self.partner_vectors.append(snapped)
         self.partner_tokens.append(self.model.tokens(snapped[None, None])[0])
 
-        partner = self._decode_and_place(lead_unit)
+        partner = self._decode_and_place(lead_world)
         compute_ms = 1000.0 * (time.perf_counter() - started)
         self._adapt(compute_ms, ctl.steps, steps)
         result = UnitResult(
             index=self.index,
-            aligned=aligned,
+            aligned=bool(self.aligned[-1]),
             compute_ms=compute_ms,
             mode=mode,  # "full", or "fewer-steps" after a missed deadline
             lam=ctl.lam,
@@ -140,7 +177,46 @@ class StreamEngine:
         self.index += 1
         return result
 
+    def _forecast_lead(self, ctl: Controls) -> torch.Tensor:
+        """The lead's next unit (2, C) tokens: DPGD fills the newest unit of the lead's window,
+        its past known (DPGD learnt exactly that on single dancers' code windows)."""
+        n = len(self.lead_tokens) + 1
+        units = torch.stack([*list(self.lead_tokens)[-(n - 1) :], torch.zeros_like(self.lead_tokens[-1])])
+        units = units[-self.cfg.window_units :]
+        n = len(units)
+        selected = to_tokens(units[None])
+        known = history_mask(n, self.device)
+        noise = torch.randn(selected.shape, generator=self.gen).to(self.device)
+
+        def dpgd(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+            return self.model.dpgd(x_t, t, selected * known[..., None], known)
+
+        out = sample(inpaint(dpgd, selected, known[..., None]), noise, ddim_timesteps(ctl.dpgd_steps), self.abar)
+        vectors = self.model.vectors(newest(out))  # (1, 1, 2, C)
+        snapped = self.model.vqvae.codes(self.model.vqvae.quantize(vectors))
+        return self.model.tokens(snapped)[0]
+
+    def _decode_lead_newest(self) -> np.ndarray:
+        """The forecast lead unit's body (8, 24, 3), as an aligned partner would copy it, decoded."""
+        f = self.cfg.unit_frames
+        vectors = self.model.vectors(to_tokens(torch.stack(list(self.lead_tokens))[None]))
+        return body(self.model.vqvae.decode(vectors)[0, -f:].cpu().numpy())
+
+    def _forecast_error(self, lead_unit: np.ndarray) -> float:
+        """Mean joint distance (mm) of the forecast lead unit to the real one, in the lead's own frame."""
+        real = body(self.model.lead_as_partner(np.concatenate([self._last_lead[-1:], lead_unit]))[1:])
+        return float(1000.0 * np.linalg.norm(self._ahead - real, axis=-1).mean())
+
+    def _extrapolate(self, lead_unit: np.ndarray) -> np.ndarray:
+        """The lead over the next unit, for placing a forecast partner: its last pose carried on
+        at its last unit's mean floor velocity."""
+        f = len(lead_unit)
+        step = (lead_unit[-1, PELVIS] - lead_unit[0, PELVIS]) / max(1, f - 1)
+        step[1] = 0.0
+        return lead_unit[-1][None] + step * np.arange(1, f + 1, dtype=np.float32)[:, None, None]
+
     def _encode_lead(self, lead_unit: np.ndarray) -> torch.Tensor:
+        self._last_lead = self.lead_frames[-1][None] if self.lead_frames else lead_unit[:1]
         self.lead_frames.extend(lead_unit)
         frames = np.stack(self.lead_frames)
         window = self.model.lead_as_partner(frames)[len(frames) % self.cfg.unit_frames :]
@@ -228,11 +304,11 @@ class StreamEngine:
 
         return denoise
 
-    def _decode_and_place(self, lead_unit: np.ndarray) -> np.ndarray:
+    def _decode_and_place(self, lead_world: np.ndarray) -> np.ndarray:
         f = self.cfg.unit_frames
         vectors = torch.stack(list(self.partner_vectors))[None]  # (1, n, 2, C)
         poses = self.model.vqvae.decode(vectors)[0, -f:].cpu().numpy()  # (8, 25, 3) model frames
-        return self.blender(self.placer(poses, lead_unit))
+        return self.blender(self.placer(poses, lead_world))
 
     def _adapt(self, compute_ms: float, wanted: int, ran: int) -> None:
         """After a unit over the deadline, run fewer steps; earn them back when there is room."""

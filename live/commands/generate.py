@@ -74,6 +74,11 @@ def configure(p: argparse.ArgumentParser) -> None:
         "--out", type=Path, required=True, help="output .npz (lead, partner, aligned, fps, joint_names)"
     )
     p.add_argument("--joint-map", type=Path, help="JSON joint map for a BVH skeleton dany does not know")
+    p.add_argument(
+        "--forecast",
+        action="store_true",
+        help="as `dany live --forecast` makes it: each unit's partner from the lead's forecast codes",
+    )
     add_model_options(p)
 
 
@@ -112,6 +117,7 @@ def run(args: argparse.Namespace) -> int:
         controls,
         seed=args.seed,
         device=args.device,
+        forecast=args.forecast,
         progress=lambda k, n: bar.update(1),
     )
     bar.close()
@@ -119,6 +125,10 @@ def run(args: argparse.Namespace) -> int:
     take.partner, take.aligned = partner, aligned
     save_take(args.out, take)
     music = "music" if take.music is not None else "no music (lead-only guidance)"
+    if args.forecast:
+        errors = [r.forecast_error_mm for r in results if r.forecast_error_mm == r.forecast_error_mm]
+        if errors:
+            music += f", forecast (lead forecast error {sum(errors) / len(errors):.0f} mm)"
     print(
         f"wrote {args.out}: {len(take)} frames ({take.duration:.1f} s) at {take.fps:g} fps, {music}, "
         f"{aligned.mean():.0%} aligned, {took:.2f} s ({take.duration / took:.0f}x real time)"
