@@ -22,10 +22,10 @@ from dany.engine.model.diffusion import cosine_alphas_cumprod, ddim_timesteps, i
 from dany.engine.model.guidance import compose
 from dany.engine.model.lam import LambdaSchedule
 from dany.engine.model.tokens import history_mask, newest, newest_mask, to_tokens, token_mask
-from dany.engine.motion.pose import body
-from dany.engine.motion.skeleton import PELVIS
 from dany.engine.motion.blend import SeamBlender
 from dany.engine.motion.placement import Placer
+from dany.engine.motion.pose import body
+from dany.engine.motion.skeleton import PELVIS
 from dany.engine.runtime.controls import Controls
 from dany.engine.runtime.unit import UnitResult
 
@@ -191,7 +191,9 @@ class StreamEngine:
         def dpgd(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
             return self.model.dpgd(x_t, t, selected * known[..., None], known)
 
-        out = sample(inpaint(dpgd, selected, known[..., None]), noise, ddim_timesteps(ctl.dpgd_steps), self.abar)
+        out = sample(
+            inpaint(dpgd, selected, known[..., None]), noise, ddim_timesteps(ctl.dpgd_steps), self.abar
+        )
         vectors = self.model.vectors(newest(out))  # (1, 1, 2, C)
         snapped = self.model.vqvae.codes(self.model.vqvae.quantize(vectors))
         return self.model.tokens(snapped)[0]
