@@ -201,6 +201,9 @@ def end_to_end(
         "latency_median_ms": float(np.median(lat) * 1000),
         "latency_p99_ms": float(np.percentile(lat, 99) * 1000),
         "latency_min_ms": float(lat.min() * 1000),
+        # a forecasting partner can arrive before the lead frame of its instant: how far either way
+        "latency_abs_median_ms": float(np.median(np.abs(lat)) * 1000),
+        "latency_abs_p99_ms": float(np.percentile(np.abs(lat), 99) * 1000),
         "latency_samples_ms": (lat * 1000).round(2).tolist(),
         "pacing_interval_median_ms": float(np.median(gaps) * 1000),
         "pacing_jitter_median_abs_ms": float(np.median(np.abs(jitter)) * 1000),

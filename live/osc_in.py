@@ -189,13 +189,24 @@ def read_header(dgram: bytes) -> tuple[str, str, int] | Rejected:
     return address, tag_string[1:], offset
 
 
-STATUS_FIELDS = ("index", "aligned", "compute_ms", "lam", "dropped_inputs", "mode", "tempo_bpm")
-_STATUS_TAGS = ("ih", "ihTF", "ifd", "ifd", "ih", "s", "ifd")  # what each field may be sent as
+STATUS_FIELDS = (
+    "index",
+    "aligned",
+    "compute_ms",
+    "lam",
+    "dropped_inputs",
+    "mode",
+    "tempo_bpm",
+    "forecast",
+    "forecast_error_mm",
+)
+_STATUS_TAGS = ("ih", "ihTF", "ifd", "ifd", "ih", "s", "ifd", "ihTF", "ifd")  # what each field may be sent as
 
 
 def parse_status(dgram: bytes, tags: str, offset: int) -> UnitResult | Rejected:
     """`/engine/status` as a UnitResult of the status fields: unit, aligned, compute ms, lambda,
-    dropped inputs and (from engines that send them) mode and tempo (0: none). Later arguments,
+    dropped inputs and (from engines that send them) mode, tempo (0: none), forecast and forecast
+    error (0: none). Later arguments,
     which a newer engine may add, are decoded and ignored."""
     if len(tags) < 5:
         return Rejected("arity", f"{len(tags)} arguments, expected at least 5")
@@ -208,6 +219,11 @@ def parse_status(dgram: bytes, tags: str, offset: int) -> UnitResult | Rejected:
         return Rejected("non_finite", "NaN or Inf in compute ms or lambda")
     fields = dict(zip(STATUS_FIELDS, args, strict=False))
     fields["aligned"] = bool(fields["aligned"])
+    if "forecast" in fields:
+        fields["forecast"] = bool(fields["forecast"])
+    if "forecast_error_mm" in fields:
+        error = float(fields["forecast_error_mm"])
+        fields["forecast_error_mm"] = error if math.isfinite(error) and error > 0 else math.nan
     if "tempo_bpm" in fields:
         tempo = float(fields["tempo_bpm"])
         fields["tempo_bpm"] = tempo if math.isfinite(tempo) and tempo > 0 else math.nan

@@ -26,6 +26,16 @@ last pose for them, their status says "skipped", and the rest are computed, so t
 stream never stalls and spare compute is not thrown away. A unit whose step
 raises is held the same way ("error"), logged and counted; the session goes on.
 
+Forecasting (`StreamEngine(forecast=True)`, `dany live --forecast`). When lead unit k
+completes, the engine makes the partner of unit k+1 from the lead's forecast codes: it
+goes to the sender at once, numbered and timed as unit k+1, so it plays while the lead
+dances k+1. The first unit after a start or a reset is also made the lagged way (late:
+the sender drops what is past). The recorder gets a forecast unit when the real lead of
+its span has arrived (with that lead), or at the end with the lead carried on from its
+last pose (held); observers (the viewer) see it at once, with the lead unit it was
+forecast from. A unit that was forecast is never sent again: when it comes up skipped
+it is only recorded.
+
 When the lead stops sending, `LeadStream.poll` ends the segment: the unit in progress is
 completed by holding the lead's last pose and computed; then, while the lead rests,
 "waiting" units keep the partner going at the model rate, settling into a stand
@@ -165,6 +175,8 @@ class LiveSession:
         self._last_partner: np.ndarray | None = None  # (24, 3), held when a unit is skipped
         self.idle = IdleFiller(cfg.fps, cfg.unit_frames)  # "waiting" units while the lead rests
         self._shift = 0  # lead-stream unit number -> the number sent (waiting units came between)
+        self._last_number = -1  # the highest unit number given to a lead or waiting unit so far
+        self._ahead: UnitResult | None = None  # forecasting: the unit sent ahead, not yet recorded
         self._now = 0.0  # the time of the current tick
         self._arrival: dict[int, float] = {}  # lead-stream unit number -> arrival of its last frame
         self._stop = threading.Event()
@@ -256,6 +268,9 @@ class LiveSession:
             units += self._take(self.stream.push(frame))
         units += self._take(self.stream.stop())
         out = self._process(units)
+        if self._ahead is not None:  # its lead never came: recorded with the lead carried on
+            self._record_carried_on(self._ahead)
+            self._ahead = None
         if self.recorder is not None:
             self.recorder.set_stats(self.input_stats())
         return out
@@ -324,34 +339,53 @@ class LiveSession:
 
     def _number(self, unit: LeadUnit) -> tuple[int, np.ndarray]:
         """The unit's number and frame numbers as sent: after any waiting units before it."""
-        if self.last is not None and unit.index + self._shift <= self.last.index:
-            self._shift = self.last.index + 1 - unit.index
+        if unit.index + self._shift <= self._last_number:
+            self._shift = self._last_number + 1 - unit.index
         return unit.index + self._shift, unit.frames + self._shift * self.unit_frames
 
     def _compute(self, unit: LeadUnit, music: np.ndarray | None) -> UnitResult:
+        ahead = self._take_ahead(unit)
         try:
             result = self.engine.step(unit.joints, music)
         except Exception:
             self.stats.errors += 1
             if self.stats.errors <= LOGGED_ERRORS:
                 log.exception("unit %d failed; holding the partner's pose", unit.index)
-            return self._held(unit, music, "error")
+            return ahead or self._held(unit, music, "error")
         self.stats.compute_ms.append(result.compute_ms)
         # the unit's number is the lead stream's: the engine counts only the units it computed
         index, frames = self._number(unit)
+        fields = {
+            "arrival": self._arrival.pop(unit.index, math.nan),
+            "dropped_inputs": self.dropped_inputs(),
+            "music": music,
+            "tempo_bpm": self.tempo_bpm(),
+        }
+        here = {"index": index, "frames": frames, "times": unit.times, "lead": unit.joints, "held": unit.held}
+        if not self.engine.forecast:
+            return self._emit(replace(result, **fields, **here))
+        if self.engine.opening is not None:  # the first unit, made the lagged way
+            self._emit(replace(self.engine.opening, **fields, **here))
+            self.engine.opening = None
+        f, fps = self.unit_frames, self.engine.cfg.fps
+        # Sent and shown with the lead it was forecast from; recorded with its own lead once in.
         record = replace(
             result,
-            arrival=self._arrival.pop(unit.index, math.nan),
-            index=index,
-            frames=frames,
-            times=unit.times,
-            lead=unit.joints,
-            held=unit.held,
-            dropped_inputs=self.dropped_inputs(),
-            music=music,
-            tempo_bpm=self.tempo_bpm(),
+            **fields,
+            **{**here, "index": index + 1, "frames": frames + f, "times": unit.times + f / fps},
         )
-        return self._emit(record)
+        return self._emit(record, ahead=True)
+
+    def _take_ahead(self, unit: LeadUnit) -> UnitResult | None:
+        """Record the unit sent ahead for this lead unit, now with its real lead; None when none was."""
+        ahead, self._ahead = self._ahead, None
+        if ahead is None:
+            return None
+        if unit.index + self._shift != ahead.index:  # the lead went elsewhere (a rest): as carried on
+            self._record_carried_on(ahead)
+            return None
+        self._record(replace(ahead, lead=unit.joints, held=unit.held, times=unit.times))
+        return ahead
 
     def tempo_bpm(self) -> float:
         """The music's tempo as the streaming beat tracker follows it; NaN without music."""
@@ -359,6 +393,9 @@ class LiveSession:
 
     def _held(self, unit: LeadUnit, music: np.ndarray | None, mode: str) -> UnitResult:
         """The partner holding its last pose for a unit that was not computed."""
+        ahead = self._take_ahead(unit)
+        if ahead is not None:  # already made and sent ahead: only recorded
+            return ahead
         if mode == "skipped":
             self.stats.skipped += 1
         # Before any partner exists there is nothing to hold; the lead's own pose stands in.
@@ -382,11 +419,13 @@ class LiveSession:
         )
         return self._emit(record)
 
-    def _emit(self, record: UnitResult, count: bool = True) -> UnitResult:
+    def _emit(self, record: UnitResult, count: bool = True, ahead: bool = False) -> UnitResult:
+        """Send a unit, show it, and record it (a unit sent ahead: once its lead is in)."""
         if count:  # waiting units are not the lead's
             self.stats.units += 1
             self.stats.aligned += int(record.aligned)
         self._last_partner = record.partner[-1]
+        self._last_number = max(self._last_number, record.index - 1 if ahead else record.index)
         record = replace(record, ready=self.clock())
         if self.sender is not None:
             self.sender.push(record)
@@ -394,15 +433,25 @@ class LiveSession:
             record = replace(record, due=math.nan if due is None else due)
         self.last = record
         self.idle.emitted(record, self._now)
-        if self.recorder is not None:
-            self.recorder.add(record)
-            self.recorder.set_stats(self.input_stats())
+        if ahead:
+            self._ahead = record
+        else:
+            self._record(record)
         for observer in self.observers:
             try:
                 observer(record)
             except Exception:  # a viewer's trouble must not stop the dance
                 log.exception("observer failed")
         return record
+
+    def _record_carried_on(self, ahead: UnitResult) -> None:
+        lead = self.engine.extrapolate(ahead.lead)
+        self._record(replace(ahead, lead=lead, held=np.ones(len(lead), bool)))
+
+    def _record(self, record: UnitResult) -> None:
+        if self.recorder is not None:
+            self.recorder.add(record)
+            self.recorder.set_stats(self.input_stats())
 
     # ---- numbers --------------------------------------------------------------------------
     def dropped_inputs(self) -> int:

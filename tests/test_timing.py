@@ -45,6 +45,9 @@ class FakeClock:
 class StubEngine:
     """StreamEngine's interface without torch: the partner is the lead 0.8 m to its side."""
 
+    forecast = False
+    opening = None
+
     def __init__(self, clock: FakeClock, compute, dead_after: float | None = None) -> None:
         self.cfg = SimpleNamespace(fps=FPS, unit_frames=F)
         self.controls = Controls()
@@ -67,6 +70,23 @@ class StubEngine:
         self.k += 1
         partner = np.asarray(lead, np.float32) + np.float32([0.8, 0.0, 0.0])
         return UnitResult(self.k, False, seconds * 1000.0, "full", lam=0.5, steps=4, partner=partner)
+
+
+class ForecastStub(StubEngine):
+    """A forecasting engine's interface: each step gives the next unit's partner (the lead's last
+    pose carried on), and the first step also the first unit's (`opening`)."""
+
+    forecast = True
+
+    def step(self, lead, music=None) -> UnitResult:
+        first = self.k == 0
+        result = super().step(lead, music)
+        if first:
+            self.opening = result
+        return replace(result, partner=self.extrapolate(lead) + np.float32([0.8, 0.0, 0.0]))
+
+    def extrapolate(self, lead):
+        return np.repeat(np.asarray(lead[-1:], np.float32), len(lead), axis=0)
 
 
 def sway(t: np.ndarray | float) -> np.ndarray:
@@ -92,6 +112,7 @@ class Sim:
         seed: int = 0,
         min_margin_s: float = 0.01,
         loop_s: float | None = None,
+        forecast: bool = False,
     ) -> None:
         rng = np.random.default_rng(seed)
         self.clock = FakeClock()
@@ -106,7 +127,7 @@ class Sim:
         self.delays: list[tuple[float, float, float]] = []  # frames captured in [a, b) arrive at c
         self.engine_dead_at = math.inf
         compute = compute or (lambda k: 0.020 + 0.010 * rng.random())
-        self.engine = StubEngine(self.clock, compute)
+        self.engine = (ForecastStub if forecast else StubEngine)(self.clock, compute)
         self.handler = InputHandler(clock=self.clock)
         self.sent: list[tuple[float, bytes]] = []
         self.sender = PartnerSender(
@@ -304,6 +325,19 @@ def test_steady_latency_is_one_unit_plus_compute():
     assert sim.sender.late_frames == 0 and sim.sender.bridged_frames == 0
     gaps = np.diff([f[0] for f in sim.frames()][30:])
     assert np.percentile(np.abs(gaps - 1 / FPS), 99) < 0.012  # paced at the model rate
+
+
+def test_forecasting_sends_the_partner_of_an_instant_with_the_lead_of_it():
+    sim = Sim(duration=20.0, forecast=True).stream(0.0, 20.0).run()
+    check_order(sim)
+    lat = window(sim, SETTLED, 20.0)
+    # a unit sent while the lead dances it: compute + margin - the one frame the push beats it by
+    assert abs(np.median(lat)) < 0.040 and np.percentile(np.abs(lat), 99) < 0.120, np.median(lat)
+    assert sim.sender.late_frames <= F  # only the opening unit, made the lagged way, went out late
+    gaps = np.diff([f[0] for f in sim.frames()][30:])
+    assert np.percentile(np.abs(gaps - 1 / FPS), 99) < 0.012  # paced as the lagged stream is
+    numbers = [u.index for u in sim.pushed if u.mode != WAITING]
+    assert numbers == list(range(len(numbers)))  # every unit once, in order
 
 
 def test_after_a_stall_latency_is_back_within_two_units():

@@ -109,4 +109,7 @@ class OscSource(LiveSource):
     def on_status(self, status: UnitResult) -> None:
         """`/engine/status`: lambda, whether the current unit is aligned, the music's tempo."""
         tempo = status.tempo_bpm if math.isfinite(status.tempo_bpm) else None
-        self.update(lam=status.lam, aligned=status.aligned, tempo_bpm=tempo)
+        error = (
+            status.forecast_error_mm if status.forecast and math.isfinite(status.forecast_error_mm) else None
+        )
+        self.update(lam=status.lam, aligned=status.aligned, tempo_bpm=tempo, forecast_error_mm=error)

@@ -46,6 +46,7 @@ class ViewState:
     time: float | None = None  # seconds
     latency_ms: float | None = None
     tempo_bpm: float | None = None  # the music's tracked tempo, live
+    forecast_error_mm: float | None = None  # live, forecasting: the last forecast's error
     paused: bool = False
     note: str = ""  # extra overlay text, e.g. "follow"
 
@@ -72,6 +73,8 @@ class ViewState:
             second.append(f"latency {self.latency_ms:.0f} ms")
         if self.tempo_bpm is not None:
             second.append(f"{self.tempo_bpm:.0f} BPM")
+        if self.forecast_error_mm is not None:
+            second.append(f"forecast {self.forecast_error_mm:.0f} mm")
         if self.aligned:
             second.append("aligned")
         if self.paused:

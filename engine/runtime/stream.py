@@ -148,8 +148,8 @@ class StreamEngine:
         self.music.append(music)  # the music of the unit to come is not here yet: the last unit's
         self.aligned.append(self.schedule.next(ctl.lam))
         self._ahead = self._decode_lead_newest()
-        result = self._partner_unit(ctl, steps, mode, self._extrapolate(lead_unit), lead_idx, started)
-        return replace(result, forecast_error_mm=error_mm)
+        result = self._partner_unit(ctl, steps, mode, self.extrapolate(lead_unit), lead_idx, started)
+        return replace(result, forecast=True, forecast_error_mm=error_mm)
 
     def _partner_unit(self, ctl, steps, mode, lead_world, lead_idx, started) -> UnitResult:
         """Generate, snap, decode and place the window's newest unit."""
@@ -209,7 +209,7 @@ class StreamEngine:
         real = body(self.model.lead_as_partner(np.concatenate([self._last_lead[-1:], lead_unit]))[1:])
         return float(1000.0 * np.linalg.norm(self._ahead - real, axis=-1).mean())
 
-    def _extrapolate(self, lead_unit: np.ndarray) -> np.ndarray:
+    def extrapolate(self, lead_unit: np.ndarray) -> np.ndarray:
         """The lead over the next unit, for placing a forecast partner: its last pose carried on
         at its last unit's mean floor velocity."""
         f = len(lead_unit)

@@ -38,9 +38,8 @@ class UnitResult:
     held: np.ndarray | None = None  # (f,) bool: the lead had stopped, its last pose held (live)
     music: np.ndarray | None = None  # (f, MUSIC_DIM) features the unit was generated with
     tempo_bpm: float = math.nan  # the music's tempo as the streaming beat tracker follows it (live)
-    forecast_error_mm: float = (
-        math.nan
-    )  # forecasting: how far the last forecast lead unit was from the real one
+    forecast: bool = False  # made a unit ahead, from the lead's forecast codes
+    forecast_error_mm: float = math.nan  # forecasting: the last forecast lead unit's error
     partner_codes: tuple[int, int] | None = None  # (upper, lower) code indices
     lead_codes: tuple[int, int] | None = None
     # live timing, on this machine's monotonic clock (NaN offline): when the lead data that

@@ -125,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
         f"offline generation: {rtf['realtime_factor']:.1f}x real time "
         f"({rtf['seconds_per_minute']:.1f} s per minute of motion, median of {rtf['runs']})"
     )
-    e2e = None
+    e2e = e2e_forecast = None
     if not args.no_e2e:
         live_args = ["--checkpoint", str(args.checkpoint or DEFAULT_MODEL), "--threads", str(args.threads)]
         e2e = end_to_end(
@@ -139,6 +139,21 @@ def run(args: argparse.Namespace) -> int:
             f"{e2e['pacing_jitter_p99_abs_ms']:.1f} ms; {e2e['partner_frames']} frames in order: "
             f"{e2e['in_order']}; dany live peak memory {e2e['live_peak_rss_mb'] or float('nan'):.0f} MB"
         )
+        e2e_forecast = end_to_end(
+            args.take,
+            seconds=4 if quick else 20,
+            rate=60.0,
+            live_args=[*live_args, "--forecast"],
+            fps=model.cfg.fps,
+        )
+        print(
+            f"end to end, --forecast: latency median {e2e_forecast['latency_median_ms']:.0f} ms "
+            f"(either way: median {e2e_forecast['latency_abs_median_ms']:.0f} ms, p99 "
+            f"{e2e_forecast['latency_abs_p99_ms']:.0f} ms); pacing jitter median "
+            f"{e2e_forecast['pacing_jitter_median_abs_ms']:.1f} ms, p99 "
+            f"{e2e_forecast['pacing_jitter_p99_abs_ms']:.1f} ms; {e2e_forecast['partner_frames']} frames "
+            f"in order: {e2e_forecast['in_order']}"
+        )
     print(
         "warm-up excluded: the window filled first, then 3 untimed units per configuration (for the "
         "paper configuration 1, none with --quick); 16 frames end to end"
@@ -150,6 +165,7 @@ def run(args: argparse.Namespace) -> int:
         "paper_configuration": paper,
         "offline": rtf,
         "end_to_end": e2e,
+        "end_to_end_forecast": e2e_forecast,
     }
     if args.json:
         args.json.write_text(json.dumps(result, indent=2))

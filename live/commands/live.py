@@ -124,6 +124,12 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     p.add_argument("--record", type=Path, metavar="OUT.npz", help="record the session (appended every 2 s)")
     p.add_argument("--view", action="store_true", help="open a window with the couple dancing")
+    p.add_argument(
+        "--forecast",
+        action="store_true",
+        help="send each unit's partner while the lead dances it, from the lead's forecast codes: a unit "
+        "(267 ms) less latency, the partner made from a guess of the lead (docs/design.md)",
+    )
     p.add_argument("--duration", type=float, metavar="S", help="end the session after S seconds")
     p.add_argument("--quiet", action="store_true", help="no status line per second")
     add_model_options(p)
@@ -343,8 +349,10 @@ def _view_source(fps: float, unit_frames: int):
             record, shown = unit
             elapsed = time.monotonic() - shown
             j = min(max(int(elapsed * fps), 0), unit_frames - 1)
-            # Lead frame j arrived about (7 - j) frames before the unit was ready.
-            latency = 1000.0 * (elapsed + (unit_frames - 1 - j) / fps)
+            # Lagged: lead frame j arrived about (7 - j) frames before the unit was ready; a
+            # forecast unit is ready about a frame before its lead frame 0 arrives.
+            ahead = (j + 1) / fps if record.forecast else -(unit_frames - 1 - j) / fps
+            latency = 1000.0 * (elapsed - ahead)
             return ViewState(
                 lead=record.lead[j],
                 partner=record.partner[j],
@@ -353,6 +361,10 @@ def _view_source(fps: float, unit_frames: int):
                 frame=int(record.frames[j]),
                 time=float(record.times[j]),
                 latency_ms=latency,
+                tempo_bpm=record.tempo_bpm if math.isfinite(record.tempo_bpm) else None,
+                forecast_error_mm=(
+                    record.forecast_error_mm if math.isfinite(record.forecast_error_mm) else None
+                ),
                 note="" if record.mode == "full" else record.mode,
             )
 
@@ -484,7 +496,12 @@ def run(args: argparse.Namespace) -> int:
     model = load_model(args)
     fps, unit_frames = model.cfg.fps, model.cfg.unit_frames
     engine = StreamEngine(
-        model, controls, seed=args.seed, deadline_ms=1000.0 * unit_frames / fps, device=args.device
+        model,
+        controls,
+        seed=args.seed,
+        deadline_ms=1000.0 * unit_frames / fps,
+        device=args.device,
+        forecast=args.forecast,
     )
     view = _view_source(fps, unit_frames) if args.view else None
     receiver = OscReceiver(host, port, allow=allow)
