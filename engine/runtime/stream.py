@@ -30,6 +30,9 @@ from dany.engine.runtime.controls import Controls
 from dany.engine.runtime.unit import UnitResult
 
 
+FORECASTERS = ("repeat", "dpgd")  # how a forecasting engine guesses the lead's next unit
+
+
 @dataclass
 class Window:
     """A step's view of the sliding window: n units, tokens (1, 2n, C), upper units first."""
@@ -59,8 +62,12 @@ class StreamEngine:
         device: str | torch.device = "cpu",
         batch_guidance: bool = True,
         forecast: bool = False,
+        forecaster: str = "repeat",
     ) -> None:
         self.forecast = forecast  # each step makes the next unit's partner (docs/design.md, Forecast)
+        if forecaster not in FORECASTERS:
+            raise ValueError(f"forecaster must be one of {', '.join(FORECASTERS)}, got {forecaster!r}")
+        self.forecaster = forecaster
         self.batch_guidance = batch_guidance  # False: one forward per condition variant (benchmarks)
         self.model = model.eval().to(device)
         self.device = torch.device(device)
@@ -178,8 +185,10 @@ class StreamEngine:
         return result
 
     def _forecast_lead(self, ctl: Controls) -> torch.Tensor:
-        """The lead's next unit (2, C) tokens: DPGD fills the newest unit of the lead's window,
-        its past known (DPGD learnt exactly that on single dancers' code windows)."""
+        """The lead's next unit (2, C) tokens, by `forecaster`: "repeat" (the lead's last unit again)
+        or "dpgd" (DPGD fills the newest unit of the lead's window, its past known)."""
+        if self.forecaster == "repeat":
+            return self.lead_tokens[-1].clone()
         n = len(self.lead_tokens) + 1
         units = torch.stack([*list(self.lead_tokens)[-(n - 1) :], torch.zeros_like(self.lead_tokens[-1])])
         units = units[-self.cfg.window_units :]
