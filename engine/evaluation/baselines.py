@@ -37,13 +37,14 @@ from dany.engine.runtime.stream import StreamEngine, Window
 def place(model: DanyModel, poses: np.ndarray, lead: np.ndarray, *, unit: int | None = None) -> np.ndarray:
     """Model frames (T, 25, 3) stood where the stream engine stands the partner for this lead.
 
-    The engine's own Placer; with `unit`, also its seam blending at every unit join.
+    The engine's own Placer. With `unit` (units cut from different sequences), the frames
+    are first joined by `SeamBlender` at every unit seam, in the model frame, so the
+    placement plants the feet of the joined motion.
     """
-    world = Placer(model.placement, model.cfg.fps)(poses, lead)
-    if unit is None:
-        return world
-    blender = SeamBlender()
-    return np.concatenate([blender(world[k : k + unit]) for k in range(0, len(world), unit)])
+    if unit is not None:
+        blender = SeamBlender()
+        poses = np.concatenate([blender(poses[k : k + unit]) for k in range(0, len(poses), unit)])
+    return Placer(model.placement, model.cfg.fps)(poses, lead)
 
 
 def lead_target(model: DanyModel, lead: np.ndarray) -> np.ndarray:

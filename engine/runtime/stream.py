@@ -3,8 +3,9 @@
 Each step takes one complete unit of lead frames (and its music features, if any):
 encode the lead unit, decide aligned or not (the streaming lambda rule), pre-fill
 with DPGD and refine with DMTD under composed guidance over a sliding window whose
-older partner units are held fixed, decode, place the partner and blend the unit
-boundary. Offline generation runs this same engine over a recorded lead.
+older partner units are held fixed, decode with the causal decoder's history (which
+joins the units) and place the partner. Offline generation runs this same engine over
+a recorded lead.
 """
 
 from __future__ import annotations
@@ -22,13 +23,11 @@ from dany.engine.model.diffusion import cosine_alphas_cumprod, ddim_timesteps, i
 from dany.engine.model.guidance import compose
 from dany.engine.model.lam import LambdaSchedule
 from dany.engine.model.tokens import history_mask, newest, newest_mask, to_tokens, token_mask
-from dany.engine.motion.blend import SeamBlender
 from dany.engine.motion.placement import Placer
 from dany.engine.motion.pose import body
 from dany.engine.motion.skeleton import PELVIS
 from dany.engine.runtime.controls import Controls
 from dany.engine.runtime.unit import UnitResult
-
 
 FORECASTERS = ("repeat", "dpgd")  # how a forecasting engine guesses the lead's next unit
 
@@ -101,7 +100,6 @@ class StreamEngine:
         self.music: deque[np.ndarray | None] = deque(maxlen=w)
         self.aligned: deque[bool] = deque(maxlen=w)
         self.placer = Placer(self.model.placement, self.cfg.fps)
-        self.blender = SeamBlender()
         self.fallback_steps: int | None = None
         self._ahead: np.ndarray | None = None  # the forecast lead unit's decoded body, until it arrives
         self._last_lead: np.ndarray | None = None
@@ -319,7 +317,7 @@ class StreamEngine:
         f = self.cfg.unit_frames
         vectors = torch.stack(list(self.partner_vectors))[None]  # (1, n, 2, C)
         poses = self.model.vqvae.decode(vectors)[0, -f:].cpu().numpy()  # (8, 25, 3) model frames
-        return self.blender(self.placer(poses, lead_world))
+        return self.placer(poses, lead_world)
 
     def _adapt(self, compute_ms: float, wanted: int, ran: int) -> None:
         """After a unit over the deadline, run fewer steps; earn them back when there is room."""
