@@ -155,9 +155,8 @@ def contact_sheet(
 ) -> tuple[int, int]:
     """A PNG grid: one row per (label, clip), one column per frame, each tile framed on its couple.
 
-    Every row keeps the camera side of its own first clip's couple, so rows of the same
-    lead (a real follower and a generated partner) are seen from the same place.
-    Returns the sheet's (width, height).
+    Each tile looks at its couple from the side (across the line between the two), so
+    neither dancer hides the other. Returns the sheet's (width, height).
     """
     import imageio.v3 as iio
 
@@ -165,11 +164,11 @@ def contact_sheet(
     sheet = np.zeros((h * len(rows), w * len(frames), 3), np.uint8)
     with Offscreen(tile, ctx=ctx) as off:
         aspect = w / h
-        yaw = side_yaw(rows[0][1].lead, rows[0][1].partner)
         for r, (label, clip) in enumerate(rows):
             for c, i in enumerate(frames):
                 state = clip.state(i, note=label)
-                off.camera.yaw = yaw
+                partner = None if state.partner is None else state.partner[None]
+                off.camera.yaw = side_yaw(state.lead[None], partner)
                 points = state.points()
                 if len(points):
                     off.camera.frame(points, aspect, margin=1.3)

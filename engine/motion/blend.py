@@ -17,7 +17,7 @@ class SeamBlender:
     a seam, and a longer fade spreads the correction's acceleration thinner.
     """
 
-    def __init__(self, fade_frames: int = 16, acceleration_carry: float = 0.5) -> None:
+    def __init__(self, fade_frames: int = 8, acceleration_carry: float = 0.5) -> None:
         if fade_frames < 2:
             raise ValueError(f"fade_frames must be at least 2, got {fade_frames}")
         self.fade_frames = fade_frames
