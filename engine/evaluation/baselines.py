@@ -26,16 +26,24 @@ from dany.engine.evaluation.metrics import canonical_pose
 from dany.engine.model.danymodel import DanyModel
 from dany.engine.motion.blend import SeamBlender
 from dany.engine.motion.placement import Placer
-from dany.engine.motion.pose import root_xz, to_model, to_world, turn_root_motion, wrap
-from dany.engine.motion.skeleton import heading, mirror
+from dany.engine.motion.pose import to_model, turn_root_motion
+from dany.engine.motion.skeleton import mirror
 from dany.engine.motion.take import Take
 from dany.engine.runtime import offline
 from dany.engine.runtime.controls import Controls
 from dany.engine.runtime.stream import StreamEngine, Window
 
 
-def place(model: DanyModel, poses: np.ndarray, lead: np.ndarray) -> np.ndarray:
-    """Model frames (T, 25, 3) stood where the stream engine stands the partner for this lead."""
+def place(model: DanyModel, poses: np.ndarray, lead: np.ndarray, *, unit: int | None = None) -> np.ndarray:
+    """Model frames (T, 25, 3) stood where the stream engine stands the partner for this lead.
+
+    The engine's own Placer. With `unit` (units cut from different sequences), the frames
+    are first joined by `SeamBlender` at every unit seam, in the model frame, so the
+    placement plants the feet of the joined motion.
+    """
+    if unit is not None:
+        blender = SeamBlender()
+        poses = np.concatenate([blender(poses[k : k + unit]) for k in range(0, len(poses), unit)])
     return Placer(model.placement, model.cfg.fps)(poses, lead)
 
 
@@ -68,16 +76,12 @@ class NearestNeighbour:
     """Retrieval of real partner units from training pairs by the closest lead unit.
 
     Keys are the training leads' heading-normalised root-relative poses over every
-    unit-long window (all frame offsets). Values are the partner's body over the same
-    window and where it stood and faced relative to its own lead (offset in the lead's
-    heading frame, relative heading): a retrieved unit is stood in that relation to
-    the new lead, so retrieval copies the real pairs' spacing as well as their moves.
-    Unit seams are blended (`SeamBlender`), since the units come from different takes.
+    unit-long window (all frame offsets); values the partner's model frames (its own
+    steps and turns) over the same window; the engine's placement stands them.
     """
 
     keys: np.ndarray  # (M, F * 72) canonical lead poses
-    values: np.ndarray  # (M, F, 25, 3) partner model frames (the body rows are used)
-    relation: np.ndarray  # (M, F, 3) partner pelvis offset (lateral, forward) and relative heading
+    values: np.ndarray  # (M, F, 25, 3) partner model frames
     unit: int
 
     @classmethod
@@ -86,35 +90,23 @@ class NearestNeighbour:
 
         Solo takes are skipped.
         """
-        keys, values, relation = [], [], []
+        keys, values = [], []
         for take in takes:
             if take.partner is None or len(take) < unit:
                 continue
-            lead, partner = take.lead.astype(np.float64), take.partner.astype(np.float64)
-            canon = canonical_pose(lead).reshape(len(take), -1)
-            frames = to_model(partner, take.fps)
-            h = heading(lead)
-            off = root_xz(partner) - root_xz(lead)
-            lateral = off[:, 0] * np.cos(h) - off[:, 1] * np.sin(h)
-            forward = off[:, 0] * np.sin(h) + off[:, 1] * np.cos(h)
-            rel = np.stack([lateral, forward, wrap(heading(partner) - h)], axis=-1)
+            canon = canonical_pose(take.lead.astype(np.float64)).reshape(len(take), -1)
+            rel = to_model(take.partner.astype(np.float64), take.fps)
             for s in range(len(take) - unit + 1):
                 keys.append(canon[s : s + unit].reshape(-1))
-                values.append(frames[s : s + unit])
-                relation.append(rel[s : s + unit])
+                values.append(rel[s : s + unit])
         if not keys:
             raise ValueError(
                 "nearest-neighbour retrieval needs at least one training pair of one unit or more"
             )
-        return cls(
-            np.stack(keys).astype(np.float32),
-            np.stack(values).astype(np.float32),
-            np.stack(relation).astype(np.float32),
-            unit,
-        )
+        return cls(np.stack(keys).astype(np.float32), np.stack(values).astype(np.float32), unit)
 
     def __call__(self, model: DanyModel, lead: np.ndarray) -> np.ndarray:
-        """The retrieved partner (T, 24, 3) for a lead, unit by unit, stood as retrieved, seams blended."""
+        """The retrieved partner (T, 24, 3) for a lead, unit by unit, seams blended, placed."""
         u = self.unit
         n_units = -(-len(lead) // u)
         pad = n_units * u - len(lead)
@@ -123,16 +115,8 @@ class NearestNeighbour:
         key_sq = (self.keys**2).sum(1)
         # |q - k|^2 up to the query's own norm, which does not change the argmin
         nearest = np.argmin(key_sq[None] - 2.0 * canon @ self.keys.T, axis=1)
-        frames = self.values[nearest].reshape(n_units * u, *self.values.shape[2:])
-        rel = self.relation[nearest].reshape(n_units * u, 3).astype(np.float64)
-        h = heading(lead_p.astype(np.float64))
-        lateral, forward = rel[:, 0], rel[:, 1]
-        x = lateral * np.cos(h) + forward * np.sin(h)
-        z = -lateral * np.sin(h) + forward * np.cos(h)
-        world = to_world(frames, root_xz(lead_p) + np.stack([x, z], axis=-1), h + rel[:, 2])
-        blender = SeamBlender()
-        world = np.concatenate([blender(world[k : k + u]) for k in range(0, len(world), u)])
-        return world[: len(lead)].astype(np.float32)
+        poses = self.values[nearest].reshape(n_units * u, *self.values.shape[2:])
+        return place(model, poses, lead_p, unit=u)[: len(lead)]
 
 
 @torch.no_grad()
