@@ -327,6 +327,8 @@ def test_control_flood_is_coalesced_and_the_engine_applies_one_change_per_knob_p
     """27k /ctl/lambda a second (out of range, so clamped) while the lead streams."""
 
     class Engine:
+        forecast = False  # the lagged engine's interface
+
         def __init__(self) -> None:
             from dany.engine.model.danymodel import ModelConfig
             from dany.engine.runtime.controls import Controls
