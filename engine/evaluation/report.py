@@ -277,16 +277,10 @@ def plot_lambda(results: dict, out_dir: str | Path) -> list[str]:
         values = [v for line in ax.get_lines() for v in line.get_ydata() if v > 0]
         if values and max(values) > 100 * min(values):  # a random baseline can sit orders of magnitude off
             ax.set_yscale("log")
-        ax.set_xlabel("lambda")
-        ax.set_ylabel(titles[metric])
-        ax.set_title(f"{titles[metric]} against lambda")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-        fig.tight_layout()
-        name = f"lambda_{metric}.png"
-        fig.savefig(out_dir / name, dpi=100)
-        plt.close(fig)
-        names.append(name)
+        title = titles[metric]
+        names.append(
+            _save(fig, ax, "lambda", title, f"{title} against lambda", out_dir / f"lambda_{metric}.png")
+        )
     return names
 
 
@@ -313,15 +307,16 @@ def plot_partner(results: dict, out_dir: str | Path) -> list[str]:
             style = "o-" if method == "dany" else (".-" if method == "real_partner" else ".--")
             ax.plot(range(len(a)), a, style, label=LABELS[method])
     ax.axhline(1.0, color="grey", lw=0.5)
-    ax.set_xlabel("frame within the unit (0 = first frame after a seam)")
-    ax.set_ylabel("acceleration / median phase")
-    ax.set_title(f"Acceleration per phase of the unit (lambda {lam:g})")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out_dir / "seams.png", dpi=100)
-    plt.close(fig)
-    names.append("seams.png")
+    names.append(
+        _save(
+            fig,
+            ax,
+            "frame within the unit (0 = first frame after a seam)",
+            "acceleration / median phase",
+            f"Acceleration per phase of the unit (lambda {lam:g})",
+            out_dir / "seams.png",
+        )
+    )
 
     fig, ax = plt.subplots(figsize=(5, 3.5))
     for method in order:
@@ -331,13 +326,29 @@ def plot_partner(results: dict, out_dir: str | Path) -> list[str]:
         style = "-" if method in ("dany", "real_partner") else "--"
         ax.plot(centres, share, style, label=LABELS[method], lw=2 if method == "dany" else 1)
     ax.axvline(0.15, color="red", lw=0.8, ls=":", label="overlap (0.15 m)")
-    ax.set_xlabel("torso distance to the lead (m, horizontal)")
-    ax.set_ylabel("share of frames")
-    ax.set_title(f"Couple spacing (lambda {lam:g})")
+    names.append(
+        _save(
+            fig,
+            ax,
+            "torso distance to the lead (m, horizontal)",
+            "share of frames",
+            f"Couple spacing (lambda {lam:g})",
+            out_dir / "spacing.png",
+        )
+    )
+    return names
+
+
+def _save(fig, ax, xlabel: str, ylabel: str, title: str, path: Path) -> str:
+    """Label, grid and legend a plot, write it as a PNG and close it; returns its file name."""
+    import matplotlib.pyplot as plt
+
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(out_dir / "spacing.png", dpi=100)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
-    names.append("spacing.png")
-    return names
+    return path.name
