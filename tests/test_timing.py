@@ -340,6 +340,18 @@ def test_forecasting_sends_the_partner_of_an_instant_with_the_lead_of_it():
     assert numbers == list(range(len(numbers)))  # every unit once, in order
 
 
+def test_forecasting_through_a_rest_numbers_every_unit_once_and_resumes_on_time():
+    sim = Sim(duration=19.0, forecast=True).stream(0.0, 8.0).stream(12.0, 19.0).run()
+    check_order(sim)
+    numbers = [u.index for u in sim.pushed]
+    assert numbers == sorted(set(numbers))  # lead, waiting and forecast units: each number once
+    assert any(u.mode == WAITING for u in sim.pushed)
+    sends = np.array([f[0] for f in sim.frames()])
+    assert np.diff(sends[sends > 1.0]).max() < 1.6 / FPS  # frames at the model rate throughout
+    after = window(sim, 12.0 + 2 * UNIT_S, 19.0)
+    assert abs(np.median(after) - steady(sim, SETTLED, 8.0)) < 0.012
+
+
 def test_after_a_stall_latency_is_back_within_two_units():
     """A 0.8 s stall of the whole process: it used to leave the latency at +750 ms for good."""
     sim = Sim(duration=20.0).stream(0.0, 20.0).stall(10.0, 0.8).run()
