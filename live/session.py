@@ -436,6 +436,11 @@ class LiveSession:
         if ahead:
             self._ahead = record
         else:
+            if self._ahead is not None and record.index > self._ahead.index:
+                # a later unit (waiting: the lead has stopped) goes out: the lead of the unit sent
+                # ahead is not coming, so it is recorded first, with the lead carried on
+                self._record_carried_on(self._ahead)
+                self._ahead = None
             self._record(record)
         for observer in self.observers:
             try:

@@ -340,9 +340,31 @@ def test_forecasting_sends_the_partner_of_an_instant_with_the_lead_of_it():
     assert numbers == list(range(len(numbers)))  # every unit once, in order
 
 
+class ListRecorder:
+    """The recorder's interface, keeping the units it is given in order."""
+
+    def __init__(self) -> None:
+        self.units: list[UnitResult] = []
+
+    def add(self, unit: UnitResult) -> None:
+        self.units.append(unit)
+
+    def note(self, text: str) -> None:
+        pass
+
+    def set_stats(self, stats: dict) -> None:
+        pass
+
+
 def test_forecasting_through_a_rest_numbers_every_unit_once_and_resumes_on_time():
-    sim = Sim(duration=19.0, forecast=True).stream(0.0, 8.0).stream(12.0, 19.0).run()
+    sim = Sim(duration=19.0, forecast=True).stream(0.0, 8.0).stream(12.0, 19.0)
+    sim.session.recorder = recorder = ListRecorder()
+    sim.run()
     check_order(sim)
+    sim.session.finish()  # the end of the session records the last unit sent ahead
+    recorded = [u.index for u in recorder.units]
+    assert recorded == sorted(set(recorded))  # recorded in order, each once, units sent ahead too
+    assert set(recorded) == {u.index for u in sim.pushed}
     numbers = [u.index for u in sim.pushed]
     assert numbers == sorted(set(numbers))  # lead, waiting and forecast units: each number once
     assert any(u.mode == WAITING for u in sim.pushed)
