@@ -126,3 +126,18 @@ def test_training_variants_warp_each_take_under_every_soundtrack_and_cache_them(
     monkeypatch.setattr(variants, "music_features", no_features)
     again = variants.training_variants([take], [KICK], tmp_path, cfg)
     np.testing.assert_array_equal(again[2].music, out[2].music)
+
+
+def test_a_recording_without_beats_is_a_one_line_error_naming_it(tmp_path):
+    import soundfile as sf
+
+    from dany.engine.errors import AudioError
+    from dany.engine.training.variants import training_variants
+
+    silent = tmp_path / "silence.wav"
+    sf.write(silent, np.zeros(3 * SR, np.float32), SR)
+    with pytest.raises(AudioError, match="too few"):
+        TrackBeats.track(np.zeros(3 * SR, np.float32), SR)
+    lead = np.zeros((200, 24, 3), np.float32)
+    with pytest.raises(AudioError, match=f"^{silent}: "):
+        training_variants([Take("t", lead, FPS, lead)], [silent], None)

@@ -115,7 +115,7 @@ def load_audio(path: str | Path, sample_rate: int) -> np.ndarray:
                 warnings.simplefilter("ignore")
                 audio, rate = librosa.load(path, sr=None, mono=True)
         except Exception as exc:  # audioread and its backends raise many unrelated types
-            raise AudioError(f"{path}: cannot decode audio ({exc})") from exc
+            raise AudioError(f"{path}: cannot decode audio ({str(exc) or type(exc).__name__})") from exc
     if audio.size == 0:
         raise AudioError(f"{path}: no audio samples")
     if rate != sample_rate:

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import librosa
 import numpy as np
 
+from dany.engine.errors import AudioError
 from dany.engine.music.beatgrid import BeatGrid
 
 
@@ -32,7 +33,7 @@ class TrackBeats:
         tempo, beats = librosa.beat.beat_track(y=audio, sr=sample_rate, units="time")
         beats = np.asarray(beats, dtype=np.float64)
         if len(beats) < 8:
-            raise ValueError("the recording has too few beats to fit to a dance")
+            raise AudioError(f"{len(beats)} beats found: too few to fit the recording to a dance")
         bpm = 60.0 / float(np.median(np.diff(beats)))
         del tempo  # the median beat spacing is the tempo the stretch must match
         return cls(np.asarray(audio, np.float32), sample_rate, bpm, beats)

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dany.engine.errors import AudioError
 from dany.engine.motion.take import Take
 from dany.engine.motion.timewarp import warp_take
 from dany.engine.music.beatgrid import beat_grid, render_percussion
@@ -49,6 +50,14 @@ def _soundtracks(take: Take, tracks: Sequence[TrackBeats], rng: np.random.Genera
     return out
 
 
+def _track(path: str | Path, rate: int) -> TrackBeats:
+    try:
+        return TrackBeats.track(load_audio(path, rate), rate)
+    except AudioError as exc:
+        message = str(exc)
+        raise AudioError(message if message.startswith(str(path)) else f"{path}: {message}") from exc
+
+
 def training_variants(
     takes: Sequence[Take],
     tracks: Sequence[str | Path],
@@ -65,7 +74,7 @@ def training_variants(
         cache_file = cache / f"music-variants-{key}.npz"
     stored = dict(np.load(cache_file)) if cache_file is not None and cache_file.exists() else {}
     rate = MusicConfig(fps=int(round(takes[0].fps))).sample_rate if takes else 24000
-    beats = [TrackBeats.track(load_audio(p, rate), rate) for p in tracks] if tracks else []
+    beats = [_track(p, rate) for p in tracks]
     out: list[Take] = []
     new = {}
     jobs = [(take, r) for take in takes for r in cfg.time_warps]
