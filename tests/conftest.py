@@ -1,4 +1,5 @@
-"""Shared fixtures: a tiny model trained for a few steps on two real CMU takes."""
+"""Shared fixtures and helpers: a tiny model trained for a few steps on two real CMU takes, OSC packets,
+the one-line-error check."""
 
 from __future__ import annotations
 
@@ -6,6 +7,9 @@ from pathlib import Path
 
 import pytest
 import torch
+from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
+from pythonosc.osc_message import OscMessage
+from pythonosc.osc_message_builder import OscMessageBuilder
 
 from dany.engine.model.danymodel import ModelConfig
 from dany.engine.model.denoiser import DenoiserConfig
@@ -15,6 +19,34 @@ from dany.engine.training.pipeline import PipelineConfig, prepare_data, run_stag
 
 ROOT = Path(__file__).resolve().parent.parent
 CMU = ROOT / "data" / "cmu_salsa"
+
+
+def osc_message(address: str, *args) -> bytes:
+    """One OSC message (argument types as python-osc infers them: float -> f, int -> i, str -> s)."""
+    builder = OscMessageBuilder(address)
+    for a in args:
+        builder.add_arg(a)
+    return builder.build().dgram
+
+
+def osc_bundle(*messages: bytes) -> bytes:
+    """An immediate OSC bundle of messages."""
+    builder = OscBundleBuilder(IMMEDIATELY)
+    for m in messages:
+        builder.add_content(OscMessage(m))
+    return builder.build().dgram
+
+
+def one_line_error(capsys, *needles: str) -> str:
+    """The command's stderr: one line, no traceback anywhere, holding every needle."""
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert "Traceback" not in captured.err + captured.out
+    for needle in needles:
+        assert needle in err, err
+    return err
+
 
 TINY_MODEL = ModelConfig(
     window_units=4,

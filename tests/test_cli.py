@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import one_line_error
 
 import dany
 from dany.engine.model.danymodel import DanyModel, ModelConfig
@@ -34,16 +35,6 @@ def model_file(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("cli_model") / "model.pt"
     DanyModel(TINY_MODEL).save(path)
     return path
-
-
-def one_line_error(capsys, *needles: str) -> str:
-    captured = capsys.readouterr()
-    err = captured.err.strip()
-    assert len(err.splitlines()) == 1, err
-    assert "Traceback" not in captured.err + captured.out
-    for needle in needles:
-        assert needle in err
-    return err
 
 
 def test_help_lists_every_subcommand(capsys):

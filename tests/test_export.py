@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import one_line_error
 
 from dany.engine.motion.files import load_take, read_bvh, save_take
 from dany.engine.motion.rotations import solve_rotations
@@ -44,16 +45,6 @@ def assert_close_where_rigid(back: np.ndarray, joints: np.ndarray) -> None:
     err = np.linalg.norm(back - joints, axis=-1)
     assert rigid.mean() > 0.5 and err[rigid].max() < 0.01, (rigid.mean(), err[rigid].max())
     assert np.median(err) < 0.001
-
-
-def one_line_error(capsys, *needles: str) -> str:
-    captured = capsys.readouterr()
-    err = captured.err.strip()
-    assert len(err.splitlines()) == 1, err
-    assert "Traceback" not in captured.err + captured.out
-    for needle in needles:
-        assert needle in err, err
-    return err
 
 
 def test_bvh_of_the_partner_reads_back_within_a_centimetre(couple, tmp_path, capsys):

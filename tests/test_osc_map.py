@@ -6,9 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
-from pythonosc.osc_message import OscMessage
-from pythonosc.osc_message_builder import OscMessageBuilder
+from conftest import osc_bundle, osc_message
 
 from dany.engine.errors import UserError
 from dany.engine.motion.landmarks import standing_mediapipe
@@ -20,23 +18,6 @@ from dany.live.osc_out import encode_joints
 MAPS = Path(__file__).resolve().parent.parent / "docs" / "osc-maps"
 J = {n: k for k, n in enumerate(JOINT_NAMES)}
 SRC = ("127.0.0.1", 40000)
-
-
-def message(address: str, *args) -> bytes:
-    b = OscMessageBuilder(address)
-    for a in args:
-        if isinstance(a, float):
-            b.add_arg(a, OscMessageBuilder.ARG_TYPE_FLOAT)
-        else:
-            b.add_arg(a)
-    return b.build().dgram
-
-
-def bundle(*messages: bytes) -> bytes:
-    b = OscBundleBuilder(IMMEDIATELY)
-    for m in messages:
-        b.add_content(OscMessage(m))
-    return b.build().dgram
 
 
 def assert_standing(joints: np.ndarray, height: float = 1.7) -> None:
@@ -55,7 +36,7 @@ def test_mediapipe_33_map_reads_one_message_per_frame():
     frames = []
     for k in range(3):
         coords = [float(v) for v in (world + [0.0, 0.0, 0.01 * k]).ravel()]
-        out = decoder(message("/mediapipe/pose", 100 + k, 0.5 + k / 30, *coords), 1.0, SRC)
+        out = decoder(osc_message("/mediapipe/pose", 100 + k, 0.5 + k / 30, *coords), 1.0, SRC)
         assert len(out) == 1 and isinstance(out[0], LeadFrame), out
         frames.append(out[0])
     assert [f.frame for f in frames] == [100, 101, 102]
@@ -68,7 +49,7 @@ def test_mediapipe_33_map_reads_one_message_per_frame():
 
 
 def ni_mate_frame(points: dict[str, tuple[float, float, float]]) -> list[bytes]:
-    return [message(f"/{name}", *map(float, p)) for name, p in points.items()]
+    return [osc_message(f"/{name}", *map(float, p)) for name, p in points.items()]
 
 
 def kinect_standing(x0: float = 0.0) -> dict[str, tuple[float, float, float]]:
@@ -114,9 +95,9 @@ def test_ni_mate_map_gathers_one_message_per_joint_into_frames():
 def test_ni_mate_frames_end_at_a_bundle_end_or_when_a_joint_comes_again():
     decoder = OscMapDecoder(load_osc_map(MAPS / "ni-mate.toml"))
     full = ni_mate_frame(kinect_standing())
-    assert all(isinstance(r, LeadFrame) for r in decoder(bundle(*full), 0.0, SRC))
+    assert all(isinstance(r, LeadFrame) for r in decoder(osc_bundle(*full), 0.0, SRC))
     # a bundle with some joints: the others keep their last place, the frame ends with the bundle
-    out = decoder(bundle(*full[:5]), 0.1, SRC)
+    out = decoder(osc_bundle(*full[:5]), 0.1, SRC)
     assert len(out) == 1 and isinstance(out[0], LeadFrame)
     # loose joints, then the first comes again: the frame before it is complete
     loose = [r for m in full[:6] + full[:1] for r in decoder(m, 0.2, SRC)]
@@ -128,19 +109,19 @@ def test_a_map_leaves_dany_s_own_addresses_working():
     joints = np.zeros((24, 3), np.float32)
     out = decoder(encode_joints("/lead/joints", 3, 0.1, joints), 0.0, SRC)
     assert isinstance(out[0], LeadFrame) and out[0].frame == 3
-    out = decoder(message("/ctl/lambda", 0.7), 0.0, SRC)
+    out = decoder(osc_message("/ctl/lambda", 0.7), 0.0, SRC)
     assert isinstance(out[0], Control) and out[0].value == pytest.approx(0.7)
-    assert decoder(message("/elsewhere", 1.0), 0.0, SRC)[0].reason == "unknown_address"
+    assert decoder(osc_message("/elsewhere", 1.0), 0.0, SRC)[0].reason == "unknown_address"
 
 
 @pytest.mark.parametrize(
     "dgram, reason",
     [
-        (message("/Left_Hand", 0.1, 0.2), "arity"),
-        (message("/Left_Hand", "a", 0.2, 0.3), "types"),
-        (message("/Left_Hand", float("inf"), 0.2, 0.3), "non_finite"),
-        (message("/Left_Hand", 40.0, 0.2, 0.3), "out_of_range"),
-        (message("/Left_Hand", 0.1, 0.2, 0.3)[:-3], "undecodable"),
+        (osc_message("/Left_Hand", 0.1, 0.2), "arity"),
+        (osc_message("/Left_Hand", "a", 0.2, 0.3), "types"),
+        (osc_message("/Left_Hand", float("inf"), 0.2, 0.3), "non_finite"),
+        (osc_message("/Left_Hand", 40.0, 0.2, 0.3), "out_of_range"),
+        (osc_message("/Left_Hand", 0.1, 0.2, 0.3)[:-3], "undecodable"),
         (b"\x00\x01garbage", "undecodable"),
     ],
 )
@@ -152,7 +133,7 @@ def test_bad_messages_are_counted_under_one_reason(dgram, reason):
 
 def test_a_frame_message_with_the_wrong_count_is_arity():
     decoder = OscMapDecoder(load_osc_map(MAPS / "mediapipe-33.toml"))
-    out = decoder(message("/mediapipe/pose", 1, 0.0, *([0.1] * 98)), 0.0, SRC)
+    out = decoder(osc_message("/mediapipe/pose", 1, 0.0, *([0.1] * 98)), 0.0, SRC)
     assert out[0].reason == "arity" and "101" in out[0].detail
 
 
@@ -177,7 +158,7 @@ def test_units_and_axes_convert():
     }
     base["joints"]["pelvis"] = "b"
     decoder = OscMapDecoder(parse_osc_map(base))
-    out = decoder(message("/p", 0.0, 0.0, 0.0, 100.0, 50.0, 20.0), 0.0, SRC)
+    out = decoder(osc_message("/p", 0.0, 0.0, 0.0, 100.0, 50.0, 20.0), 0.0, SRC)
     np.testing.assert_allclose(out[0].joints[J["pelvis"]], [-0.2, 0.5, 1.0], atol=1e-6)
 
 

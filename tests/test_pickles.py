@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import one_line_error
 
 from dany.engine.errors import MotionFormatError
 from dany.engine.motion.files import find_takes, load_pair, load_take, read_aist_m
@@ -67,14 +68,6 @@ def attack(tmp_path):
     assert probe.exists()
     yield files, marker
     assert not marker.exists(), "a planted pickle ran"
-
-
-def one_line_error(capsys, *needles: str) -> str:
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "Traceback" not in err, err
-    for needle in needles:
-        assert needle in err, err
-    return err
 
 
 def test_load_take_refuses_every_planted_file(attack):

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import osc_message
 
 from dany.engine.motion.skeleton import HEAD, JOINT_NAMES
 from dany.viewer.camera import Camera, Framer
@@ -304,15 +305,6 @@ def test_file_source_plays_by_the_clock_pauses_and_steps():
     assert src.latest().frame == 78 % 100
 
 
-def osc_packet(address: str, *args) -> bytes:
-    from pythonosc.osc_message_builder import OscMessageBuilder
-
-    builder = OscMessageBuilder(address=address)
-    for a in args:
-        builder.add_arg(a)
-    return builder.build().dgram
-
-
 def test_osc_source_keeps_the_latest_frames_and_reads_latency():
     from dany.viewer.osc_source import OscSource
 
@@ -324,11 +316,11 @@ def test_osc_source_keeps_the_latest_frames_and_reads_latency():
         src.dispatcher.call_handlers_for_packet(dgram, ("127.0.0.1", 1))
 
     # lead time 5.0 arrives at local 100.0; the partner frame for lead time 4.9 arrives at 100.05
-    send(osc_packet("/lead/joints", 7, 5.0, *lead.ravel().tolist()))
+    send(osc_message("/lead/joints", 7, 5.0, *lead.ravel().tolist()))
     now[0] = 100.05
-    send(osc_packet("/partner/joints", 6, 4.9, *partner.ravel().tolist()))
-    send(osc_packet("/engine/status", 3, True, 12.5, 0.25, 0, "extra"))
-    send(osc_packet("/lead/joints", 8, 5.0))  # malformed: dropped, not drawn
+    send(osc_message("/partner/joints", 6, 4.9, *partner.ravel().tolist()))
+    send(osc_message("/engine/status", 3, True, 12.5, 0.25, 0, "extra"))
+    send(osc_message("/lead/joints", 8, 5.0))  # malformed: dropped, not drawn
     state = src.latest()
     assert state.frame == 7 and state.time == 5.0
     np.testing.assert_allclose(state.lead, lead, atol=1e-6)
@@ -350,13 +342,13 @@ def test_osc_source_rejects_malformed_frames_as_the_live_input_does():
     bad[3, 1] = np.nan
     far = partner + np.float32([0, 0, 30.0])  # 30 m away: garbage, as for a lead frame
     for joints in (bad, far):
-        src.handle(osc_packet("/partner/joints", 6, 4.9, *joints.ravel().tolist()))
-    src.handle(osc_packet("/partner/joints", 6, 4.9, *partner.ravel().tolist())[:-4])  # cut short
-    src.handle(osc_packet("/other/thing", 1.0))  # not dany's: ignored, not counted
+        src.handle(osc_message("/partner/joints", 6, 4.9, *joints.ravel().tolist()))
+    src.handle(osc_message("/partner/joints", 6, 4.9, *partner.ravel().tolist())[:-4])  # cut short
+    src.handle(osc_message("/other/thing", 1.0))  # not dany's: ignored, not counted
     assert src.dropped == 3 and src.latest().partner is None
     bundle = OscBundleBuilder(IMMEDIATELY)
-    bundle.add_content(OscMessage(osc_packet("/lead/joints", 7, 5.0, *lead.ravel().tolist())))
-    bundle.add_content(OscMessage(osc_packet("/partner/joints", 6, 4.9, *partner.ravel().tolist())))
+    bundle.add_content(OscMessage(osc_message("/lead/joints", 7, 5.0, *lead.ravel().tolist())))
+    bundle.add_content(OscMessage(osc_message("/partner/joints", 6, 4.9, *partner.ravel().tolist())))
     src.handle(bundle.build().dgram)
     state = src.latest()
     assert state.frame == 7 and state.partner is not None and src.dropped == 3
@@ -366,9 +358,9 @@ def test_osc_status_with_unknown_arguments_is_ignored_gracefully():
     from dany.live.osc_in import Rejected
     from dany.viewer.osc_source import parse_view_message
 
-    assert isinstance(parse_view_message(osc_packet("/engine/status")), Rejected)
-    assert isinstance(parse_view_message(osc_packet("/engine/status", "x", 1.5)), Rejected)
-    address, status = parse_view_message(osc_packet("/engine/status", 4, 0, 3.0, 0.5, 2))
+    assert isinstance(parse_view_message(osc_message("/engine/status")), Rejected)
+    assert isinstance(parse_view_message(osc_message("/engine/status", "x", 1.5)), Rejected)
+    address, status = parse_view_message(osc_message("/engine/status", 4, 0, 3.0, 0.5, 2))
     assert address == "/engine/status"
     assert (status.index, status.aligned, status.compute_ms, status.lam, status.dropped_inputs) == (
         4,
@@ -378,7 +370,7 @@ def test_osc_status_with_unknown_arguments_is_ignored_gracefully():
         2,
     )
     # a newer engine that says more still shows what this viewer understands
-    newer = osc_packet("/engine/status", 4, 1, 3.0, 0.5, 2, "full", 120.0, 1, 35.0, 7, "more")
+    newer = osc_message("/engine/status", 4, 1, 3.0, 0.5, 2, "full", 120.0, 1, 35.0, 7, "more")
     _, newer = parse_view_message(newer)
     assert newer.aligned and newer.mode == "full"
     assert (newer.tempo_bpm, newer.forecast, newer.forecast_error_mm) == (120.0, True, 35.0)

@@ -6,9 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
-from pythonosc.osc_message import OscMessage
-from pythonosc.osc_message_builder import OscMessageBuilder
+from conftest import osc_bundle, osc_message
 
 from dany.engine.motion.files import load_take
 from dany.engine.motion.humanoid import POSE_BONES, humanoid_joints, xyzw_to_matrix
@@ -33,34 +31,20 @@ def bones(partner):
     return VmcPose(rest_skeleton(partner))(partner)
 
 
-def msg(address: str, *args) -> bytes:
-    b = OscMessageBuilder(address)
-    for a in args:
-        b.add_arg(a)
-    return b.build().dgram
-
-
-def bundle(*messages: bytes) -> bytes:
-    b = OscBundleBuilder(IMMEDIATELY)
-    for m in messages:
-        b.add_content(OscMessage(m))
-    return b.build().dgram
-
-
 def frame_messages(names, pos, quat, k: int, skip=()) -> list[bytes]:
-    out = [msg("/VMC/Ext/Root/Pos", "root", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)]
+    out = [osc_message("/VMC/Ext/Root/Pos", "root", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)]
     for i, n in enumerate(names):
         if n not in skip:
-            out.append(msg("/VMC/Ext/Bone/Pos", n, *map(float, pos[k, i]), *map(float, quat[k, i])))
+            out.append(osc_message("/VMC/Ext/Bone/Pos", n, *map(float, pos[k, i]), *map(float, quat[k, i])))
     return out
 
 
 def t_msg(t: float) -> bytes:
-    return msg("/VMC/Ext/T", float(t))
+    return osc_message("/VMC/Ext/T", float(t))
 
 
 def ok_msg() -> bytes:
-    return msg("/VMC/Ext/OK", 1)
+    return osc_message("/VMC/Ext/OK", 1)
 
 
 def frames_of(results) -> list[LeadFrame]:
@@ -155,11 +139,11 @@ def test_frames_are_found_however_a_sender_cuts_them(style, bones, partner):
         body = frame_messages(names, pos, quat, k)
         t = t_msg(k / 60.0)
         if style == "bundle_markers_last":
-            datagrams.append(bundle(*body, ok_msg(), t))
+            datagrams.append(osc_bundle(*body, ok_msg(), t))
         elif style == "bundle_markers_first":
-            datagrams.append(bundle(t, ok_msg(), *body))
+            datagrams.append(osc_bundle(t, ok_msg(), *body))
         elif style == "bundle_no_markers":
-            datagrams.append(bundle(*body))
+            datagrams.append(osc_bundle(*body))
         elif style == "loose_ok_then_t":
             datagrams += [*body, ok_msg(), t]
         elif style == "loose_t_first":
@@ -169,7 +153,7 @@ def test_frames_are_found_however_a_sender_cuts_them(style, bones, partner):
         elif style == "loose_no_markers":
             datagrams += body
         else:  # a frame over three bundles, its markers in the first (senders keeping under an MTU)
-            datagrams += [bundle(ok_msg(), t, *body[:8]), bundle(*body[8:16]), bundle(*body[16:])]
+            datagrams += [osc_bundle(ok_msg(), t, *body[:8]), osc_bundle(*body[8:16]), osc_bundle(*body[16:])]
     frames = _decode_all(datagrams)
     # a frame ends at its end or at the next frame's start: the last one may still be open
     assert n - 1 <= len(frames) <= n + 1
@@ -185,7 +169,9 @@ def test_frames_are_found_however_a_sender_cuts_them(style, bones, partner):
 def test_a_rig_without_upperchest_toes_or_shoulders_is_filled_in(bones, partner):
     names, pos, quat = bones
     skip = ("UpperChest", "LeftToes", "RightToes", "LeftShoulder", "RightShoulder")
-    frames = _decode_all(bundle(*frame_messages(names, pos, quat, k, skip), t_msg(k / 30)) for k in range(5))
+    frames = _decode_all(
+        osc_bundle(*frame_messages(names, pos, quat, k, skip), t_msg(k / 30)) for k in range(5)
+    )
     # without UpperChest the neck and shoulders' local transforms are relative to the chest: a rig that
     # lacks the bone would send them so (here they are not, so only look at what does not depend on it)
     got = frames[-1].joints
@@ -203,7 +189,7 @@ def test_a_rig_without_upperchest_toes_or_shoulders_is_filled_in(bones, partner)
 def test_a_frame_without_the_bones_smpl_needs_is_counted_not_used(bones):
     names, pos, quat = bones
     decoder = VmcDecoder()
-    frames = [bundle(*frame_messages(names, pos, quat, k, ("LeftLowerLeg",)), t_msg(k)) for k in range(3)]
+    frames = [osc_bundle(*frame_messages(names, pos, quat, k, ("LeftLowerLeg",)), t_msg(k)) for k in range(3)]
     results = [r for d in frames for r in decoder(d, 0.0, SRC)]
     assert len(results) == 3 and all(isinstance(r, Rejected) for r in results)
     assert results[0].reason == "arity" and "LeftLowerLeg" in results[0].detail
@@ -213,16 +199,19 @@ def test_a_frame_without_the_bones_smpl_needs_is_counted_not_used(bones):
     "dgram, reason",
     [
         (b"not osc at all", "undecodable"),
-        (msg("/VMC/Ext/Bone/Pos", "Hips", 0.0, 1.0, 0.0), "arity"),
-        (msg("/VMC/Ext/Bone/Pos", 3, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0), "types"),
-        (msg("/VMC/Ext/Bone/Pos", "Hips", float("nan"), 1.0, 0.0, 0.0, 0.0, 0.0, 1.0), "non_finite"),
-        (msg("/VMC/Ext/Bone/Pos", "Hips", 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0), "out_of_range"),
-        (msg("/VMC/Ext/Bone/Pos", "Hips", 500.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0), "out_of_range"),
-        (msg("/VMC/Ext/Root/Pos", "root", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, -1.0, 1.0, 1.0), "out_of_range"),
-        (msg("/VMC/Ext/T"), "arity"),
-        (msg("/VMC/Ext/T", "now"), "types"),
-        (msg("/lead/joints", 1), "unknown_address"),
-        (msg("/VMC/Ext/Bone/Pos", "Hips", 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0)[:-2], "undecodable"),
+        (osc_message("/VMC/Ext/Bone/Pos", "Hips", 0.0, 1.0, 0.0), "arity"),
+        (osc_message("/VMC/Ext/Bone/Pos", 3, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0), "types"),
+        (osc_message("/VMC/Ext/Bone/Pos", "Hips", float("nan"), 1.0, 0.0, 0.0, 0.0, 0.0, 1.0), "non_finite"),
+        (osc_message("/VMC/Ext/Bone/Pos", "Hips", 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0), "out_of_range"),
+        (osc_message("/VMC/Ext/Bone/Pos", "Hips", 500.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0), "out_of_range"),
+        (
+            osc_message("/VMC/Ext/Root/Pos", "root", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, -1.0, 1.0, 1.0),
+            "out_of_range",
+        ),
+        (osc_message("/VMC/Ext/T"), "arity"),
+        (osc_message("/VMC/Ext/T", "now"), "types"),
+        (osc_message("/lead/joints", 1), "unknown_address"),
+        (osc_message("/VMC/Ext/Bone/Pos", "Hips", 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0)[:-2], "undecodable"),
     ],
 )
 def test_malformed_vmc_is_counted_under_one_reason_and_never_raises(dgram, reason):
@@ -233,9 +222,9 @@ def test_malformed_vmc_is_counted_under_one_reason_and_never_raises(dgram, reaso
 def test_other_vmc_traffic_is_ignored_without_a_count():
     decoder = VmcDecoder()
     for m in (
-        msg("/VMC/Ext/Blend/Val", "A", 0.5),
-        msg("/VMC/Ext/Blend/Apply"),
-        msg("/VMC/Ext/Hmd/Pos", "h", *[0.0] * 7),
+        osc_message("/VMC/Ext/Blend/Val", "A", 0.5),
+        osc_message("/VMC/Ext/Blend/Apply"),
+        osc_message("/VMC/Ext/Hmd/Pos", "h", *[0.0] * 7),
     ):
         assert decoder(m, 0.0, SRC) == []
 
@@ -243,7 +232,7 @@ def test_other_vmc_traffic_is_ignored_without_a_count():
 def test_random_bytes_never_raise():
     rng = np.random.default_rng(0)
     decoder = VmcDecoder()
-    base = bundle(msg("/VMC/Ext/Bone/Pos", "Hips", 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0), t_msg(0.1))
+    base = osc_bundle(osc_message("/VMC/Ext/Bone/Pos", "Hips", 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0), t_msg(0.1))
     for _ in range(300):
         d = bytearray(base)
         for i in rng.integers(0, len(d), 4):
@@ -273,8 +262,10 @@ def test_root_position_rotation_and_scale_move_the_whole_body(bones, partner):
     names, pos, quat = bones
     body = frame_messages(names, pos, quat, 0)[1:]
     s = np.sqrt(0.5)
-    root = msg("/VMC/Ext/Root/Pos", "root", 1.0, 0.0, 2.0, 0.0, s, 0.0, s, 2.0, 2.0, 2.0, 0.0, 0.0, 0.0)
-    frame = _decode_all([bundle(root, *body, t_msg(0))])[0]
+    root = osc_message(
+        "/VMC/Ext/Root/Pos", "root", 1.0, 0.0, 2.0, 0.0, s, 0.0, s, 2.0, 2.0, 2.0, 0.0, 0.0, 0.0
+    )
+    frame = _decode_all([osc_bundle(root, *body, t_msg(0))])[0]
     plain = humanoid_joints({n: (pos[0, i], xyzw_to_matrix(quat[0, i])) for i, n in enumerate(names)})
     # Unity: the root at (1, 0, 2) turned 90 degrees about y and scaled 2; in dany x is negated
     pelvis_unity = np.array([-plain[0, 0], plain[0, 1], plain[0, 2]])
