@@ -53,6 +53,7 @@ MAX_BUNDLE_DEPTH = 4  # nested bundles deeper than this are rejected, not recurs
 REASONS = ("undecodable", "unknown_address", "arity", "types", "non_finite", "out_of_range")
 
 _NUMERIC = {"i": "i", "h": "q", "f": "f", "d": "d"}  # OSC type tag -> struct code (big-endian)
+NUMBER_TAGS = frozenset(_NUMERIC)  # the type tags every parser accepts as a number
 _BOOLS = {"T": True, "F": False}  # OSC true/false: a type tag, no payload
 
 
@@ -165,14 +166,26 @@ def _parse_control(name: str, dgram: bytes, tags: str, offset: int) -> Control |
         return Control("reset", None)
     if len(tags) != 1:
         return Rejected("arity", f"/ctl/{name} takes 1 argument, got {len(tags)}")
+    requested = first_number(dgram, tags, offset, f"/ctl/{name}")
+    if isinstance(requested, Rejected):
+        return requested
+    value = LIVE_KNOBS[name].clamp(requested)
+    return Control(name, value, requested, value != requested)
+
+
+def first_number(dgram: bytes, tags: str, offset: int, what: str) -> float | Rejected:
+    """The first argument of a message whose arguments are all numbers, as a finite float."""
+    if not tags:
+        return Rejected("arity", f"{what}: no argument")
+    if any(t not in NUMBER_TAGS for t in tags):
+        return Rejected("types", f"{what}: expected numbers, got ',{tags}'")
     args = _decode_args(dgram, tags, offset)
     if isinstance(args, Rejected):
         return args
-    requested = float(args[0])
-    if not math.isfinite(requested):
-        return Rejected("non_finite", f"/ctl/{name} {requested}")
-    value = LIVE_KNOBS[name].clamp(requested)
-    return Control(name, value, requested, value != requested)
+    value = float(args[0])
+    if not math.isfinite(value):
+        return Rejected("non_finite", f"{what} {value}")
+    return value
 
 
 def read_header(dgram: bytes) -> tuple[str, str, int] | Rejected:

@@ -49,6 +49,7 @@ from dany.engine.errors import UserError
 from dany.engine.motion.landmarks import check_joint_map, complete_joints, map_points
 from dany.live.osc_in import (
     MAX_COORD_M,
+    NUMBER_TAGS,
     LeadFrame,
     Rejected,
     _decode_args,
@@ -74,7 +75,6 @@ KEYS = (
     "joints",
 )
 _AXES = {"x": 0, "y": 1, "z": 2}
-_NUMBER = "fdih"
 MAX_SOURCES = 64
 
 
@@ -287,7 +287,7 @@ class OscMapDecoder:
             return Rejected("arity", f"{what}: {len(tags)} arguments, expected {m.arity}")
         used = set(range(m.skip, len(tags)))
         used |= {k for k in (m.frame_arg, m.time_arg) if k is not None}
-        if any(tags[k] not in _NUMBER for k in used):
+        if any(tags[k] not in NUMBER_TAGS for k in used):
             return Rejected("types", f"{what}: expected numbers, got ',{tags}'")
         args = _decode_args(message, tags, offset)
         if isinstance(args, Rejected):

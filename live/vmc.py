@@ -41,7 +41,6 @@ pose. `VmcSink` is a destination of `PartnerSender`: it sends each partner frame
 from __future__ import annotations
 
 import contextlib
-import math
 import socket
 import struct
 import time
@@ -59,7 +58,16 @@ from dany.engine.motion.humanoid import (
     xyzw_to_matrix,
 )
 from dany.live.addresses import DEFAULT_VMC_OUT_PORT, DEFAULT_VMC_PORT  # noqa: F401 (re-exported)
-from dany.live.osc_in import MAX_COORD_M, LeadFrame, Rejected, _decode_args, osc_messages, read_header
+from dany.live.osc_in import (
+    MAX_COORD_M,
+    NUMBER_TAGS,
+    LeadFrame,
+    Rejected,
+    _decode_args,
+    first_number,
+    osc_messages,
+    read_header,
+)
 
 BONE_ADDRESS = "/VMC/Ext/Bone/Pos"
 ROOT_ADDRESS = "/VMC/Ext/Root/Pos"
@@ -68,7 +76,6 @@ OK_ADDRESS = "/VMC/Ext/OK"
 MAX_SOURCES = 64  # decoder states kept; the one silent longest goes first
 MAX_NAME = 64  # a bone name longer than this is no bone name
 REST_FRAMES = 64  # VmcPose measures the partner's rest skeleton over its first frames
-_NUMBER = "fdih"
 
 
 # ---- decoding ---------------------------------------------------------------------------------
@@ -118,7 +125,7 @@ def parse_vmc_message(dgram: bytes) -> _Bone | _Root | _Marker | Rejected | None
             return Rejected(
                 "arity", f"{address}: {len(tags)} arguments, expected {'8' if bone else '8 or more'}"
             )
-        if tags[0] != "s" or any(t not in _NUMBER for t in tags[1:]):
+        if tags[0] != "s" or any(t not in NUMBER_TAGS for t in tags[1:]):
             return Rejected("types", f"{address}: expected a name and numbers, got ',{tags}'")
         args = _decode_args(dgram, tags, offset)
         if isinstance(args, Rejected):
@@ -139,16 +146,9 @@ def parse_vmc_message(dgram: bytes) -> _Bone | _Root | _Marker | Rejected | None
             scale = float(s.mean())
         return _Root(*transform, scale)
     if address in (TIME_ADDRESS, OK_ADDRESS):
-        if not tags:
-            return Rejected("arity", f"{address}: no argument")
-        if any(t not in _NUMBER for t in tags):
-            return Rejected("types", f"{address}: expected numbers, got ',{tags}'")
-        args = _decode_args(dgram, tags, offset)
-        if isinstance(args, Rejected):
-            return args
-        value = float(args[0])
-        if not math.isfinite(value):
-            return Rejected("non_finite", f"{address}: {value}")
+        value = first_number(dgram, tags, offset, address)
+        if isinstance(value, Rejected):
+            return value
         return _Marker("time" if address == TIME_ADDRESS else "ok", value)
     if address.startswith("/VMC/"):
         return None
