@@ -3,6 +3,9 @@ the one-line-error check."""
 
 from __future__ import annotations
 
+import socket
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -46,6 +49,45 @@ def one_line_error(capsys, *needles: str) -> str:
     for needle in needles:
         assert needle in err, err
     return err
+
+
+def udp() -> socket.socket:
+    """A UDP socket bound to a free loopback port."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    return s
+
+
+def free_port() -> int:
+    """A loopback UDP port free a moment ago (for a child process to bind)."""
+    with udp() as s:
+        return s.getsockname()[1]
+
+
+class Collector:
+    """A UDP socket keeping every datagram with its arrival time, on a thread."""
+
+    def __init__(self) -> None:
+        self.sock = udp()
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        self.sock.settimeout(0.1)
+        self.port = self.sock.getsockname()[1]
+        self.got: list[tuple[float, bytes]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.got.append((time.monotonic(), self.sock.recv(65536)))
+            except TimeoutError:
+                continue
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.sock.close()
 
 
 TINY_MODEL = ModelConfig(

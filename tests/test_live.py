@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import Collector, free_port
 from pythonosc.osc_message import OscMessage
 from pythonosc.osc_message_builder import OscMessageBuilder
 
@@ -254,45 +255,29 @@ def test_toml_settings_and_flags_override_them(tmp_path):
 # ---- (a), (d) the real processes on loopback ---------------------------------------------
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+class Receiver(Collector):
+    """A `Collector` read as /partner/joints and /engine/status: (*args, arrival) per message."""
 
+    def _messages(self, partner: bool) -> list[tuple]:
+        out = []
+        for when, dgram in list(self.got):
+            msg = OscMessage(dgram)
+            if (msg.address == "/partner/joints") == partner:
+                out.append((*msg.params, when))
+        return out
 
-class Receiver:
-    """A UDP socket collecting /partner/joints and /engine/status on a thread."""
+    @property
+    def partner(self) -> list[tuple]:
+        return self._messages(partner=True)
 
-    def __init__(self) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.1)
-        self.port = self.sock.getsockname()[1]
-        self.partner: list[tuple] = []
-        self.status: list[tuple] = []
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            try:
-                msg = OscMessage(self.sock.recv(4096))
-            except TimeoutError:
-                continue
-            target = self.partner if msg.address == "/partner/joints" else self.status
-            target.append((*msg.params, time.monotonic()))
+    @property
+    def status(self) -> list[tuple]:
+        return self._messages(partner=False)
 
     def wait_for(self, n: int, timeout: float) -> None:
         deadline = time.monotonic() + timeout
         while len(self.partner) < n and time.monotonic() < deadline:
             time.sleep(0.02)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join()
-        self.sock.close()
 
 
 class LiveProcess:

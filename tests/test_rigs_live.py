@@ -4,15 +4,14 @@ real process taking a VMC performer and sending the partner as one."""
 from __future__ import annotations
 
 import os
-import socket
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import Collector, free_port, udp
 from pythonosc.osc_message import OscMessage
 
 from dany.engine.errors import UserError
@@ -51,12 +50,6 @@ def wait_frames(receiver: OscReceiver, n: int, timeout: float = 5.0) -> list[Lea
         receiver.frames.wait(0.05)
         got += receiver.frames.drain()
     return got
-
-
-def udp() -> socket.socket:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    return s
 
 
 def test_a_vmc_port_beside_the_osc_port_feeds_the_same_lead_queue(lead, vmc_lead):
@@ -215,37 +208,6 @@ def test_rig_settings_come_from_the_config_file_too(tmp_path):
 
 
 # ---- the real process -----------------------------------------------------------------------------
-class Collector:
-    """A UDP socket keeping every datagram with its arrival time, on a thread."""
-
-    def __init__(self) -> None:
-        self.sock = udp()
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-        self.sock.settimeout(0.1)
-        self.port = self.sock.getsockname()[1]
-        self.got: list[tuple[float, bytes]] = []
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            try:
-                self.got.append((time.monotonic(), self.sock.recv(65536)))
-            except TimeoutError:
-                continue
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join()
-        self.sock.close()
-
-
-def free_port() -> int:
-    with udp() as s:
-        return s.getsockname()[1]
-
-
 def test_dany_live_takes_a_vmc_performer_and_sends_the_partner_as_one(tiny_model_path, vmc_lead):
     osc, vmc_out = Collector(), Collector()
     vmc_in, osc_in = free_port(), free_port()
