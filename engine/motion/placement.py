@@ -117,54 +117,38 @@ class FootPlanter:
         self.support_xz: np.ndarray | None = None
         self.lows: deque[float] = deque(maxlen=self.floor_frames)
 
-    def __call__(
-        self,
-        frames: np.ndarray,
-        target,
-        facing: np.ndarray,
-        lead_torso: np.ndarray | None = None,
-        min_gap: float = 0.0,
+    def step(
+        self, pose: np.ndarray, goal: np.ndarray, facing: float, lead_torso: np.ndarray, min_gap: float
     ) -> np.ndarray:
-        """Pelvis floor positions (T, 2) for model frames (T, 25, 3) facing `facing` (T,).
-
-        target: (T, 2) positions to pull towards, or a function (t, root or None) -> (2,).
-        """
-        goal_at = target if callable(target) else (lambda t, _root: target[t])
-        out = np.empty((len(frames), 2))
-        steps = velocity(frames, self.fps).astype(np.float64)
-        torso = body(frames)[:, list(TORSO)].mean(axis=1).astype(np.float64)  # (T, 3) pelvis-relative
-        for t, pose in enumerate(frames):
-            goal = np.asarray(goal_at(t, self.root), dtype=np.float64)
-            turn_to = facing[t]
-            feet = rotate_y(pose[self.feet].astype(np.float64), turn_to)[
-                :, [0, 2]
-            ]  # pelvis-relative, world axes
-            height = pose[self.feet, 1] + pose[PELVIS, 1]  # world heights of the foot joints
-            # Foot joints sit above the floor by a skeleton-dependent amount (ankle and toe markers),
-            # so contact is judged against the lowest foot height of the last few seconds.
-            self.lows.append(float(height.min()))
-            touching = height < min(self.lows) + self.contact_height
-            # Keep the planted joint while it touches (hysteresis), else plant the lowest touching one.
-            support = self.support if self.support is not None and touching[self.support] else None
-            if support is None and touching.any():
-                support = int(np.argmin(np.where(touching, height, np.inf)))
-            if self.root is None:
-                root = goal.astype(np.float64)
-            elif support is not None and support == self.support and self.support_xz is not None:
-                root = self.support_xz - feet[support]  # the foot stays put, the body moves over it
-                root = root + self.planted_gain * (goal - root)
-            else:
-                c, s = math.cos(turn_to), math.sin(turn_to)
-                vx, vz = steps[t]
-                root = self.root + np.array([c * vx + s * vz, -s * vx + c * vz])
-                root = root + self.swing_gain * (goal - root)
-            if lead_torso is not None and min_gap > 0:
-                root = self._keep_out(root, goal, torso[t], turn_to, lead_torso[t], min_gap)
-            self.root = root
-            self.support = support
-            self.support_xz = root + feet[support] if support is not None else None
-            out[t] = root
-        return out
+        """The pelvis floor position (2,) for one model frame (25, 3) facing `facing`, pulled to `goal`."""
+        goal = np.asarray(goal, dtype=np.float64)
+        feet = rotate_y(pose[self.feet].astype(np.float64), facing)[:, [0, 2]]  # pelvis-relative, world axes
+        height = pose[self.feet, 1] + pose[PELVIS, 1]  # world heights of the foot joints
+        # Foot joints sit above the floor by a skeleton-dependent amount (ankle and toe markers),
+        # so contact is judged against the lowest foot height of the last few seconds.
+        self.lows.append(float(height.min()))
+        touching = height < min(self.lows) + self.contact_height
+        # Keep the planted joint while it touches (hysteresis), else plant the lowest touching one.
+        support = self.support if self.support is not None and touching[self.support] else None
+        if support is None and touching.any():
+            support = int(np.argmin(np.where(touching, height, np.inf)))
+        if self.root is None:
+            root = goal
+        elif support is not None and support == self.support and self.support_xz is not None:
+            root = self.support_xz - feet[support]  # the foot stays put, the body moves over it
+            root = root + self.planted_gain * (goal - root)
+        else:
+            c, s = math.cos(facing), math.sin(facing)
+            vx, vz = velocity(pose, self.fps).astype(np.float64)
+            root = self.root + np.array([c * vx + s * vz, -s * vx + c * vz])
+            root = root + self.swing_gain * (goal - root)
+        if min_gap > 0:
+            torso = body(pose)[list(TORSO)].mean(axis=0).astype(np.float64)  # pelvis-relative
+            root = self._keep_out(root, goal, torso, facing, lead_torso, min_gap)
+        self.root = root
+        self.support = support
+        self.support_xz = root + feet[support] if support is not None else None
+        return root
 
     @staticmethod
     def _keep_out(
@@ -218,7 +202,8 @@ class Placer:
         way = way / max(1e-6, float(np.hypot(*way)))
         return lead_root + self.placement.distance * way
 
-    def _facing(self, t: int, turns: np.ndarray, lead_root: np.ndarray, along: float, root) -> float:
+    def _facing(self, turned: float, lead_root: np.ndarray, along: float, root) -> float:
+        """The heading after a frame's own turn `turned`, pulled towards the lead (see the class)."""
         goal = complex(math.cos(along), math.sin(along))
         if root is not None:
             to_lead = lead_root - root
@@ -227,7 +212,7 @@ class Placer:
         g = math.atan2(goal.imag, goal.real)
         if self.facing is None:
             return g
-        f = self.facing + float(turns[t])
+        f = self.facing + turned
         return float(wrap(f + self.turn_gain * float(wrap(g - f))))
 
     def __call__(self, frames: np.ndarray, lead: np.ndarray) -> np.ndarray:
@@ -241,15 +226,10 @@ class Placer:
         facing = np.empty(len(frames))
         root = np.empty((len(frames), 2))
         for t in range(len(frames)):
-            self.facing = self._facing(t, turns, lead_root[t], along[t], self.planter.root)
+            self.facing = self._facing(float(turns[t]), lead_root[t], along[t], self.planter.root)
             facing[t] = self.facing
-            root[t] = self.planter(
-                frames[t : t + 1],
-                lambda _t, r, t=t: self._goal(lead_root[t], offsets[t], r),
-                facing[t : t + 1],
-                lead_torso[t : t + 1],
-                self.placement.min_gap,
-            )[0]
+            goal = self._goal(lead_root[t], offsets[t], self.planter.root)
+            root[t] = self.planter.step(frames[t], goal, facing[t], lead_torso[t], self.placement.min_gap)
         return to_world(frames, root, facing).astype(np.float32)
 
     def reset(self) -> None:
