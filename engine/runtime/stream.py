@@ -102,7 +102,6 @@ class StreamEngine:
         self.placer = Placer(self.model.placement, self.cfg.fps)
         self.fallback_steps: int | None = None
         self._ahead: np.ndarray | None = None  # the forecast lead unit's decoded body, until it arrives
-        self._last_lead: np.ndarray | None = None
         self.opening: UnitResult | None = None  # forecasting: the first unit's partner, made lagged
 
     # ---- one unit -------------------------------------------------------------------------
@@ -129,11 +128,11 @@ class StreamEngine:
             steps, mode = self.fallback_steps, "fewer-steps"
         music = None if music_unit is None else np.asarray(music_unit, dtype=np.float32)
 
-        lead_idx = self._encode_lead(lead_unit)
+        lead_idx, lead_frames = self._encode_lead(lead_unit)
         lead_token = self.model.tokens(self.model.vqvae.codes(lead_idx[None, None]))[0]
         error_mm = math.nan
         if self._ahead is not None:  # this unit was forecast and its partner already made
-            error_mm = self._forecast_error(lead_unit)
+            error_mm = float(1000.0 * np.linalg.norm(self._ahead - body(lead_frames), axis=-1).mean())
             self.lead_tokens[-1], self.music[-1] = lead_token, music
             self._ahead = None
         else:
@@ -187,9 +186,8 @@ class StreamEngine:
         or "dpgd" (DPGD fills the newest unit of the lead's window, its past known)."""
         if self.forecaster == "repeat":
             return self.lead_tokens[-1].clone()
-        n = len(self.lead_tokens) + 1
-        units = torch.stack([*list(self.lead_tokens)[-(n - 1) :], torch.zeros_like(self.lead_tokens[-1])])
-        units = units[-self.cfg.window_units :]
+        units = torch.stack([*self.lead_tokens, torch.zeros_like(self.lead_tokens[-1])])
+        units = units[-self.cfg.window_units :]  # the lead's past, the unit to come unknown
         n = len(units)
         selected = to_tokens(units[None])
         known = history_mask(n, self.device)
@@ -211,11 +209,6 @@ class StreamEngine:
         vectors = self.model.vectors(to_tokens(torch.stack(list(self.lead_tokens))[None]))
         return body(self.model.vqvae.decode(vectors)[0, -f:].cpu().numpy())
 
-    def _forecast_error(self, lead_unit: np.ndarray) -> float:
-        """Mean joint distance (mm) of the forecast lead unit to the real one, in the lead's own frame."""
-        real = body(self.model.lead_as_partner(np.concatenate([self._last_lead[-1:], lead_unit]))[1:])
-        return float(1000.0 * np.linalg.norm(self._ahead - real, axis=-1).mean())
-
     def extrapolate(self, lead_unit: np.ndarray) -> np.ndarray:
         """The lead over the next unit, for placing a forecast partner: its last pose carried on
         at its last unit's mean floor velocity."""
@@ -224,13 +217,13 @@ class StreamEngine:
         step[1] = 0.0
         return lead_unit[-1][None] + step * np.arange(1, f + 1, dtype=np.float32)[:, None, None]
 
-    def _encode_lead(self, lead_unit: np.ndarray) -> torch.Tensor:
-        self._last_lead = self.lead_frames[-1][None] if self.lead_frames else lead_unit[:1]
+    def _encode_lead(self, lead_unit: np.ndarray) -> tuple[torch.Tensor, np.ndarray]:
+        """The lead unit's codes (2,) and its model frames (8, 25, 3) as an aligned partner copies them."""
         self.lead_frames.extend(lead_unit)
         frames = np.stack(self.lead_frames)
         window = self.model.lead_as_partner(frames)[len(frames) % self.cfg.unit_frames :]
         idx = self.model.encode(window[None])  # (1, n, 2)
-        return idx[0, -1].to(self.device)
+        return idx[0, -1].to(self.device), window[-self.cfg.unit_frames :]
 
     def _window(self) -> Window:
         """The sliding window's inputs for the newest unit."""
