@@ -7,6 +7,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import torch
+
 from dany.engine.checkpoint import load_checkpoint, load_state
 from dany.engine.model.danymodel import DanyModel, ModelConfig
 from dany.engine.motion.placement import Placement
@@ -65,6 +67,7 @@ def run_stage(
 ) -> DanyModel:
     """Train one stage (earlier stages must exist in run_dir) and return the model so far."""
     run_dir.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(getattr(cfg, stage).seed)  # the same initial weights on every run
     model = DanyModel(cfg.model, Placement.fit(data.train))
     started = time.time()
     if stage == "vqvae":

@@ -35,6 +35,7 @@ def train_vqvae(
     window_units: int = 8,
     resume: bool = True,
 ) -> PoseVQVAE:
+    torch.manual_seed(train.seed)  # the same initial weights on every run
     model = PoseVQVAE(cfg)
     data = PairWindows(takes, window_units * cfg.downsample, augment=Augment())
     fit(
