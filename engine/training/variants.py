@@ -26,6 +26,7 @@ from dany.engine.music.features import MusicConfig, load_audio, music_features
 from dany.engine.music.fitting import TrackBeats, fit_to_grid
 
 TIME_WARPS = (0.8, 0.9, 1.0, 1.12, 1.25)  # the same dance slower and faster
+OVER_PERCUSSION = (False, True)  # each recording alone, and mixed over the percussion
 
 
 @dataclass(frozen=True)
@@ -41,7 +42,7 @@ def _soundtracks(take: Take, tracks: Sequence[TrackBeats], rng: np.random.Genera
     percussion = render_percussion(grid.beat_times, take.duration, cfg.sample_rate)
     out = [percussion]
     for track in tracks:
-        for with_percussion in (False, True):
+        for with_percussion in OVER_PERCUSSION:
             beat = int(rng.integers(0, len(track.beat_times)))
             audio = fit_to_grid(track, grid, take.duration, first_beat=beat) * rng.uniform(0.4, 1.0)
             if with_percussion:
@@ -82,8 +83,7 @@ def training_variants(
         warped = warp_take(take, r)
         rng = np.random.default_rng((cfg.seed, i))  # the same draws whether or not some are cached
         sounds = None
-        n_sounds = 1 + 2 * len(beats)
-        for s in range(n_sounds):
+        for s in range(1 + len(OVER_PERCUSSION) * len(beats)):  # what _soundtracks makes
             name = f"{warped.name}#{s}"
             if name not in stored:
                 if sounds is None:
