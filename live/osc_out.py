@@ -76,7 +76,7 @@ def encode_status(unit: UnitResult) -> bytes:
     return builder.build().dgram
 
 
-class _Destinations:
+class Destinations:
     """Resolved destinations, one UDP socket per address family."""
 
     def __init__(self, destinations: list[tuple[str, int]]) -> None:
@@ -108,7 +108,7 @@ class _Destinations:
             sock.close()
 
 
-class _Capture:
+class Capture:
     """A transport for tests and simulations: datagrams go to a function instead of a socket."""
 
     def __init__(self, send: Callable[[bytes], None]) -> None:
@@ -305,7 +305,7 @@ class PartnerSender:
             raise ValueError(f"capacity_units must be at least 1, got {capacity_units}")
         self.fps = float(fps)
         self.period = 1.0 / self.fps
-        self._dest = _Capture(send) if send is not None else _Destinations(destinations or [])
+        self._dest = Capture(send) if send is not None else Destinations(destinations or [])
         # other kinds of destination, each frame given as (index, time, pose) (a VMC performer: live/vmc.py)
         self._sinks = list(frame_sinks)
         self.sink_errors = 0

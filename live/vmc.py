@@ -68,6 +68,7 @@ from dany.live.osc_in import (
     osc_messages,
     read_header,
 )
+from dany.live.osc_out import Capture, Destinations
 
 BONE_ADDRESS = "/VMC/Ext/Bone/Pos"
 ROOT_ADDRESS = "/VMC/Ext/Root/Pos"
@@ -391,22 +392,15 @@ class VmcSink:
     ) -> None:
         self.pose = VmcPose()
         self._t0: float | None = None
-        self.errors = 0
         self.frames = 0
-        self._send = send
-        self._targets: list[tuple[socket.socket, tuple]] = []
-        self._sockets: dict[int, socket.socket] = {}
-        if send is None:
-            if not destinations:
-                raise ValueError("at least one VMC destination is needed")
-            for host, port in destinations:
-                try:
-                    family, _, _, _, addr = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
-                except socket.gaierror as exc:
-                    raise ValueError(f"{host}:{port}: cannot resolve host ({exc.strerror})") from exc
-                if family not in self._sockets:
-                    self._sockets[family] = socket.socket(family, socket.SOCK_DGRAM)
-                self._targets.append((self._sockets[family], addr))
+        if send is None and not destinations:
+            raise ValueError("at least one VMC destination is needed")
+        self._dest = Capture(send) if send is not None else Destinations(destinations)
+
+    @property
+    def errors(self) -> int:
+        """Datagrams the network refused (a receiver not up yet, a full buffer)."""
+        return self._dest.errors
 
     def send_frame(self, index: int, t: float, pose: np.ndarray) -> None:
         """Send one partner frame (24, 3) as a VMC bundle."""
@@ -415,19 +409,10 @@ class VmcSink:
         names, pos, quat = self.pose(pose)
         dgram = encode_frame(names, pos[0], quat[0], t - self._t0)
         self.frames += 1
-        if self._send is not None:
-            self._send(dgram)
-            return
-        for sock, addr in self._targets:
-            try:
-                sock.sendto(dgram, addr)
-            except OSError:
-                self.errors += 1
+        self._dest.send(dgram)
 
     def close(self) -> None:
-        for sock in self._sockets.values():
-            sock.close()
-        self._sockets.clear()
+        self._dest.close()
 
 
 def open_vmc_input(host: str, port: int):
