@@ -40,20 +40,28 @@ def test_chi_one_is_joint_term_only():
 
 
 def test_engine_batched_guidance_equals_sequential():
-    """The four condition variants in one batch give what four single passes give."""
+    """The condition variants in one batched pass give what one pass per variant gives; a unit
+    copied from the lead (aligned, pinned) needs no pass, and an own unit no lead-only variant."""
     torch.manual_seed(0)
     model = DanyModel(TINY_MODEL).eval()  # random weights: nothing to train
     f, units = TINY_MODEL.unit_frames, 6
     lead = read_npz(CMU / "take_10.npz").lead[: units * f]
     music = np.random.default_rng(0).normal(size=(units * f, TINY_MODEL.music_dim)).astype(np.float32)
-    batches = []
-    model.dmtd.net.register_forward_pre_hook(lambda _m, args: batches.append(args[0].shape[0]))
+    passes = []
+    model.dmtd.net.register_forward_pre_hook(
+        lambda _m, args, kwargs: passes.append((args[0].shape[0], len(kwargs["memory"][0][0]))),
+        with_kwargs=True,
+    )
     outs = {}
     for batched in (True, False):
         engine = StreamEngine(model, Controls(lam=0.5), seed=3, batch_guidance=batched)
         outs[batched] = [engine.step(lead[k : k + f], music[k : k + f]) for k in range(0, units * f, f)]
-    steps = units * Controls().steps
-    assert batches == [4] * steps + [1] * (4 * steps)  # four variants per pass, then one per pass
+    own = sum(not r.aligned for r in outs[True])
+    assert 0 < own < units
+    steps = own * Controls().steps
+    # batched: one pass per step, the x_t widened to 3 variants (none, music, both); then one per variant
+    assert passes == [(1, 3)] * steps + [(1, 1)] * (3 * steps)
     for a, b in zip(outs[True], outs[False], strict=True):
         assert a.partner_codes == b.partner_codes
         np.testing.assert_allclose(a.partner, b.partner, atol=1e-5)
+    assert all(r.partner_codes == r.lead_codes for r in outs[True] if r.aligned)

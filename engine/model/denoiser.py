@@ -39,32 +39,94 @@ def timestep_embedding(t: torch.Tensor, dim: int) -> torch.Tensor:
     return torch.cat([args.sin(), args.cos()], dim=1)
 
 
+def widen(x: torch.Tensor, rows: int) -> torch.Tensor:
+    """x (B, ...) with each row repeated to make `rows` rows (a multiple of B), partner-major."""
+    return x if len(x) == rows else x.repeat_interleave(rows // len(x), dim=0)
+
+
+class TokenConv(nn.Conv1d):
+    """A kernel-3 convolution over neighbouring tokens (B, L, d), as one matrix product.
+
+    The weights are a plain Conv1d's (the checkpoint's layout); the three neighbours are
+    stacked along the channels instead, which on a CPU costs a fraction of a convolution
+    call for sequences this short.
+    """
+
+    def __init__(self, dim: int) -> None:
+        super().__init__(dim, dim, 3, padding=1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, L, d) -> (B, L, d)
+        pad = F.pad(x, (0, 0, 1, 1))
+        stacked = torch.cat([pad[:, :-2], x, pad[:, 2:]], dim=-1)  # tokens t-1, t, t+1
+        return F.linear(stacked, self.weight.permute(0, 2, 1).flatten(1), self.bias)
+
+
+class Attention(nn.Module):
+    """Multi-head attention with nn.MultiheadAttention's parameters, on scaled_dot_product_attention.
+
+    Keys and values can be projected once (`memory`) and attended by many queries: the
+    condition tokens of a unit do not change over its diffusion steps.
+    """
+
+    def __init__(self, dim: int, heads: int, dropout: float) -> None:
+        super().__init__()
+        self.heads, self.dropout = heads, dropout
+        self.in_proj_weight = nn.Parameter(torch.empty(3 * dim, dim))
+        self.in_proj_bias = nn.Parameter(torch.zeros(3 * dim))
+        self.out_proj = nn.Linear(dim, dim)
+        nn.init.xavier_uniform_(self.in_proj_weight)
+        nn.init.zeros_(self.out_proj.bias)
+
+    def _split(self, x: torch.Tensor) -> torch.Tensor:  # (B, L, d) -> (B, H, L, d/H)
+        b, n, d = x.shape
+        return x.view(b, n, self.heads, d // self.heads).transpose(1, 2)
+
+    def memory(self, source: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Keys and values (B, H, M, d/H) of the tokens (B, M, d) to attend to."""
+        d = source.shape[-1]
+        k, v = F.linear(source, self.in_proj_weight[d:], self.in_proj_bias[d:]).chunk(2, dim=-1)
+        return self._split(k), self._split(v)
+
+    def forward(
+        self, x: torch.Tensor, memory: tuple[torch.Tensor, torch.Tensor] | None = None
+    ) -> torch.Tensor:
+        """Self-attention over x (B, L, d), or x attending to a `memory` of keys and values."""
+        d = x.shape[-1]
+        if memory is None:
+            q, k, v = map(self._split, F.linear(x, self.in_proj_weight, self.in_proj_bias).chunk(3, dim=-1))
+        else:
+            q = self._split(F.linear(x, self.in_proj_weight[:d], self.in_proj_bias[:d]))
+            k, v = memory
+        out = F.scaled_dot_product_attention(q, k, v, dropout_p=self.dropout if self.training else 0.0)
+        return self.out_proj(out.transpose(1, 2).flatten(2))
+
+
 class Block(nn.Module):
     def __init__(self, cfg: DenoiserConfig, cross: bool) -> None:
         super().__init__()
         d = cfg.dim
         self.norm_conv = nn.LayerNorm(d)
-        self.conv = nn.Conv1d(d, d, 3, padding=1)
+        self.conv = TokenConv(d)
         self.film = nn.Linear(d, 2 * d)
         self.norm_self = nn.LayerNorm(d)
-        self.attn = nn.MultiheadAttention(d, cfg.heads, dropout=cfg.dropout, batch_first=True)
-        self.cross = (
-            nn.MultiheadAttention(d, cfg.heads, dropout=cfg.dropout, batch_first=True) if cross else None
-        )
+        self.attn = Attention(d, cfg.heads, cfg.dropout)
+        self.cross = Attention(d, cfg.heads, cfg.dropout) if cross else None
         self.norm_cross = nn.LayerNorm(d) if cross else None
         self.norm_ff = nn.LayerNorm(d)
         self.ff = nn.Sequential(nn.Linear(d, cfg.ff_mult * d), nn.GELU(), nn.Linear(cfg.ff_mult * d, d))
 
-    def forward(self, h: torch.Tensor, temb: torch.Tensor, cond: torch.Tensor | None) -> torch.Tensor:
-        # h (B, L, d), temb (B, d), cond (B, M, d)
+    def forward(
+        self, h: torch.Tensor, temb: torch.Tensor, memory: tuple[torch.Tensor, torch.Tensor] | None
+    ) -> torch.Tensor:
+        # h (B, L, d), temb (B, d); memory: the condition tokens' keys and values (B', H, M, d/H).
+        # B' = B V: each row of h (one x_t shared by V guidance variants) widens to V rows at the
+        # cross-attention, so what comes before it runs once per x_t.
         scale, shift = self.film(temb)[:, None].chunk(2, dim=-1)
-        x = self.norm_conv(h) * (1 + scale) + shift
-        h = h + self.conv(F.silu(x).transpose(1, 2)).transpose(1, 2)
-        x = self.norm_self(h)
-        h = h + self.attn(x, x, x, need_weights=False)[0]
-        if self.cross is not None and cond is not None:
-            x = self.norm_cross(h)
-            h = h + self.cross(x, cond, cond, need_weights=False)[0]
+        h = h + self.conv(F.silu(self.norm_conv(h) * (1 + scale) + shift))
+        h = h + self.attn(self.norm_self(h))
+        if self.cross is not None and memory is not None:
+            h = widen(h, len(memory[0]))
+            h = h + self.cross(self.norm_cross(h), memory)
         return h + self.ff(self.norm_ff(h))
 
 
@@ -89,17 +151,25 @@ class Denoiser(nn.Module):
         pos = self.pos[self.window_units - n_units :]
         return to_tokens((pos[:, None] + self.body_half)[None])[0]
 
+    def memory(self, cond: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """Every block's cross-attention keys and values for condition tokens (B, M, d)."""
+        return [block.cross.memory(cond) for block in self.blocks]
+
     def forward(
         self,
         x_t: torch.Tensor,
         t: torch.Tensor,
         extra: torch.Tensor | None = None,
         cond: torch.Tensor | None = None,
+        memory: list[tuple[torch.Tensor, torch.Tensor]] | None = None,
     ) -> torch.Tensor:
-        # x_t (B, 2N, C), t (B,), extra (B, 2N, E), cond (B, M, d)
+        # x_t (B, 2N, C), t (B,), extra (B, 2N, E); cond (B, M, d) tokens, or their `memory`.
+        # A memory of batch B V gives B V predictions: each x_t under V conditions (see Block).
+        if memory is None and cond is not None:
+            memory = self.memory(cond)
         inp = x_t if extra is None else torch.cat([x_t, extra], dim=-1)
         h = self.inp(inp) + self.token_position(unit_count(x_t))
         temb = self.temb(timestep_embedding(t, self.cfg.dim))
-        for block in self.blocks:
-            h = block(h, temb, cond)
+        for i, block in enumerate(self.blocks):
+            h = block(h, widen(temb, len(h)), None if memory is None else memory[i])
         return self.out(self.out_norm(h))

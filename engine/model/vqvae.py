@@ -44,11 +44,20 @@ PAPER_VQVAE = VQVAEConfig(codebook_size=512, code_dim=512, hidden=512, res_block
 
 
 class CausalConv(nn.Conv1d):
-    """Conv1d padded on the left only, so output t sees inputs <= t."""
+    """Conv1d padded on the left only, so output t sees inputs <= t.
+
+    A dilated one runs as one matrix product over its stacked taps: PyTorch's CPU
+    convolution takes a slow generic path for dilation, 2-6x slower at these sizes.
+    """
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        pad = (self.kernel_size[0] - 1) * self.dilation[0]
-        return super().forward(F.pad(x, (pad, 0)))
+        k, dilation = self.kernel_size[0], self.dilation[0]
+        x = F.pad(x, ((k - 1) * dilation, 0))
+        if dilation == 1:
+            return super().forward(x)
+        t = x.shape[-1] - (k - 1) * dilation
+        taps = torch.cat([x[..., j * dilation : j * dilation + t] for j in range(k)], dim=1)  # (B, kC, T)
+        return torch.matmul(self.weight.permute(0, 2, 1).flatten(1), taps) + self.bias[:, None]
 
 
 class ResBlock(nn.Module):

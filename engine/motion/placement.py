@@ -59,6 +59,9 @@ class Placement:
         return np.stack([x, z], axis=-1)
 
 
+TROUPE_GAP = 0.5  # m: the closest two partners' torsos come (horizontal), side by side with room
+
+
 class HeadingFilter:
     """Causal smoothing of the lead's heading (on the unit circle), frame by frame."""
 
@@ -113,14 +116,17 @@ class FootPlanter:
 
     def reset(self) -> None:
         self.root: np.ndarray | None = None
+        self.torso: np.ndarray | None = None  # the torso's floor position (2,) after the last step
         self.support: int | None = None  # index into feet of the planted joint
         self.support_xz: np.ndarray | None = None
         self.lows: deque[float] = deque(maxlen=self.floor_frames)
 
     def step(
-        self, pose: np.ndarray, goal: np.ndarray, facing: float, lead_torso: np.ndarray, min_gap: float
+        self, pose: np.ndarray, goal: np.ndarray, facing: float, keep_out: Sequence[tuple[np.ndarray, float]]
     ) -> np.ndarray:
-        """The pelvis floor position (2,) for one model frame (25, 3) facing `facing`, pulled to `goal`."""
+        """The pelvis floor position (2,) for one model frame (25, 3) facing `facing`, pulled to `goal`.
+
+        `keep_out`: (point (2,), gap) pairs, torsos the partner's torso stays `gap` away from."""
         goal = np.asarray(goal, dtype=np.float64)
         feet = rotate_y(pose[self.feet].astype(np.float64), facing)[:, [0, 2]]  # pelvis-relative, world axes
         height = pose[self.feet, 1] + pose[PELVIS, 1]  # world heights of the foot joints
@@ -142,31 +148,36 @@ class FootPlanter:
             vx, vz = velocity(pose, self.fps).astype(np.float64)
             root = self.root + np.array([c * vx + s * vz, -s * vx + c * vz])
             root = root + self.swing_gain * (goal - root)
-        if min_gap > 0:
-            torso = body(pose)[list(TORSO)].mean(axis=0).astype(np.float64)  # pelvis-relative
-            root = self._keep_out(root, goal, torso, facing, lead_torso, min_gap)
+        torso = rotate_y(body(pose)[list(TORSO)].mean(axis=0).astype(np.float64)[None, None], facing)[
+            0, 0, [0, 2]
+        ]
+        for point, gap in keep_out:
+            if gap > 0:
+                root = self._keep_out(root, goal, torso, point, gap)
         self.root = root
+        self.torso = root + torso
         self.support = support
         self.support_xz = root + feet[support] if support is not None else None
         return root
 
     @staticmethod
     def _keep_out(
-        root: np.ndarray, goal: np.ndarray, torso: np.ndarray, facing: float, lead: np.ndarray, gap: float
+        root: np.ndarray, goal: np.ndarray, torso: np.ndarray, other: np.ndarray, gap: float
     ) -> np.ndarray:
-        """The root moved so the torso is at least `gap` from the lead's torso, straight away from it."""
-        mine = root + rotate_y(torso[None, None], facing)[0, 0, [0, 2]]
-        away = mine - lead
+        """The root moved so the torso (root-relative, world axes) is at least `gap` from `other`,
+        straight away from it."""
+        mine = root + torso
+        away = mine - other
         dist = float(np.hypot(*away))
         if dist >= gap:
             return root
         if dist < 1e-6:  # right on top: step out towards where the partner should stand
-            away = goal - lead
+            away = goal - other
             norm = float(np.hypot(*away))
             away = away / norm if norm > 1e-6 else np.array([0.0, 1.0])
         else:
             away = away / dist
-        return root + (lead + gap * away - mine)
+        return root + (other + gap * away - mine)
 
 
 class Placer:
@@ -178,13 +189,21 @@ class Placer:
     may circle the lead, but drifts back in front of it), never closer than the
     learnt torso gap. Facing: the partner's own turns, pulled halfway between facing
     the lead and the lead's smoothed heading plus the learnt relative heading.
+    `slot` turns the learnt offset about the lead (radians): a troupe's places.
     """
 
     def __init__(
-        self, placement: Placement, fps: float, *, turn_time_s: float = 0.6, free_bearing: float = 0.5
+        self,
+        placement: Placement,
+        fps: float,
+        *,
+        slot: float = 0.0,
+        turn_time_s: float = 0.6,
+        free_bearing: float = 0.5,
     ) -> None:
         self.placement = placement
         self.fps = fps
+        self.slot = slot
         self.turn_gain = _gain(turn_time_s, fps)
         self.free_bearing = free_bearing
         self.heading = HeadingFilter(placement.heading_smoothing_s, fps)
@@ -215,24 +234,84 @@ class Placer:
         f = self.facing + turned
         return float(wrap(f + self.turn_gain * float(wrap(g - f))))
 
+    def begin(self, frames: np.ndarray, lead: np.ndarray) -> None:
+        """Start placing model frames (T, 25, 3) beside lead world joints (T, 24, 3): `frame` each, then `end`."""
+        lead_h = self.heading(heading(lead))
+        self._frames = frames
+        self._lead_root = root_xz(lead).astype(np.float64)
+        self._offsets = self.placement.offset_world(lead_h + self.slot)
+        self._along = lead_h + self.placement.relative_heading
+        self._turns = turn(frames, self.fps)
+        self._lead_torso = torso_xz(lead)
+        self._facing_out = np.empty(len(frames))
+        self._root_out = np.empty((len(frames), 2))
+
+    def frame(self, t: int, keep_out: Sequence[tuple[np.ndarray, float]] = ()) -> np.ndarray:
+        """Place frame t, clear of the lead and of `keep_out` ((point, gap) pairs); its torso's floor (2,)."""
+        lead_root = self._lead_root[t]
+        self.facing = self._facing(float(self._turns[t]), lead_root, self._along[t], self.planter.root)
+        self._facing_out[t] = self.facing
+        goal = self._goal(lead_root, self._offsets[t], self.planter.root)
+        away = [(self._lead_torso[t], self.placement.min_gap), *keep_out]
+        self._root_out[t] = self.planter.step(self._frames[t], goal, self.facing, away)
+        return self.planter.torso
+
+    def end(self) -> np.ndarray:
+        """World joints (T, 24, 3) of the frames placed since `begin`."""
+        return to_world(self._frames, self._root_out, self._facing_out).astype(np.float32)
+
     def __call__(self, frames: np.ndarray, lead: np.ndarray) -> np.ndarray:
         """World joints (T, 24, 3) for model frames (T, 25, 3) beside lead world joints (T, 24, 3)."""
-        lead_h = self.heading(heading(lead))
-        lead_root = root_xz(lead).astype(np.float64)
-        offsets = self.placement.offset_world(lead_h)
-        along = lead_h + self.placement.relative_heading
-        turns = turn(frames, self.fps)
-        lead_torso = torso_xz(lead)
-        facing = np.empty(len(frames))
-        root = np.empty((len(frames), 2))
+        self.begin(frames, lead)
         for t in range(len(frames)):
-            self.facing = self._facing(float(turns[t]), lead_root[t], along[t], self.planter.root)
-            facing[t] = self.facing
-            goal = self._goal(lead_root[t], offsets[t], self.planter.root)
-            root[t] = self.planter.step(frames[t], goal, facing[t], lead_torso[t], self.placement.min_gap)
-        return to_world(frames, root, facing).astype(np.float32)
+            self.frame(t)
+        return self.end()
 
     def reset(self) -> None:
         self.heading.reset()
         self.planter.reset()
         self.facing = None
+
+
+def slots(partners: int) -> list[float]:
+    """Bearings (radians, about the lead, from the learnt offset) of a troupe's places: evenly spread,
+    centred on the learnt offset, 60 degrees apart until they go all round."""
+    spread = min(math.pi / 3, 2 * math.pi / partners)
+    return [(i - (partners - 1) / 2) * spread for i in range(partners)]
+
+
+class Floor:
+    """Where a stream's partners stand: a Placer each.
+
+    Together (a troupe), each partner has its own slot around the lead, and no torso
+    comes closer than `gap` to another partner's (as it stood at its latest frame) nor
+    closer than the learnt gap to the lead's. Apart, each is placed as if it danced
+    alone with the lead (batched solos).
+    """
+
+    def __init__(
+        self, placement: Placement, fps: float, partners: int, *, together: bool, gap: float = TROUPE_GAP
+    ):
+        self.together, self.gap = together, gap
+        bearings = slots(partners) if together else [0.0] * partners
+        self.placers = [Placer(placement, fps, slot=b) for b in bearings]
+
+    def __call__(self, frames: np.ndarray, lead: np.ndarray) -> np.ndarray:
+        """World joints (P, T, 24, 3) for every partner's model frames (P, T, 25, 3) beside the lead (T, 24, 3)."""
+        if not self.together:
+            return np.stack([placer(f, lead) for placer, f in zip(self.placers, frames, strict=True)])
+        for placer, f in zip(self.placers, frames, strict=True):
+            placer.begin(f, lead)
+        for t in range(frames.shape[1]):
+            for i, placer in enumerate(self.placers):
+                others = [
+                    (p.planter.torso, self.gap)
+                    for j, p in enumerate(self.placers)
+                    if j != i and p.planter.torso is not None
+                ]
+                placer.frame(t, others)
+        return np.stack([placer.end() for placer in self.placers])
+
+    def reset(self) -> None:
+        for placer in self.placers:
+            placer.reset()

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -23,25 +24,46 @@ from dany.engine.model.diffusion import cosine_alphas_cumprod, ddim_timesteps, i
 from dany.engine.model.guidance import compose
 from dany.engine.model.lam import LambdaSchedule
 from dany.engine.model.tokens import history_mask, newest, newest_mask, to_tokens, token_mask
-from dany.engine.motion.placement import Placer
+from dany.engine.motion.placement import Floor
 from dany.engine.motion.pose import body
 from dany.engine.motion.skeleton import PELVIS
-from dany.engine.runtime.controls import Controls
-from dany.engine.runtime.unit import UnitResult
+from dany.engine.runtime.controls import KNOB, Controls
+from dany.engine.runtime.unit import Member, UnitResult
 
 FORECASTERS = ("repeat", "dpgd")  # how a forecasting engine guesses the lead's next unit
+MAX_PARTNERS = 8  # a troupe's size: the slots around the lead stay wider than a torso apart
+
+# The guidance variants: which conditions each keeps (lead, music). Named as in guidance.compose.
+VARIANTS = {"u": (False, False), "l": (True, False), "m": (False, True), "lm": (True, True)}
+
+
+class Dancer:
+    """One partner's own part of the stream: its noise, lambda phase, codes so far and placement."""
+
+    def __init__(self, seed: int, lam: float | None, window_units: int) -> None:
+        self.seed = seed
+        self.lam = lam  # None: the controls' lambda
+        self.gen = torch.Generator(device="cpu").manual_seed(seed)
+        self.schedule = LambdaSchedule()
+        self.tokens: deque[torch.Tensor] = deque(maxlen=window_units)  # (2, C) normalised, per unit
+        self.vectors: deque[torch.Tensor] = deque(maxlen=window_units)  # (2, C) code vectors
+        self.aligned: deque[bool] = deque(maxlen=window_units)
+
+    def next_aligned(self, ctl: Controls) -> None:
+        self.aligned.append(self.schedule.next(ctl.lam if self.lam is None else self.lam))
 
 
 @dataclass
 class Window:
-    """A step's view of the sliding window: n units, tokens (1, 2n, C), upper units first."""
+    """A step's view of the sliding window for P partners: n units, tokens (P, 2n, C), upper units first."""
 
     n: int
-    lead: torch.Tensor  # the lead's codes as an aligned partner copies them
-    aligned: torch.Tensor  # (1, n) bool
+    lead: torch.Tensor  # (1, 2n, C): the lead's codes as an aligned partner copies them
+    aligned: torch.Tensor  # (P, n) bool
     music: torch.Tensor | None  # (1, n, F, D) standardised
-    past: torch.Tensor  # the held partner tokens (zeros for the newest unit)
+    past: torch.Tensor  # (P, 2n, C): the held partner tokens (zeros for the newest unit)
     past_mask: torch.Tensor  # (1, 2n) bool: tokens of the held units
+    noise: torch.Tensor  # (2, P, 2n, C): each partner's noise for the draft, then the refinement
 
     @property
     def token_aligned(self) -> torch.Tensor:
@@ -49,7 +71,14 @@ class Window:
 
 
 class StreamEngine:
-    """Causal partner generation over a sliding window of the last W units."""
+    """Causal partner generation over a sliding window of the last W units, for one partner or a troupe.
+
+    A troupe (partners > 1) shares the lead's encoding and the music, and every model
+    pass runs all partners as one batch; each partner keeps its own seed (seed + i),
+    lambda and history, so partner i of a troupe dances what it would dance alone.
+    Together, the partners are placed in slots around the lead and kept apart; with
+    `together=False` each is placed as if it danced alone (batched solos, for evaluation).
+    """
 
     def __init__(
         self,
@@ -62,11 +91,24 @@ class StreamEngine:
         batch_guidance: bool = True,
         forecast: bool = False,
         forecaster: str = "repeat",
+        partners: int = 1,
+        lambdas: Sequence[float] | None = None,
+        together: bool = True,
     ) -> None:
         self.forecast = forecast  # each step makes the next unit's partner (docs/design.md, Forecast)
         if forecaster not in FORECASTERS:
             raise ValueError(f"forecaster must be one of {', '.join(FORECASTERS)}, got {forecaster!r}")
+        if not 1 <= partners <= MAX_PARTNERS:
+            raise ValueError(f"partners must lie in 1..{MAX_PARTNERS}, got {partners}")
+        if lambdas is not None:
+            lambdas = [float(x) for x in lambdas]
+            if len(lambdas) not in (1, partners):
+                raise ValueError(f"give one lambda or one per partner ({partners}), got {len(lambdas)}")
+            for lam in lambdas:
+                KNOB["lam"].check(lam)
+            lambdas = lambdas * partners if len(lambdas) == 1 else lambdas
         self.forecaster = forecaster
+        self.partners, self.lambdas, self.together = partners, lambdas, together
         self.batch_guidance = batch_guidance  # False: one forward per condition variant (benchmarks)
         self.model = model.eval().to(device)
         self.device = torch.device(device)
@@ -81,7 +123,9 @@ class StreamEngine:
 
     # ---- controls -------------------------------------------------------------------------
     def set_controls(self, controls: Controls | None = None, /, **changes) -> Controls:
-        """Validate and queue new controls, or changes to them; they take effect at the next unit."""
+        """Validate and queue new controls, or changes to them; they take effect at the next unit.
+
+        A new lambda is every partner's from then on (a troupe's own lambdas end)."""
         base = controls or self._pending or self.controls
         self._pending = replace(base, **changes)
         return self._pending
@@ -91,15 +135,14 @@ class StreamEngine:
         w = self.cfg.window_units
         f = self.cfg.unit_frames
         self.index = 0
-        self.schedule = LambdaSchedule()
-        self.gen = torch.Generator(device="cpu").manual_seed(self.seed)
+        lams = self.lambdas or [None] * self.partners
+        self.dancers = [Dancer(self.seed + i, lams[i], w) for i in range(self.partners)]
+        self.lead_gen = torch.Generator(device="cpu").manual_seed(self.seed)  # the dpgd forecaster's
         self.lead_frames: deque[np.ndarray] = deque(maxlen=w * f + 1)  # +1: the oldest frame's step
         self.lead_tokens: deque[torch.Tensor] = deque(maxlen=w)  # (2, C) per unit
-        self.partner_tokens: deque[torch.Tensor] = deque(maxlen=w)
-        self.partner_vectors: deque[torch.Tensor] = deque(maxlen=w)  # (2, C) code vectors
         self.music: deque[np.ndarray | None] = deque(maxlen=w)
-        self.aligned: deque[bool] = deque(maxlen=w)
-        self.placer = Placer(self.model.placement, self.cfg.fps)
+        together = self.together and self.partners > 1
+        self.floor = Floor(self.model.placement, self.cfg.fps, self.partners, together=together)
         self.fallback_steps: int | None = None
         self._ahead: np.ndarray | None = None  # the forecast lead unit's decoded body, until it arrives
         self.opening: UnitResult | None = None  # forecasting: the first unit's partner, made lagged
@@ -112,6 +155,7 @@ class StreamEngine:
         Lagged (the default): the partner of this same unit. Forecasting: the partner of
         the next unit, for the lead's codes as forecast from its codes so far; the first
         call also makes this unit's partner, the `opening`, so the history is whole.
+        A troupe's partners after the first are the result's `troupe`.
         """
         f = self.cfg.unit_frames
         lead_unit = np.asarray(lead_unit, dtype=np.float32)
@@ -121,6 +165,9 @@ class StreamEngine:
             raise ValueError(f"a music unit is ({f}, {self.cfg.music_dim}), got {music_unit.shape}")
         started = time.perf_counter()
         if self._pending is not None:
+            if self._pending.lam != self.controls.lam:
+                for dancer in self.dancers:
+                    dancer.lam = None
             self.controls, self._pending = self._pending, None
         ctl = self.controls
         steps, mode = ctl.steps, "full"
@@ -136,10 +183,10 @@ class StreamEngine:
             self.lead_tokens[-1], self.music[-1] = lead_token, music
             self._ahead = None
         else:
-            aligned = self.schedule.next(ctl.lam)
             self.lead_tokens.append(lead_token)
             self.music.append(music)
-            self.aligned.append(aligned)
+            for dancer in self.dancers:
+                dancer.next_aligned(ctl)
             result = self._partner_unit(ctl, steps, mode, lead_unit, lead_idx, started)
             if not self.forecast:
                 return result
@@ -150,33 +197,43 @@ class StreamEngine:
         ahead = self._forecast_lead(ctl)
         self.lead_tokens.append(ahead)
         self.music.append(music)  # the music of the unit to come is not here yet: the last unit's
-        self.aligned.append(self.schedule.next(ctl.lam))
+        for dancer in self.dancers:
+            dancer.next_aligned(ctl)
         self._ahead = self._decode_lead_newest()
         result = self._partner_unit(ctl, steps, mode, self.extrapolate(lead_unit), lead_idx, started)
         return replace(result, forecast=True, forecast_error_mm=error_mm)
 
     def _partner_unit(self, ctl, steps, mode, lead_world, lead_idx, started) -> UnitResult:
-        """Generate, snap, decode and place the window's newest unit."""
-        tokens = self._generate(ctl, steps)  # (2, C) normalised tokens of the new unit
-        vectors = self.model.vectors(tokens[None])  # (1, 1, 2, C): a one-unit window
-        idx = self.model.vqvae.quantize(vectors)[0, 0]  # (2,) nearest codes
-        snapped = self.model.vqvae.codes(idx[None, None])[0, 0]  # (2, C)
-        self.partner_vectors.append(snapped)
-        self.partner_tokens.append(self.model.tokens(snapped[None, None])[0])
+        """Generate, snap, decode and place the window's newest unit, for every partner."""
+        tokens = self._generate(ctl, steps)  # (P, 2, C) normalised tokens of the new unit
+        vectors = self.model.vectors(tokens)  # (P, 1, 2, C): a one-unit window each
+        idx = self.model.vqvae.quantize(vectors)[:, 0]  # (P, 2) nearest codes
+        snapped = self.model.vqvae.codes(idx[:, None])[:, 0]  # (P, 2, C)
+        normalised = self.model.tokens(snapped[:, None])
+        for p, dancer in enumerate(self.dancers):
+            dancer.vectors.append(snapped[p])
+            dancer.tokens.append(normalised[p])
 
-        partner = self._decode_and_place(lead_world)
+        placed = self._decode_and_place(lead_world)  # (P, f, 24, 3)
         compute_ms = 1000.0 * (time.perf_counter() - started)
         self._adapt(compute_ms, ctl.steps, steps)
+        codes = [(int(i[0]), int(i[1])) for i in idx]
+        lams = [ctl.lam if d.lam is None else d.lam for d in self.dancers]
+        troupe = tuple(
+            Member(partner=placed[p], aligned=bool(d.aligned[-1]), lam=lams[p], partner_codes=codes[p])
+            for p, d in enumerate(self.dancers)
+        )
         result = UnitResult(
             index=self.index,
-            aligned=bool(self.aligned[-1]),
+            aligned=troupe[0].aligned,
             compute_ms=compute_ms,
             mode=mode,  # "full", or "fewer-steps" after a missed deadline
-            lam=ctl.lam,
+            lam=lams[0],
             steps=steps,
-            partner=partner,
-            partner_codes=(int(idx[0]), int(idx[1])),
+            partner=placed[0],
+            partner_codes=codes[0],
             lead_codes=(int(lead_idx[0]), int(lead_idx[1])),
+            troupe=troupe[1:],
         )
         self.index += 1
         return result
@@ -191,7 +248,7 @@ class StreamEngine:
         n = len(units)
         selected = to_tokens(units[None])
         known = history_mask(n, self.device)
-        noise = torch.randn(selected.shape, generator=self.gen).to(self.device)
+        noise = torch.randn(selected.shape, generator=self.lead_gen).to(self.device)
 
         def dpgd(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
             return self.model.dpgd(x_t, t, selected * known[..., None], known)
@@ -225,92 +282,130 @@ class StreamEngine:
         idx = self.model.encode(window[None])  # (1, n, 2)
         return idx[0, -1].to(self.device), window[-self.cfg.unit_frames :]
 
-    def _window(self) -> Window:
-        """The sliding window's inputs for the newest unit."""
+    def _window(self, dancers: list[Dancer]) -> Window:
+        """The sliding window's inputs for these partners' newest unit, and their noise for it.
+
+        Every partner draws the unit's noise from its own generator, whether or not its
+        unit needs the models (see `_generate`): its stream does not depend on the others'.
+        """
         n = len(self.lead_tokens)
         lead = to_tokens(torch.stack(list(self.lead_tokens))[None])  # (1, 2n, C)
-        aligned = torch.tensor(list(self.aligned), device=self.device)[None]
+        aligned = torch.tensor([list(d.aligned) for d in dancers], device=self.device)
         music = None
         if all(m is not None for m in self.music):
             frames = torch.from_numpy(np.concatenate(list(self.music)))[None].to(self.device)
             music = self.model.music_units(frames)
-        held = list(self.partner_tokens)[-(n - 1) :] if n > 1 else []  # (2, C) per held unit
-        units = torch.stack([*held, torch.zeros_like(self.lead_tokens[-1])])  # zeros for the newest
-        past = to_tokens(units[None])
-        return Window(n, lead, aligned, music, past, history_mask(n, self.device))
+        zeros = torch.zeros_like(self.lead_tokens[-1])
+        held = [list(d.tokens)[-(n - 1) :] if n > 1 else [] for d in dancers]  # (2, C) per held unit
+        past = to_tokens(torch.stack([torch.stack([*h, zeros]) for h in held]))
+        noise = torch.stack(
+            [torch.cat([torch.randn(lead.shape, generator=d.gen) for d in dancers]) for _ in range(2)]
+        ).to(self.device)
+        return Window(n, lead, aligned, music, past, history_mask(n, self.device), noise)
 
     def _generate(self, ctl: Controls, steps: int) -> torch.Tensor:
-        w = self._window()
-        out = self._refine(w, self._prefill(w, ctl), ctl, steps)
-        return newest(out)[0]
+        """The newest unit's tokens (P, 2, C) for every partner.
+
+        An aligned unit with `pin_aligned` is the lead's codes, exactly, whatever the
+        models say: it skips them (after drawing its noise, so its stream stays the same).
+        """
+        w = self._window(self.dancers)
+        out = newest(w.lead).expand(self.partners, -1, -1).clone()
+        pinned = w.aligned[:, -1] if ctl.pin_aligned else torch.zeros(self.partners, dtype=torch.bool)
+        if not bool(pinned.all()):
+            keep = (~pinned).nonzero().squeeze(1)
+            w = replace(w, aligned=w.aligned[keep], past=w.past[keep], noise=w.noise[:, keep])
+            out[keep] = newest(self._refine(w, self._prefill(w, ctl), ctl, steps))
+        return out
 
     def _prefill(self, w: Window, ctl: Controls) -> torch.Tensor | None:
         """DPGD: fill what is unknown; known = the held past units + the lead's codes if aligned."""
         known = w.past_mask | (newest_mask(w.n, self.device) & w.token_aligned)
         selected = torch.where(w.past_mask[..., None], w.past, w.lead * w.token_aligned[..., None])
-        noise = torch.randn(w.lead.shape, generator=self.gen).to(self.device)
 
         def dpgd(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
             return self.model.dpgd(x_t, t, selected, known)
 
         return sample(
-            inpaint(dpgd, selected, known[..., None]), noise, ddim_timesteps(ctl.dpgd_steps), self.abar
+            inpaint(dpgd, selected, known[..., None]), w.noise[0], ddim_timesteps(ctl.dpgd_steps), self.abar
         )
 
     def _refine(self, w: Window, prefill: torch.Tensor | None, ctl: Controls, steps: int) -> torch.Tensor:
         """DMTD: noise the pre-generated codes (pure noise without them), denoise under guidance."""
         timesteps = ddim_timesteps(steps, ctl.strength if prefill is not None else 1.0)
-        noise = torch.randn(w.lead.shape, generator=self.gen).to(self.device)
-        x = noise
+        x = w.noise[1]
         if prefill is not None:
-            t0 = torch.full((1,), timesteps[0], dtype=torch.long, device=self.device)
-            x = q_sample(prefill, t0, noise, self.abar)
-        phi = w.token_aligned[..., None].float()
-        denoise = self._dmtd_denoiser(w.lead, w.aligned, w.music, phi, ctl)
+            t0 = torch.full((len(x),), timesteps[0], dtype=torch.long, device=self.device)
+            x = q_sample(prefill, t0, x, self.abar)
+        denoise = self._dmtd_denoiser(w, ctl)
         known, mask = w.past, w.past_mask
         if ctl.pin_aligned:
             mask = mask | w.token_aligned  # past aligned units are held already, as generated
             known = torch.where(w.past_mask[..., None], w.past, w.lead)
         return sample(inpaint(denoise, known, mask[..., None]), x, timesteps, self.abar)
 
-    def _dmtd_denoiser(self, lead, aligned, music, phi, ctl: Controls):
-        # Condition tokens do not depend on x_t or t: built once per unit, not once per step.
-        dmtd = self.model.dmtd
+    def _dmtd_denoiser(self, w: Window, ctl: Controls):
+        """DMTD's x0 prediction under composed guidance, for the window's P partners.
+
+        The condition tokens, and every block's keys and values of them, do not depend on
+        x_t or t: made once per unit, not once per step. Only the newest unit's prediction
+        is kept (the rest is held), so only the variants its composition weighs are run:
+        the lead-only one for an aligned newest unit, the music-only one for the others.
+        Without music the music variants equal the unconditional and the lead ones.
+        """
+        dmtd, p = self.model.dmtd, len(w.aligned)
+        lead = w.lead.expand(p, -1, -1)
+        music = None if w.music is None else w.music.expand(p, -1, -1, -1)
         if not ctl.guidance:
-            keep = torch.zeros(1, dtype=torch.bool, device=self.device)
-            cond = dmtd.conditions(lead, aligned, music, keep, keep | (music is None))
-            return lambda x_t, t: dmtd.net(x_t, t, cond=cond)
-        # The four condition variants (none, lead, music, both) in one batched pass; without
-        # music the music-only and joint variants equal the unconditional and lead ones.
-        variants = 4 if music is not None else 2
-        drop_lead = torch.tensor([True, False, True, False][:variants], device=self.device)
-        drop_music = torch.tensor([True, True, False, False][:variants], device=self.device)
-        music_b = music.expand(variants, -1, -1, -1) if music is not None else None
+            keep = torch.zeros(p, dtype=torch.bool, device=self.device)
+            memory = dmtd.net.memory(dmtd.conditions(lead, w.aligned, music, keep, keep | (music is None)))
+            return lambda x_t, t: dmtd.net(x_t, t, memory=memory)
+        newest_aligned = w.aligned[:, -1]
+        names = ["u", "l"]
+        if music is not None:
+            names = (
+                ["u"] + ["l"] * bool(newest_aligned.any()) + ["m"] * bool((~newest_aligned).any()) + ["lm"]
+            )
+        v = len(names)
+        keeps = torch.tensor([VARIANTS[name] for name in names], device=self.device).repeat(p, 1)  # (P V, 2)
         cond = dmtd.conditions(
-            lead.expand(variants, -1, -1), aligned.expand(variants, -1), music_b, drop_lead, drop_music
+            lead.repeat_interleave(v, 0),
+            w.aligned.repeat_interleave(v, 0),
+            None if music is None else music.repeat_interleave(v, 0),
+            ~keeps[:, 0],
+            ~keeps[:, 1],
         )
+        memory = dmtd.net.memory(cond)  # partner-major: row p * V + variant
+        phi = w.token_aligned[..., None].float()
 
         def forward(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-            if self.batch_guidance:
-                return dmtd.net(x_t.expand(variants, -1, -1), t.expand(variants), cond=cond)
-            return torch.cat([dmtd.net(x_t, t, cond=cond[i : i + 1]) for i in range(variants)])
+            if self.batch_guidance:  # each partner's x_t widens to its variants at the cross-attention
+                return dmtd.net(x_t, t, memory=memory)
+            rows = [
+                dmtd.net(
+                    x_t[i // v : i // v + 1],
+                    t[i // v : i // v + 1],
+                    memory=[(k[i : i + 1], m[i : i + 1]) for k, m in memory],
+                )
+                for i in range(p * v)
+            ]
+            return torch.cat(rows)
 
         def denoise(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-            out = forward(x_t, t)
-            if variants == 4:
-                u, l, m, lm = out.split(1)
-            else:
-                u, l = out.split(1)
-                m, lm = u, l
-            return compose(u, l, m, lm, phi, ctl.alpha, ctl.chi)
+            out = dict(zip(names, forward(x_t, t).unflatten(0, (p, v)).unbind(1), strict=True))
+            u = out["u"]
+            if music is None:
+                return compose(u, out["l"], u, out["l"], phi, ctl.alpha, ctl.chi)
+            return compose(u, out.get("l", u), out.get("m", u), out["lm"], phi, ctl.alpha, ctl.chi)
 
         return denoise
 
     def _decode_and_place(self, lead_world: np.ndarray) -> np.ndarray:
+        """Every partner's newest unit (P, f, 24, 3): decoded with its history, stood on the floor."""
         f = self.cfg.unit_frames
-        vectors = torch.stack(list(self.partner_vectors))[None]  # (1, n, 2, C)
-        poses = self.model.vqvae.decode(vectors)[0, -f:].cpu().numpy()  # (8, 25, 3) model frames
-        return self.placer(poses, lead_world)
+        vectors = torch.stack([torch.stack(list(d.vectors)) for d in self.dancers])  # (P, n, 2, C)
+        poses = self.model.vqvae.decode(vectors)[:, -f:].cpu().numpy()  # (P, 8, 25, 3) model frames
+        return self.floor(poses, lead_world)
 
     def _adapt(self, compute_ms: float, wanted: int, ran: int) -> None:
         """After a unit over the deadline, run fewer steps; earn them back when there is room."""

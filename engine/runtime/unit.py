@@ -20,6 +20,16 @@ import numpy as np
 from dany.engine.motion.skeleton import NUM_JOINTS
 
 
+@dataclass(frozen=True, eq=False)
+class Member:
+    """One partner of a troupe in one unit: what differs between the partners."""
+
+    partner: np.ndarray  # (f, 24, 3) float32 world joints
+    aligned: bool
+    lam: float
+    partner_codes: tuple[int, int] | None = None
+
+
 @dataclass(frozen=True, eq=False)  # arrays inside: compare fields explicitly
 class UnitResult:
     """One unit (unit_frames frames, 8 by default) as computed, sent, recorded and shown."""
@@ -42,12 +52,18 @@ class UnitResult:
     forecast_error_mm: float = math.nan  # forecasting: the last forecast lead unit's error
     partner_codes: tuple[int, int] | None = None  # (upper, lower) code indices
     lead_codes: tuple[int, int] | None = None
+    troupe: tuple[Member, ...] = ()  # a troupe's partners 1.. (partner 0 is this record's own)
     # live timing, on this machine's monotonic clock (NaN offline): when the lead data that
     # completed the unit arrived, when the unit was ready for the sender, when its first frame
     # was due to go out (a unit ready after that went out late or not at all)
     arrival: float = math.nan
     ready: float = math.nan
     due: float = math.nan
+
+    @property
+    def partners(self) -> list[np.ndarray]:
+        """Every partner's frames, partner 0 first (one for a single partner; none if not computed)."""
+        return [] if self.partner is None else [self.partner, *(m.partner for m in self.troupe)]
 
     def __post_init__(self) -> None:
         arrays = {
@@ -58,11 +74,12 @@ class UnitResult:
             "held": self.held,
             "music": self.music,
         }
+        poses = {"partner": self.partner, "lead": self.lead}
+        poses.update({f"troupe[{i + 1}]": m.partner for i, m in enumerate(self.troupe)})
+        arrays.update(poses)
         lengths = {k: len(v) for k, v in arrays.items() if v is not None}
         bad = len(set(lengths.values())) > 1
-        for key in ("partner", "lead"):
-            a = arrays[key]
-            bad |= a is not None and np.shape(a)[1:] != (NUM_JOINTS, 3)
+        bad |= any(a is not None and np.shape(a)[1:] != (NUM_JOINTS, 3) for a in poses.values())
         if bad:
             shapes = ", ".join(f"{k} {np.shape(v)}" for k, v in arrays.items() if v is not None)
             raise ValueError(f"unit {self.index}: arrays of different lengths or shapes ({shapes})")
