@@ -54,11 +54,13 @@ class TokenConv(nn.Conv1d):
 
     def __init__(self, dim: int) -> None:
         super().__init__(dim, dim, 3, padding=1)
+        # Held tap-major in memory, (d_out, 3, d_in), so the product's matrix is a view, not a copy.
+        self.weight = nn.Parameter(self.weight.detach().transpose(1, 2).contiguous().transpose(1, 2))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, L, d) -> (B, L, d)
         pad = F.pad(x, (0, 0, 1, 1))
         stacked = torch.cat([pad[:, :-2], x, pad[:, 2:]], dim=-1)  # tokens t-1, t, t+1
-        return F.linear(stacked, self.weight.permute(0, 2, 1).flatten(1), self.bias)
+        return F.linear(stacked, self.weight.transpose(1, 2).flatten(1), self.bias)
 
 
 class Attention(nn.Module):

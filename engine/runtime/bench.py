@@ -71,10 +71,23 @@ class UnitTimer:
 
     The window is filled once with cheap one-step units, so every timed unit pays for
     a whole window, as in a long performance; controls then change per measurement.
+    The engine is the live one: traced (engine/runtime/kernels.py) and warmed up.
     """
 
-    def __init__(self, model: DanyModel, lead: np.ndarray, music: np.ndarray | None, *, device: str = "cpu"):
-        self.engine = StreamEngine(model, Controls(steps=1, dpgd_steps=1), seed=0, device=device)
+    def __init__(
+        self,
+        model: DanyModel,
+        lead: np.ndarray,
+        music: np.ndarray | None,
+        *,
+        device: str = "cpu",
+        partners: int = 1,
+        traced: bool = True,
+    ):
+        self.engine = StreamEngine(
+            model, Controls(steps=1, dpgd_steps=1), seed=0, device=device, partners=partners, traced=traced
+        )
+        self.engine.warm_up(music is not None)  # as `dany live` does
         self.lead, self.music, self.device = lead, music, device
         self.f = model.cfg.unit_frames
         self.k = 0

@@ -20,10 +20,11 @@ def generate(
     seed: int = 0,
     device: str = "cpu",
     forecast: bool = False,
+    traced: bool = False,
     progress: Callable[[int, int], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, list[UnitResult]]:
     """Partner (T, 24, 3) and per-frame aligned flags (T,) for a lead at the model frame rate."""
-    engine = StreamEngine(model, controls, seed=seed, device=device, forecast=forecast)
+    engine = StreamEngine(model, controls, seed=seed, device=device, forecast=forecast, traced=traced)
     return run_engine(engine, lead, music, progress=progress)
 
 

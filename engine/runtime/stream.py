@@ -25,9 +25,10 @@ from dany.engine.model.guidance import compose
 from dany.engine.model.lam import LambdaSchedule
 from dany.engine.model.tokens import history_mask, newest, newest_mask, to_tokens, token_mask
 from dany.engine.motion.placement import Floor
-from dany.engine.motion.pose import body
+from dany.engine.motion.pose import MODEL_ROWS, body
 from dany.engine.motion.skeleton import PELVIS
 from dany.engine.runtime.controls import KNOB, Controls
+from dany.engine.runtime.kernels import Kernels
 from dany.engine.runtime.unit import Member, UnitResult
 
 FORECASTERS = ("repeat", "dpgd")  # how a forecasting engine guesses the lead's next unit
@@ -94,6 +95,7 @@ class StreamEngine:
         partners: int = 1,
         lambdas: Sequence[float] | None = None,
         together: bool = True,
+        traced: bool = False,
     ) -> None:
         self.forecast = forecast  # each step makes the next unit's partner (docs/design.md, Forecast)
         if forecaster not in FORECASTERS:
@@ -111,6 +113,7 @@ class StreamEngine:
         self.partners, self.lambdas, self.together = partners, lambdas, together
         self.batch_guidance = batch_guidance  # False: one forward per condition variant (benchmarks)
         self.model = model.eval().to(device)
+        self.kernels = Kernels(self.model, traced=traced)  # traced: graphs for full windows (kernels.py)
         self.device = torch.device(device)
         self.cfg = model.cfg
         self.controls = controls or Controls()
@@ -146,6 +149,23 @@ class StreamEngine:
         self.fallback_steps: int | None = None
         self._ahead: np.ndarray | None = None  # the forecast lead unit's decoded body, until it arrives
         self.opening: UnitResult | None = None  # forecasting: the first unit's partner, made lagged
+
+    @torch.no_grad()
+    def warm_up(self, music: bool = True) -> None:
+        """Make a traced engine's graphs for the steady state now (a full window, each count of
+        partners that may need the models), so that no unit of a performance waits for one."""
+        if not self.kernels.traced:
+            return
+        cfg, k = self.cfg, self.kernels
+        w, c, d = cfg.window_units, cfg.vqvae.code_dim, cfg.denoiser.dim
+        k.encode(torch.zeros(1, w * cfg.unit_frames, MODEL_ROWS, 3, device=self.device))
+        k.decode(torch.zeros(self.partners, w, 2, c, device=self.device))
+        for p in range(1, self.partners + 1):
+            x = torch.zeros(p, 2 * w, c, device=self.device)
+            t = torch.zeros(p, dtype=torch.long, device=self.device)
+            k.dpgd(x, t, x, torch.zeros(p, 2 * w, dtype=torch.bool, device=self.device))
+            variants = 3 if music else 2
+            k.dmtd(x, t, self.model.dmtd.net.memory(torch.zeros(p * variants, 3 * w, d, device=self.device)))
 
     # ---- one unit -------------------------------------------------------------------------
     @torch.no_grad()
@@ -251,7 +271,7 @@ class StreamEngine:
         noise = torch.randn(selected.shape, generator=self.lead_gen).to(self.device)
 
         def dpgd(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-            return self.model.dpgd(x_t, t, selected * known[..., None], known)
+            return self.kernels.dpgd(x_t, t, selected * known[..., None], known)
 
         out = sample(
             inpaint(dpgd, selected, known[..., None]), noise, ddim_timesteps(ctl.dpgd_steps), self.abar
@@ -264,7 +284,7 @@ class StreamEngine:
         """The forecast lead unit's body (8, 24, 3), as an aligned partner would copy it, decoded."""
         f = self.cfg.unit_frames
         vectors = self.model.vectors(to_tokens(torch.stack(list(self.lead_tokens))[None]))
-        return body(self.model.vqvae.decode(vectors)[0, -f:].cpu().numpy())
+        return body(self.kernels.decode(vectors)[0, -f:].cpu().numpy())
 
     def extrapolate(self, lead_unit: np.ndarray) -> np.ndarray:
         """The lead over the next unit, for placing a forecast partner: its last pose carried on
@@ -279,7 +299,7 @@ class StreamEngine:
         self.lead_frames.extend(lead_unit)
         frames = np.stack(self.lead_frames)
         window = self.model.lead_as_partner(frames)[len(frames) % self.cfg.unit_frames :]
-        idx = self.model.encode(window[None])  # (1, n, 2)
+        idx = self.kernels.encode(torch.as_tensor(window[None], dtype=torch.float32, device=self.device))
         return idx[0, -1].to(self.device), window[-self.cfg.unit_frames :]
 
     def _window(self, dancers: list[Dancer]) -> Window:
@@ -324,7 +344,7 @@ class StreamEngine:
         selected = torch.where(w.past_mask[..., None], w.past, w.lead * w.token_aligned[..., None])
 
         def dpgd(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-            return self.model.dpgd(x_t, t, selected, known)
+            return self.kernels.dpgd(x_t, t, selected, known)
 
         return sample(
             inpaint(dpgd, selected, known[..., None]), w.noise[0], ddim_timesteps(ctl.dpgd_steps), self.abar
@@ -359,7 +379,7 @@ class StreamEngine:
         if not ctl.guidance:
             keep = torch.zeros(p, dtype=torch.bool, device=self.device)
             memory = dmtd.net.memory(dmtd.conditions(lead, w.aligned, music, keep, keep | (music is None)))
-            return lambda x_t, t: dmtd.net(x_t, t, memory=memory)
+            return lambda x_t, t: self.kernels.dmtd(x_t, t, memory)
         newest_aligned = w.aligned[:, -1]
         names = ["u", "l"]
         if music is not None:
@@ -380,12 +400,12 @@ class StreamEngine:
 
         def forward(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
             if self.batch_guidance:  # each partner's x_t widens to its variants at the cross-attention
-                return dmtd.net(x_t, t, memory=memory)
+                return self.kernels.dmtd(x_t, t, memory)
             rows = [
-                dmtd.net(
+                self.kernels.dmtd(
                     x_t[i // v : i // v + 1],
                     t[i // v : i // v + 1],
-                    memory=[(k[i : i + 1], m[i : i + 1]) for k, m in memory],
+                    [(k[i : i + 1], m[i : i + 1]) for k, m in memory],
                 )
                 for i in range(p * v)
             ]
@@ -404,7 +424,7 @@ class StreamEngine:
         """Every partner's newest unit (P, f, 24, 3): decoded with its history, stood on the floor."""
         f = self.cfg.unit_frames
         vectors = torch.stack([torch.stack(list(d.vectors)) for d in self.dancers])  # (P, n, 2, C)
-        poses = self.model.vqvae.decode(vectors)[:, -f:].cpu().numpy()  # (P, 8, 25, 3) model frames
+        poses = self.kernels.decode(vectors)[:, -f:].cpu().numpy()  # (P, 8, 25, 3) model frames
         return self.floor(poses, lead_world)
 
     def _adapt(self, compute_ms: float, wanted: int, ran: int) -> None:
