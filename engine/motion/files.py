@@ -122,6 +122,10 @@ def save_take(path: str | Path, take: Take, **extra: np.ndarray) -> None:
         arrays["aligned"] = take.aligned.astype(bool)
     if take.music is not None:
         arrays["music"] = take.music.astype(np.float32)
+    if take.troupe is not None:
+        arrays["troupe"] = take.troupe.astype(np.float32)
+        if take.troupe_aligned is not None:
+            arrays["troupe_aligned"] = take.troupe_aligned.astype(bool)
     arrays.update(extra)
     tmp = path.with_name(path.name + ".part.npz")
     np.savez_compressed(tmp, **arrays)
@@ -164,8 +168,31 @@ def read_npz(path: str | Path, fps: float | None = None) -> Take:
     music = data.get("music")
     if music is not None and music.shape != (len(lead), MUSIC_DIM):
         raise MotionFormatError(f"{path}: music has shape {music.shape}, expected ({len(lead)}, {MUSIC_DIM})")
+    troupe, troupe_aligned = _troupe(data, len(lead), path)
     take = Take(path.stem, lead, src_fps, partner, music, None if aligned is None else aligned.astype(bool))
+    take.troupe, take.troupe_aligned = troupe, troupe_aligned
     return retime(take, fps) if fps is not None else take
+
+
+def _troupe(data: dict, frames: int, path: Path) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """A file's `troupe` (P-1, T, 24, 3) and `troupe_aligned` (P-1, T), checked; (None, None) if absent."""
+    troupe = data.get("troupe")
+    if troupe is None:
+        return None, None
+    if (
+        troupe.ndim != 4
+        or troupe.shape[1:] != (frames, 24, 3)
+        or not np.issubdtype(troupe.dtype, np.floating)
+    ):
+        raise MotionFormatError(
+            f"{path}: troupe has shape {troupe.shape}, expected (P-1, {frames}, 24, 3) floats"
+        )
+    aligned = data.get("troupe_aligned")
+    if aligned is not None and aligned.shape != troupe.shape[:2]:
+        raise MotionFormatError(
+            f"{path}: troupe_aligned has shape {aligned.shape}, expected {troupe.shape[:2]}"
+        )
+    return troupe.astype(np.float32), None if aligned is None else aligned.astype(bool)
 
 
 def retime(take: Take, fps: float) -> Take:
@@ -177,7 +204,11 @@ def retime(take: Take, fps: float) -> Take:
     idx = np.minimum((np.arange(len(lead)) * take.fps / fps).round().astype(int), len(take) - 1)
     music = take.music[idx] if take.music is not None else None
     aligned = take.aligned[idx] if take.aligned is not None else None
-    return Take(take.name, lead, fps, partner, music, aligned)
+    out = Take(take.name, lead, fps, partner, music, aligned)
+    if take.troupe is not None:
+        out.troupe = np.stack([resample(p, take.fps, fps)[: len(lead)] for p in take.troupe])
+        out.troupe_aligned = take.troupe_aligned[:, idx] if take.troupe_aligned is not None else None
+    return out
 
 
 def _music_id(sequence_name: str) -> str:

@@ -83,6 +83,7 @@ KNOBS: tuple[Knob, ...] = (
         low_open=True,
     ),
 )
+MAX_PARTNERS = 8  # a troupe's size: the slots around the lead stay wider than a torso apart
 KNOB = {k.field: k for k in KNOBS}  # by Controls field
 LIVE_KNOBS = {k.name: k for k in KNOBS if k.live}  # by OSC name: /ctl/<name>
 

@@ -2,13 +2,23 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
 from dany.engine.model.danymodel import DanyModel
 from dany.engine.runtime.controls import Controls
 from dany.engine.runtime.stream import StreamEngine, UnitResult
+
+
+@dataclass
+class Troupe:
+    """A troupe's partners after the first over a whole lead: joints (P-1, T, 24, 3), aligned (P-1, T)."""
+
+    partners: np.ndarray
+    aligned: np.ndarray
+    lambdas: np.ndarray  # (P,) every partner's lambda, partner 0 first, as at the last unit
 
 
 def generate(
@@ -21,10 +31,26 @@ def generate(
     device: str = "cpu",
     forecast: bool = False,
     traced: bool = False,
+    partners: int = 1,
+    lambdas: Sequence[float] | None = None,
+    together: bool = True,
     progress: Callable[[int, int], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, list[UnitResult]]:
-    """Partner (T, 24, 3) and per-frame aligned flags (T,) for a lead at the model frame rate."""
-    engine = StreamEngine(model, controls, seed=seed, device=device, forecast=forecast, traced=traced)
+    """Partner (T, 24, 3) and per-frame aligned flags (T,) for a lead at the model frame rate.
+
+    With `partners` > 1 the others are in each result's `troupe` (`troupe_of` gathers them).
+    """
+    engine = StreamEngine(
+        model,
+        controls,
+        seed=seed,
+        device=device,
+        forecast=forecast,
+        traced=traced,
+        partners=partners,
+        lambdas=lambdas,
+        together=together,
+    )
     return run_engine(engine, lead, music, progress=progress)
 
 
@@ -64,3 +90,16 @@ def run_engine(
     partner = np.concatenate([r.partner for r in results])[:t]
     aligned = np.repeat([r.aligned for r in results], f)[:t]
     return partner, aligned, results
+
+
+def troupe_of(results: list[UnitResult], frames: int) -> Troupe | None:
+    """The partners after the first of generated units, over `frames` frames; None for one partner."""
+    if not results or not results[0].troupe:
+        return None
+    f = len(results[0].partner)
+    members = range(len(results[0].troupe))
+    partners = np.stack([np.concatenate([r.troupe[i].partner for r in results])[:frames] for i in members])
+    aligned = np.stack([np.repeat([r.troupe[i].aligned for r in results], f)[:frames] for i in members])
+    last = results[-1]
+    lambdas = np.array([last.lam, *(m.lam for m in last.troupe)], dtype=np.float64)
+    return Troupe(partners.astype(np.float32), aligned, lambdas)

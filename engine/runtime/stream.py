@@ -27,12 +27,11 @@ from dany.engine.model.tokens import history_mask, newest, newest_mask, to_token
 from dany.engine.motion.placement import Floor
 from dany.engine.motion.pose import MODEL_ROWS, body
 from dany.engine.motion.skeleton import PELVIS
-from dany.engine.runtime.controls import KNOB, Controls
+from dany.engine.runtime.controls import KNOB, MAX_PARTNERS, Controls
 from dany.engine.runtime.kernels import Kernels
 from dany.engine.runtime.unit import Member, UnitResult
 
 FORECASTERS = ("repeat", "dpgd")  # how a forecasting engine guesses the lead's next unit
-MAX_PARTNERS = 8  # a troupe's size: the slots around the lead stay wider than a torso apart
 
 # The guidance variants: which conditions each keeps (lead, music). Named as in guidance.compose.
 VARIANTS = {"u": (False, False), "l": (True, False), "m": (False, True), "lm": (True, True)}

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from dany.engine.errors import UserError
-from dany.engine.runtime.controls import KNOBS, Controls
+from dany.engine.runtime.controls import KNOB, KNOBS, MAX_PARTNERS, Controls
 from dany.live.commands.common import check_at_least, check_out_file, check_seed, warn
 
 
@@ -15,6 +15,17 @@ def add_model_options(p: argparse.ArgumentParser, *, lam: bool = True) -> None:
     p.add_argument("--checkpoint", type=Path, help="model file (default: the shipped default model)")
     for knob in KNOBS:
         if knob.field == "lam" and not lam:
+            continue
+        if knob.field == "lam":  # a troupe: one lambda per partner
+            p.add_argument(
+                f"--{knob.name}",
+                dest=knob.field,
+                type=str,
+                default=f"{knob.default:g}",
+                metavar="X[,X...]",
+                help=f"{knob.help}, {knob.range_text} (default {knob.default:g}); with --partners, one "
+                "for all or one per partner (0.2,0.5,0.8)",
+            )
             continue
         p.add_argument(
             f"--{knob.name}",
@@ -34,9 +45,44 @@ def add_model_options(p: argparse.ArgumentParser, *, lam: bool = True) -> None:
     p.add_argument("--device", default="cpu", help="cpu or cuda")
 
 
+def add_troupe_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--partners",
+        type=int,
+        default=1,
+        metavar="N",
+        help=f"a troupe: N partners around the lead, each its own seed (--seed + i) and lambda, in one "
+        f"batched pass, 1..{MAX_PARTNERS} (default 1)",
+    )
+
+
+def lambdas_from(args: argparse.Namespace) -> list[float]:
+    """--lambda as numbers (one, or one per partner); a one-line user error otherwise."""
+    text = str(args.lam)
+    try:
+        values = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        values = []
+    if not values:
+        raise UserError(f"--lambda must be a number or numbers separated by commas, got {text!r}")
+    for value in values:
+        try:
+            KNOB["lam"].check(value)
+        except ValueError as exc:
+            raise UserError(str(exc)) from exc
+    partners = getattr(args, "partners", 1)
+    if not 1 <= partners <= MAX_PARTNERS:
+        raise UserError(f"--partners must lie in 1..{MAX_PARTNERS}, got {partners}")
+    if len(values) not in (1, partners):
+        raise UserError(f"--lambda: give one value or one per partner ({partners}), got {len(values)}")
+    return values
+
+
 def controls_from(args: argparse.Namespace) -> Controls:
     """The Controls the options ask for; a value out of range is a one-line user error."""
     values = {k.field: getattr(args, k.field) for k in KNOBS if hasattr(args, k.field)}
+    if "lam" in values:
+        values["lam"] = lambdas_from(args)[0]
     try:
         return Controls(
             **values, guidance=not args.no_guidance, pin_aligned=not getattr(args, "unpinned", False)
@@ -79,11 +125,13 @@ def configure(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="as `dany live --forecast` makes it: each unit's partner from the lead's forecast codes",
     )
+    add_troupe_option(p)
     add_model_options(p)
 
 
 def run(args: argparse.Namespace) -> int:
     controls = controls_from(args)
+    lambdas = lambdas_from(args)
     check_seed(args.seed)
     if args.out.suffix != ".npz":
         raise UserError(f"{args.out}: the output must be a .npz file")
@@ -94,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
 
     from dany.engine.motion.files import load_take, save_take, stature_notice
     from dany.engine.music.takemusic import features_for
-    from dany.engine.runtime.offline import generate
+    from dany.engine.runtime.offline import generate, troupe_of
 
     model = load_model(args)
     take = load_take(args.lead, model.cfg.fps, joint_map=args.joint_map, allow_pickle=args.aist_m)
@@ -118,13 +166,22 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         device=args.device,
         forecast=args.forecast,
+        partners=args.partners,
+        lambdas=lambdas,
         progress=lambda k, n: bar.update(1),
     )
     bar.close()
     took = time.perf_counter() - started
     take.partner, take.aligned = partner, aligned
-    save_take(args.out, take)
+    troupe = troupe_of(results, len(take))
+    extra = {}
+    if troupe is not None:
+        take.troupe, take.troupe_aligned = troupe.partners, troupe.aligned
+        extra["lambdas"] = troupe.lambdas
+    save_take(args.out, take, **extra)
     music = "music" if take.music is not None else "no music (lead-only guidance)"
+    if troupe is not None:
+        music += f", {args.partners} partners (lambda {', '.join(f'{x:g}' for x in troupe.lambdas)})"
     if args.forecast:
         errors = [r.forecast_error_mm for r in results if r.forecast_error_mm == r.forecast_error_mm]
         if errors:
