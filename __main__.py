@@ -4,4 +4,5 @@ import sys
 
 from dany.live.cli import main
 
-sys.exit(main())
+if __name__ == "__main__":  # not when a spawned process (the live window) imports it
+    sys.exit(main())

@@ -16,6 +16,11 @@ PARTNER_ADDRESS = "/partner/joints"
 STATUS_ADDRESS = "/engine/status"
 
 
+def partner_address(i: int) -> str:
+    """Where partner i of a troupe goes: partner 0 on /partner/joints, the others on /partner/<i>/joints."""
+    return PARTNER_ADDRESS if i == 0 else f"/partner/{i}/joints"
+
+
 def parse_address(text: str, default_host: str = DEFAULT_HOST, *, listen: bool = False) -> tuple[str, int]:
     """'HOST:PORT', '[IPv6]:PORT' or 'PORT' as (host, port); ValueError with a clear message.
 

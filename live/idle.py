@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 
@@ -104,7 +105,7 @@ class IdleFiller:
         self.units = 0  # waiting units made
         self._last: UnitResult | None = None  # the newest unit emitted
         self._anchor: tuple[float, float] | None = None  # (lead time, local time) of the last lead unit
-        self._from: np.ndarray | None = None  # the partner pose the rest started from
+        self._from: np.ndarray | None = None  # (P, 24, 3): the partners' poses the rest started from
         self._stand: np.ndarray | None = None
         self._rest_frames = 0  # frames made since the rest began
         self._beat: float | None = None
@@ -120,8 +121,8 @@ class IdleFiller:
         """The lead is not streaming: rest from the next unit on (once a unit has gone out)."""
         if not self.active and self._last is not None and self._last.mode != WAITING:
             self.active = True
-            self._from = np.asarray(self._last.partner[-1], dtype=np.float64)
-            self._stand = stand_like(self._from)
+            self._from = np.stack([np.asarray(p[-1], dtype=np.float64) for p in self._last.partners])
+            self._stand = np.stack([stand_like(pose) for pose in self._from])  # each partner its own
             self._rest_frames = 0
 
     def due_units(
@@ -173,7 +174,8 @@ class IdleFiller:
         k = self._rest_frames + np.arange(1, f + 1)
         u = np.clip(k / (self.settle_s * self.fps), 0.0, 1.0)
         w = (u * u * (3.0 - 2.0 * u))[:, None, None]  # smoothstep
-        partner = (self._from[None] + w * (self._stand - self._from)[None]).astype(np.float32)
+        w = w[None]  # over the partners
+        partners = (self._from[:, None] + w * (self._stand - self._from)[:, None]).astype(np.float32)
         self._rest_frames += f
         self.units += 1
         lead = np.repeat(np.asarray(last.lead[-1], dtype=np.float32)[None], f, axis=0)
@@ -185,7 +187,10 @@ class IdleFiller:
             lam=lam,
             steps=0,
             dropped_inputs=dropped,
-            partner=partner,
+            partner=partners[0],
+            troupe=tuple(
+                replace(m, partner=p, aligned=False) for m, p in zip(last.troupe, partners[1:], strict=True)
+            ),
             lead=lead,
             frames=np.arange(index * f, index * f + f, dtype=np.int64),
             times=t0 + np.arange(f) / self.fps,

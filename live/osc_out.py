@@ -40,7 +40,7 @@ from pythonosc.osc_message_builder import OscMessageBuilder
 
 from dany.engine.motion.skeleton import NUM_JOINTS
 from dany.engine.runtime.unit import UnitResult
-from dany.live.addresses import PARTNER_ADDRESS, STATUS_ADDRESS
+from dany.live.addresses import STATUS_ADDRESS, partner_address
 
 WAITING = "waiting"  # the mode of units sent while the lead rests
 
@@ -547,12 +547,14 @@ class PartnerSender:
             k += 1
         return index + k, t + k * self.period, self._due(t + k * self.period) + self.tolerance
 
-    def _out(self, index: int, t: float, pose: np.ndarray) -> None:
-        """One partner frame to every destination: /partner/joints, then each frame sink."""
-        self._dest.send(encode_joints(PARTNER_ADDRESS, index, t, pose))
+    def _out(self, index: int, t: float, poses: np.ndarray) -> None:
+        """One frame of every partner (P, 24, 3) to every destination: /partner/joints (a troupe's
+        others on /partner/<i>/joints), then partner 0 to each frame sink."""
+        for i, pose in enumerate(poses):
+            self._dest.send(encode_joints(partner_address(i), index, t, pose))
         for sink in self._sinks:
             try:
-                sink.send_frame(index, t, pose)
+                sink.send_frame(index, t, poses[0])
             except Exception:  # a sink's trouble must not stop /partner/joints
                 self.sink_errors += 1
 
@@ -573,7 +575,7 @@ class PartnerSender:
         unit = q.unit
         if not q.started:
             self._start_unit(q)
-        pose = np.asarray(unit.partner[j], dtype=np.float32)
+        pose = np.stack([np.asarray(p[j], dtype=np.float32) for p in unit.partners])  # (P, 24, 3)
         waiting = unit.mode == WAITING
         follows = self._last_unit is not None and self._last_unit[2] == waiting
         if follows:
@@ -581,6 +583,9 @@ class PartnerSender:
             follows = (prev_unit == unit.index and prev_j == j - 1) or (
                 prev_unit == unit.index - 1 and j == 0 and prev_j == len(unit.frames) - 1
             )
+        if self._last_pose is not None and self._last_pose.shape != pose.shape:
+            self._last_pose = self._seam = None  # another number of partners: nothing to fade from
+            self._seam_left = 0
         if not follows and self._last_pose is not None and self.seam_frames > 0:
             # fade out the jump from what went out last (whatever seam was still fading included)
             self._seam, self._seam_left = self._last_pose - pose, self.seam_frames

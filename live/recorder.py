@@ -25,7 +25,9 @@ Arrays beside the contract's lead/partner/aligned/fps/joint_names:
   its first frame was due (latency of that frame = due - arrival + the unit's span);
   notices (N,) str; stats_json () str, input counters; flush_ms (C,) what each chunk's
   write cost; recording_id () str, the session's id (also in the chunk folder's meta.json).
-`music` (T, 419) is written when every unit had music features.
+`music` (T, 419) is written when every unit had music features. A troupe adds troupe
+(T, P-1, 24, 3), troupe_aligned (T, P-1) and unit_troupe_lam (U, P-1): its partners after
+the first (partner 0 is `partner`).
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ from dany.engine.runtime.unit import UnitResult
 CHUNKS_SUFFIX = ".chunks"  # FILE.npz -> FILE.npz.chunks/
 META = "meta.json"
 _SCALARS = ("stats_json",)  # per chunk, the last one wins
-_FIRST = ("lead", "partner", "aligned", "music", "fps", "joint_names")  # the contract's keys first
+_FIRST = ("lead", "partner", "aligned", "music", "troupe", "fps", "joint_names")  # the contract's keys first
 
 
 def chunk_dir(path: str | Path) -> Path:
@@ -235,6 +237,12 @@ def _arrays(units: list[UnitResult], notices: list[str], stats: dict) -> dict[st
     }
     if units and all(u.music is not None for u in units):
         arrays["music"] = frames("music", np.float32, (0,))
+    if units and units[0].troupe:  # a troupe: its partners after the first, frame-major
+        arrays["troupe"] = np.concatenate([np.stack([m.partner for m in u.troupe], axis=1) for u in units])
+        arrays["troupe_aligned"] = np.concatenate(
+            [np.repeat([[m.aligned for m in u.troupe]], len(u.frames), axis=0) for u in units]
+        )
+        arrays["unit_troupe_lam"] = np.array([[m.lam for m in u.troupe] for u in units], dtype=np.float64)
     return arrays
 
 

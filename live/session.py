@@ -60,7 +60,7 @@ from dany.engine.music.features import MusicConfig, StreamingMusicFeatures
 from dany.engine.music.layout import SAMPLE_RATE
 from dany.engine.runtime.controls import LIVE_KNOBS
 from dany.engine.runtime.stream import StreamEngine
-from dany.engine.runtime.unit import UnitResult
+from dany.engine.runtime.unit import Member, UnitResult
 from dany.live.idle import IdleFiller
 from dany.live.lead_stream import LeadStream, LeadUnit, ModelFrame, Notice, UnitAssembler
 from dany.live.osc_in import Control, InputHandler
@@ -172,7 +172,7 @@ class LiveSession:
         self.music = MusicAligner(audio, cfg.fps, cfg.unit_frames) if audio is not None else None
         self.stats = SessionStats()
         self.last: UnitResult | None = None  # the newest unit, for whoever wants a look
-        self._last_partner: np.ndarray | None = None  # (24, 3), held when a unit is skipped
+        self._last_partners: list[np.ndarray] | None = None  # each partner's last (24, 3), held when skipped
         self.idle = IdleFiller(cfg.fps, cfg.unit_frames)  # "waiting" units while the lead rests
         self._shift = 0  # lead-stream unit number -> the number sent (waiting units came between)
         self._last_number = -1  # the highest unit number given to a lead or waiting unit so far
@@ -218,7 +218,8 @@ class LiveSession:
             self.finish()
 
     def _warm_up(self) -> None:
-        """One throw-away unit, so the first real one is not slowed by lazy initialisation.
+        """The traced engine's graphs, then one throw-away unit, so that no real unit is slowed by
+        lazy initialisation.
 
         A slow first unit would go out late (its frames dropped, its slots held). Any finite
         pose runs the same kernels.
@@ -227,6 +228,7 @@ class LiveSession:
         pose = rng.normal(0.0, 0.2, (self.unit_frames, 24, 3)).astype(np.float32) + np.float32([0, 1, 0])
         music = None if self.music is None else np.repeat(self.music.silence[None], self.unit_frames, axis=0)
         try:
+            self.engine.warm_up(music is not None)  # a traced engine's graphs for the full window
             self.engine.step(pose, music)
         except Exception:
             log.exception("engine warm-up failed")
@@ -399,7 +401,11 @@ class LiveSession:
         if mode == "skipped":
             self.stats.skipped += 1
         # Before any partner exists there is nothing to hold; the lead's own pose stands in.
-        pose = self._last_partner if self._last_partner is not None else unit.joints[-1]
+        count, lam = self.engine.partners, self.engine.controls.lam
+        poses = self._last_partners or [unit.joints[-1]] * count
+        held = [np.repeat(pose[None], len(unit.frames), axis=0).astype(np.float32) for pose in poses]
+        last = self.last.troupe if self.last is not None and len(self.last.troupe) == count - 1 else None
+        lams = [lam] + ([m.lam for m in last] if last is not None else [lam] * (count - 1))
         index, frames = self._number(unit)
         record = UnitResult(
             arrival=self._arrival.pop(unit.index, math.nan),
@@ -410,7 +416,10 @@ class LiveSession:
             lam=self.engine.controls.lam,
             steps=0,
             dropped_inputs=self.dropped_inputs(),
-            partner=np.repeat(pose[None], len(unit.frames), axis=0).astype(np.float32),
+            partner=held[0],
+            troupe=tuple(
+                Member(partner=p, aligned=False, lam=lam) for p, lam in zip(held[1:], lams[1:], strict=True)
+            ),
             lead=unit.joints,
             frames=frames,
             times=unit.times,
@@ -424,7 +433,7 @@ class LiveSession:
         if count:  # waiting units are not the lead's
             self.stats.units += 1
             self.stats.aligned += int(record.aligned)
-        self._last_partner = record.partner[-1]
+        self._last_partners = [p[-1] for p in record.partners]
         self._last_number = max(self._last_number, record.index - 1 if ahead else record.index)
         record = replace(record, ready=self.clock())
         if self.sender is not None:

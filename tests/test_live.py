@@ -27,6 +27,7 @@ from dany.engine.runtime.offline import generate
 from dany.engine.runtime.stream import StreamEngine
 from dany.live.addresses import LEAD_ADDRESS
 from dany.live.cli import build_parser
+from dany.live.commands.generate import controls_from, lambdas_from
 from dany.live.commands.live import resolve_settings
 from dany.live.osc_in import Control, InputHandler, LeadFrame
 from dany.live.osc_out import encode_joints
@@ -236,14 +237,21 @@ def test_toml_settings_and_flags_override_them(tmp_path):
     cfg = tmp_path / "dany.live.toml"
     cfg.write_text('osc_in = "0.0.0.0:9100"\nlambda = 0.7\nsteps = 6\nquiet = true\naudio = "none"\n')
     args = parse("--config", str(cfg), "--steps", "2")
-    assert (args.osc_in, args.lam, args.steps, args.quiet, args.audio) == (
+    assert (args.osc_in, lambdas_from(args), args.steps, args.quiet, args.audio) == (
         "0.0.0.0:9100",
-        0.7,
+        [0.7],
         2,
         True,
         "none",
     )
-    assert parse().osc_in == "127.0.0.1:9010" and parse().osc_out == "127.0.0.1:9011" and parse().lam == 0.5
+    assert parse().osc_in == "127.0.0.1:9010" and parse().osc_out == "127.0.0.1:9011"
+    assert controls_from(parse()).lam == 0.5
+    cfg.write_text("lambda = [0.2, 0.8]\npartners = 2\n")  # a troupe: one lambda per partner
+    args = parse("--config", str(cfg))
+    assert (args.partners, lambdas_from(args), controls_from(args).lam) == (2, [0.2, 0.8], 0.2)
+    cfg.write_text('lambda = "fast"\n')
+    with pytest.raises(UserError, match="lambda"):
+        lambdas_from(parse("--config", str(cfg)))
     cfg.write_text("lamda = 0.7\n")
     with pytest.raises(UserError, match="unknown setting lamda"):
         parse("--config", str(cfg))

@@ -11,8 +11,9 @@ import math
 import threading
 import time
 
+from dany.engine.runtime.controls import MAX_PARTNERS
 from dany.engine.runtime.unit import UnitResult
-from dany.live.addresses import LEAD_ADDRESS, PARTNER_ADDRESS, STATUS_ADDRESS
+from dany.live.addresses import LEAD_ADDRESS, PARTNER_ADDRESS, STATUS_ADDRESS, partner_address
 from dany.live.osc_in import (
     LeadFrame,
     OscServer,
@@ -26,6 +27,7 @@ from dany.live.osc_in import (
 from dany.viewer.window import LiveSource
 
 OFFSET_WINDOW_S = 2.0  # how long a lead-clock offset sample stays in the estimate
+TROUPE_ADDRESSES = {partner_address(i): i for i in range(1, MAX_PARTNERS)}  # /partner/<i>/joints
 
 
 def parse_view_message(dgram: bytes) -> tuple[str, LeadFrame | UnitResult] | Rejected:
@@ -34,7 +36,7 @@ def parse_view_message(dgram: bytes) -> tuple[str, LeadFrame | UnitResult] | Rej
     if isinstance(header, Rejected):
         return header
     address, tags, offset = header
-    if address in (LEAD_ADDRESS, PARTNER_ADDRESS):
+    if address in (LEAD_ADDRESS, PARTNER_ADDRESS) or address in TROUPE_ADDRESSES:
         result = parse_joints(dgram, tags, offset)
     elif address == STATUS_ADDRESS:
         result = parse_status(dgram, tags, offset)
@@ -50,6 +52,7 @@ class OscSource(LiveSource):
         super().__init__()
         self.clock = clock
         self.dropped = 0  # malformed messages (other addresses are ignored)
+        self._troupe: dict[int, object] = {}  # a troupe's partners after the first, by number
         # (local receive time - lead time) samples: the lead's clock against ours
         self._offsets: list[tuple[float, float]] = []
         self.dispatcher = RawDispatcher(self.handle)
@@ -85,6 +88,8 @@ class OscSource(LiveSource):
                     self.on_lead(value)
                 elif address == PARTNER_ADDRESS:
                     self.on_partner(value)
+                elif address in TROUPE_ADDRESSES:
+                    self.on_troupe(TROUPE_ADDRESSES[address], value)
                 else:
                     self.on_status(value)
         except Exception:  # the receive thread must survive any datagram
@@ -105,6 +110,11 @@ class OscSource(LiveSource):
             offset = min(o for _, o in self._offsets)
             fields["latency_ms"] = 1000.0 * (self.clock() - offset - msg.time)
         self.update(**fields)
+
+    def on_troupe(self, i: int, msg: LeadFrame) -> None:
+        """A `/partner/<i>/joints` frame: partner i of a troupe."""
+        self._troupe[i] = msg.joints
+        self.update(troupe=tuple(self._troupe[k] for k in sorted(self._troupe)))
 
     def on_status(self, status: UnitResult) -> None:
         """`/engine/status`: lambda, whether the current unit is aligned, the music's tempo."""

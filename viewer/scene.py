@@ -15,11 +15,22 @@ import moderngl
 import numpy as np
 
 from dany.engine.motion.skeleton import BONES, HEAD, NUM_JOINTS, PELVIS
+from dany.engine.runtime.controls import MAX_PARTNERS
 from dany.viewer.camera import Camera
 from dany.viewer.text import TextOverlay
 
 LEAD_COLOR = (1.0, 0.52, 0.12)  # warm: orange
 PARTNER_COLOR = (0.18, 0.48, 1.0)  # cool: blue
+# a troupe's partners after the first: cool and distinct from the lead's orange and each other
+TROUPE_COLORS = (
+    (0.62, 0.36, 1.0),  # violet
+    (0.10, 0.80, 0.80),  # teal
+    (0.95, 0.35, 0.75),  # pink
+    (0.55, 0.85, 0.20),  # lime
+    (0.85, 0.85, 0.95),  # white
+    (0.30, 0.30, 0.85),  # indigo
+    (0.95, 0.85, 0.25),  # yellow
+)
 ALIGNED_COLOR = (0.25, 0.95, 0.35)  # green ring under the partner on aligned units
 BACKGROUND = (0.07, 0.07, 0.09)
 FLOOR_COLOR = (0.19, 0.19, 0.22)
@@ -39,6 +50,7 @@ class ViewState:
 
     lead: np.ndarray | None = None  # (24, 3) metres, y up
     partner: np.ndarray | None = None  # (24, 3)
+    troupe: tuple[np.ndarray, ...] = ()  # a troupe's partners after the first, (24, 3) each
     aligned: bool = False
     lam: float | None = None
     frame: int | None = None
@@ -52,7 +64,7 @@ class ViewState:
 
     def points(self) -> np.ndarray:
         """All finite joints of both dancers, (N, 3); empty when nobody is there."""
-        parts = [p for p in (self.lead, self.partner) if p is not None]
+        parts = [p for p in (self.lead, self.partner, *self.troupe) if p is not None]
         if not parts:
             return np.zeros((0, 3), np.float32)
         pts = np.concatenate([np.asarray(p, np.float32).reshape(-1, 3) for p in parts])
@@ -93,6 +105,7 @@ class Clip:
     partner: np.ndarray | None = None  # (T, 24, 3)
     aligned: np.ndarray | None = None  # (T,) bool
     lam: float | None = None
+    troupe: np.ndarray | None = None  # (T, P-1, 24, 3)
 
     def __len__(self) -> int:
         return int(self.lead.shape[0])
@@ -103,6 +116,7 @@ class Clip:
         return ViewState(
             lead=self.lead[i],
             partner=None if self.partner is None else self.partner[i],
+            troupe=() if self.troupe is None else tuple(self.troupe[i]),
             aligned=bool(self.aligned[i]) if self.aligned is not None else False,
             lam=self.lam,
             frame=i,
@@ -113,7 +127,7 @@ class Clip:
 
     def points(self) -> np.ndarray:
         """Every finite joint of the whole clip, (N, 3)."""
-        parts = [self.lead] + ([self.partner] if self.partner is not None else [])
+        parts = [self.lead] + [p for p in (self.partner, self.troupe) if p is not None]
         pts = np.concatenate([p.reshape(-1, 3) for p in parts]).astype(np.float32)
         return pts[np.isfinite(pts).all(axis=1)]
 
@@ -242,7 +256,7 @@ void main() {
     f_color = u_color;
 }
 """
-MAX_DANCERS = 2
+MAX_DANCERS = 1 + MAX_PARTNERS  # the lead and a whole troupe
 
 
 def _stack(rows: list[np.ndarray], width: int) -> np.ndarray:
@@ -297,7 +311,9 @@ class Scene:
     def _instances(self, state: ViewState) -> tuple[np.ndarray, np.ndarray]:
         """Per-instance rows for bones (a, b, radius, colour) and joints (centre, radius, colour)."""
         bones, joints = [], []
-        for pose, color in ((state.lead, LEAD_COLOR), (state.partner, PARTNER_COLOR)):
+        dancers = [(state.lead, LEAD_COLOR), (state.partner, PARTNER_COLOR)]
+        dancers += [(pose, TROUPE_COLORS[i % len(TROUPE_COLORS)]) for i, pose in enumerate(state.troupe)]
+        for pose, color in dancers[:MAX_DANCERS]:
             if pose is None:
                 continue
             pose = np.asarray(pose, np.float32).reshape(NUM_JOINTS, 3)

@@ -175,24 +175,22 @@ def read_npz(path: str | Path, fps: float | None = None) -> Take:
 
 
 def _troupe(data: dict, frames: int, path: Path) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """A file's `troupe` (P-1, T, 24, 3) and `troupe_aligned` (P-1, T), checked; (None, None) if absent."""
+    """A file's `troupe` (T, P-1, 24, 3) and `troupe_aligned` (T, P-1), checked; (None, None) if absent."""
     troupe = data.get("troupe")
     if troupe is None:
         return None, None
-    if (
-        troupe.ndim != 4
-        or troupe.shape[1:] != (frames, 24, 3)
-        or not np.issubdtype(troupe.dtype, np.floating)
-    ):
-        raise MotionFormatError(
-            f"{path}: troupe has shape {troupe.shape}, expected (P-1, {frames}, 24, 3) floats"
-        )
+    if troupe.ndim != 4 or troupe.shape[0] != frames or troupe.shape[2:] != (24, 3):
+        raise MotionFormatError(f"{path}: troupe has shape {troupe.shape}, expected ({frames}, P-1, 24, 3)")
+    troupe = np.stack(
+        [_check_joints(troupe[:, i], str(path), f"troupe partner {i + 1}") for i in range(troupe.shape[1])],
+        axis=1,
+    )
     aligned = data.get("troupe_aligned")
     if aligned is not None and aligned.shape != troupe.shape[:2]:
         raise MotionFormatError(
             f"{path}: troupe_aligned has shape {aligned.shape}, expected {troupe.shape[:2]}"
         )
-    return troupe.astype(np.float32), None if aligned is None else aligned.astype(bool)
+    return troupe, None if aligned is None else aligned.astype(bool)
 
 
 def retime(take: Take, fps: float) -> Take:
@@ -206,8 +204,8 @@ def retime(take: Take, fps: float) -> Take:
     aligned = take.aligned[idx] if take.aligned is not None else None
     out = Take(take.name, lead, fps, partner, music, aligned)
     if take.troupe is not None:
-        out.troupe = np.stack([resample(p, take.fps, fps)[: len(lead)] for p in take.troupe])
-        out.troupe_aligned = take.troupe_aligned[:, idx] if take.troupe_aligned is not None else None
+        out.troupe = resample(take.troupe, take.fps, fps)[: len(lead)]
+        out.troupe_aligned = take.troupe_aligned[idx] if take.troupe_aligned is not None else None
     return out
 
 

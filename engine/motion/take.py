@@ -17,8 +17,8 @@ class Take:
     partner: np.ndarray | None = None  # (T, 24, 3)
     music: np.ndarray | None = None  # (T, MUSIC_DIM) music features, when the take has real music
     aligned: np.ndarray | None = None  # (T,) bool, in generated output
-    troupe: np.ndarray | None = None  # (P-1, T, 24, 3): a troupe's partners after the first
-    troupe_aligned: np.ndarray | None = None  # (P-1, T) bool
+    troupe: np.ndarray | None = None  # (T, P-1, 24, 3): a troupe's partners after the first
+    troupe_aligned: np.ndarray | None = None  # (T, P-1) bool
 
     def __len__(self) -> int:
         return int(self.lead.shape[0])

@@ -14,7 +14,7 @@ from dany.engine.runtime.stream import StreamEngine, UnitResult
 
 @dataclass
 class Troupe:
-    """A troupe's partners after the first over a whole lead: joints (P-1, T, 24, 3), aligned (P-1, T)."""
+    """A troupe's partners after the first over a whole lead: joints (T, P-1, 24, 3), aligned (T, P-1)."""
 
     partners: np.ndarray
     aligned: np.ndarray
@@ -97,9 +97,10 @@ def troupe_of(results: list[UnitResult], frames: int) -> Troupe | None:
     if not results or not results[0].troupe:
         return None
     f = len(results[0].partner)
-    members = range(len(results[0].troupe))
-    partners = np.stack([np.concatenate([r.troupe[i].partner for r in results])[:frames] for i in members])
-    aligned = np.stack([np.repeat([r.troupe[i].aligned for r in results], f)[:frames] for i in members])
+    partners = np.concatenate([np.stack([m.partner for m in r.troupe], axis=1) for r in results])[:frames]
+    aligned = np.concatenate([np.repeat([[m.aligned for m in r.troupe]], f, axis=0) for r in results])[
+        :frames
+    ]
     last = results[-1]
     lambdas = np.array([last.lam, *(m.lam for m in last.troupe)], dtype=np.float64)
     return Troupe(partners.astype(np.float32), aligned, lambdas)

@@ -35,11 +35,16 @@ from dany.live.addresses import (
     parse_destinations,
 )
 from dany.live.commands.common import check_out_file, check_seed
-from dany.live.commands.generate import add_model_options, controls_from, load_model
+from dany.live.commands.generate import (
+    add_model_options,
+    add_troupe_option,
+    controls_from,
+    lambdas_from,
+    load_model,
+)
 from dany.live.toml_file import read_toml
 
 if TYPE_CHECKING:
-    from dany.engine.runtime.unit import UnitResult
     from dany.live.recorder import Recorder
 
 DEFAULT_IN = f"{DEFAULT_HOST}:{DEFAULT_PORT}"
@@ -123,7 +128,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--play", action="store_true", help="with --music: also play it to the speakers")
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     p.add_argument("--record", type=Path, metavar="OUT.npz", help="record the session (appended every 2 s)")
-    p.add_argument("--view", action="store_true", help="open a window with the couple dancing")
+    p.add_argument(
+        "--view", action="store_true", help="open a window with the couple dancing (in its own process)"
+    )
     p.add_argument(
         "--forecast",
         action="store_true",
@@ -132,6 +139,7 @@ def configure(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--duration", type=float, metavar="S", help="end the session after S seconds")
     p.add_argument("--quiet", action="store_true", help="no status line per second")
+    add_troupe_option(p)
     add_model_options(p)
     options: dict[str, _Option] = {}
     # argparse has no public list of a parser's actions; _actions is stable across versions.
@@ -167,6 +175,10 @@ def _convert(key: str, opt: _Option, value: Any, path: Path) -> Any:
         return Path(value)
     if opt.type is None and isinstance(value, str | int):
         return str(value)  # e.g. audio = 3, a device index
+    if opt.type is str and key == "lambda":  # lambda = 0.7, or one per partner: [0.2, 0.5]
+        items = value if isinstance(value, list) else [value]
+        if items and all(isinstance(v, int | float) and not isinstance(v, bool) for v in items):
+            return ",".join(f"{v:g}" for v in items)
     raise bad
 
 
@@ -325,52 +337,6 @@ def _open_audio(args: argparse.Namespace):
     return source
 
 
-def _view_source(fps: float, unit_frames: int):
-    """A viewer source that plays each unit's frames at the model rate as they come."""
-    from dany.viewer.scene import ViewState
-    from dany.viewer.window import LiveSource
-
-    class UnitView(LiveSource):
-        def __init__(self) -> None:
-            super().__init__()
-            self._unit: tuple[UnitResult, float] | None = None
-
-        def show(self, record: UnitResult) -> None:
-            with self._lock:
-                self._unit = (record, time.monotonic())
-
-        def latest(self) -> ViewState:
-            if self.paused and self._frozen is not None:
-                return self._frozen
-            with self._lock:
-                unit = self._unit
-            if unit is None:
-                return ViewState(note="waiting for the lead")
-            record, shown = unit
-            elapsed = time.monotonic() - shown
-            j = min(max(int(elapsed * fps), 0), unit_frames - 1)
-            # Lagged: lead frame j arrived about (7 - j) frames before the unit was ready; a
-            # forecast unit is ready about a frame before its lead frame 0 arrives.
-            ahead = (j + 1) / fps if record.forecast else -(unit_frames - 1 - j) / fps
-            latency = 1000.0 * (elapsed - ahead)
-            return ViewState(
-                lead=record.lead[j],
-                partner=record.partner[j],
-                aligned=record.aligned,
-                lam=record.lam,
-                frame=int(record.frames[j]),
-                time=float(record.times[j]),
-                latency_ms=latency,
-                tempo_bpm=record.tempo_bpm if math.isfinite(record.tempo_bpm) else None,
-                forecast_error_mm=(
-                    record.forecast_error_mm if math.isfinite(record.forecast_error_mm) else None
-                ),
-                note="" if record.mode == "full" else record.mode,
-            )
-
-    return UnitView()
-
-
 class _Status:
     """The one-line status of a running session."""
 
@@ -398,48 +364,24 @@ def _on_sigterm(signum, frame) -> None:
     raise KeyboardInterrupt
 
 
-def _wait(session, status: _Status, duration: float | None, quiet: bool) -> None:
+def _wait(session, status: _Status, duration: float | None, quiet: bool, viewer=None) -> None:
+    """Until the session ends, the duration is up or the window is closed; a status line a second."""
     end = None if duration is None else time.monotonic() + duration
+    next_line = time.monotonic() + STATUS_EVERY_S
     while session.running:
-        left = STATUS_EVERY_S if end is None else min(STATUS_EVERY_S, end - time.monotonic())
-        if left <= 0:
+        now = time.monotonic()
+        if end is not None and now >= end:
             return
-        time.sleep(left)
-        if not quiet:
-            print(status.line(), file=sys.stderr, flush=True)
-
-
-def _window(view, receiver, status: _Status, args: argparse.Namespace) -> None:
-    import _thread
-
-    from dany.live.osc_in import Control
-    from dany.viewer.window import WindowError, run_window
-
-    stop = threading.Event()
-
-    def printer() -> None:
-        while not stop.wait(STATUS_EVERY_S):
-            print(status.line(), file=sys.stderr, flush=True)
-
-    def on_lambda(lam: float) -> None:
-        receiver.controls.put(Control("lambda", float(lam), float(lam)))
-
-    threads = [] if args.quiet else [threading.Thread(target=printer, daemon=True)]
-    if args.duration is not None:
-        # The window owns the main thread; the timer ends it like Ctrl-C would.
-        threads.append(threading.Timer(args.duration, _thread.interrupt_main))
-        threads[-1].daemon = True
-    for t in threads:
-        t.start()
-    try:
-        run_window(view, title="dany: live", on_lambda=on_lambda)
-    except WindowError as exc:
-        raise UserError(str(exc)) from exc
-    finally:
-        stop.set()
-        for t in threads:
-            if isinstance(t, threading.Timer):
-                t.cancel()
+        if viewer is not None:
+            if viewer.error is not None:
+                raise UserError(viewer.error)
+            if not viewer.alive:
+                return
+        time.sleep(max(0.0, min(0.1, next_line - now, (end or now + 1) - now)))
+        if time.monotonic() >= next_line:
+            next_line += STATUS_EVERY_S
+            if not quiet:
+                print(status.line(), file=sys.stderr, flush=True)
 
 
 def _input_detail(session) -> str:
@@ -485,6 +427,7 @@ def run(args: argparse.Namespace) -> int:
     (host, port), destinations, allow = _check(args)
     rigs = _check_rigs(args)
     controls = controls_from(args)
+    lambdas = lambdas_from(args)
     logging.basicConfig(level=logging.WARNING, format="live: %(message)s")
 
     from dany.engine.runtime.stream import StreamEngine
@@ -502,8 +445,10 @@ def run(args: argparse.Namespace) -> int:
         deadline_ms=1000.0 * unit_frames / fps,
         device=args.device,
         forecast=args.forecast,
+        partners=args.partners,
+        lambdas=lambdas if len(lambdas) > 1 else None,
+        traced=True,  # graphs for the full window, made in the warm-up (engine/runtime/kernels.py)
     )
-    view = _view_source(fps, unit_frames) if args.view else None
     receiver = OscReceiver(host, port, allow=allow)
     try:
         sinks, webcam, feed = _attach_rigs(receiver, rigs)
@@ -524,8 +469,16 @@ def run(args: argparse.Namespace) -> int:
         print(f"live: {recorder.recovered}", file=sys.stderr, flush=True)
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if main_thread else None
-    session = None
+    session = viewer = None
     try:
+        if args.view:
+            from dany.live.osc_in import Control
+            from dany.live.view_process import ViewerProcess
+
+            def on_lambda(lam: float) -> None:  # the window's [ and ], as /ctl/lambda
+                receiver.controls.put(Control("lambda", lam, lam))
+
+            viewer = ViewerProcess(fps, unit_frames, on_lambda=on_lambda).start()
         audio = _open_audio(args)
         session = LiveSession(
             engine,
@@ -533,7 +486,7 @@ def run(args: argparse.Namespace) -> int:
             sender=sender,
             audio=audio,
             recorder=recorder,
-            observers=[view.show] if view is not None else [],
+            observers=[viewer.show] if viewer is not None else [],
         )
         sender.start()
         session.start()
@@ -543,17 +496,14 @@ def run(args: argparse.Namespace) -> int:
             webcam.start()
         bound = "{}:{}".format(*receiver.address)
         music = "lead-only" if audio is None else audio.description
+        troupe = f"{args.partners} partners, " if args.partners > 1 else ""
         print(
             f"live: listening on {bound}, partner to {args.osc_out}{rigs.describe()}, {music}, "
-            f"lambda {controls.lam:g}, {controls.steps} steps",
+            f"{troupe}lambda {','.join(f'{x:g}' for x in lambdas)}, {controls.steps} steps",
             file=sys.stderr,
             flush=True,
         )
-        status = _Status(session, sender)
-        if view is not None:
-            _window(view, receiver, status, args)
-        else:
-            _wait(session, status, args.duration, args.quiet)
+        _wait(session, _Status(session, sender), args.duration, args.quiet, viewer)
     except KeyboardInterrupt:
         pass
     finally:
@@ -567,6 +517,8 @@ def run(args: argparse.Namespace) -> int:
         receiver.close()
         if session is not None:
             session.stop()
+        if viewer is not None:
+            viewer.close()
         sender.close(drain=True, timeout=2.0)
         if audio is not None:
             audio.close()

@@ -127,7 +127,7 @@ def load_clip(path: Path, *, allow_pickle: bool = False):
     from dany.viewer.scene import Clip
 
     take = load_take(path, allow_pickle=allow_pickle)
-    return Clip(lead=take.lead, partner=take.partner, aligned=take.aligned, fps=take.fps)
+    return Clip(lead=take.lead, partner=take.partner, aligned=take.aligned, fps=take.fps, troupe=take.troupe)
 
 
 def _first_frames(clip, n: int):
@@ -137,7 +137,13 @@ def _first_frames(clip, n: int):
     def cut(a):
         return None if a is None else a[:n]
 
-    return replace(clip, lead=clip.lead[:n], partner=cut(clip.partner), aligned=cut(clip.aligned))
+    return replace(
+        clip,
+        lead=clip.lead[:n],
+        partner=cut(clip.partner),
+        aligned=cut(clip.aligned),
+        troupe=cut(clip.troupe),
+    )
 
 
 def _size(text: str | None, default: tuple[int, int]) -> tuple[int, int]:
