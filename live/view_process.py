@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import multiprocessing
+import os
 import queue
 import threading
 from collections.abc import Callable
@@ -19,10 +20,18 @@ from dataclasses import replace
 from dany.engine.runtime.unit import UnitResult
 
 log = logging.getLogger(__name__)
+NICE = 10  # the window process's priority below the engine's
 
 
 def _window_main(units, back, fps: float, unit_frames: int, title: str) -> None:
-    """The window process: draw the units that come, until the window closes or None comes."""
+    """The window process: draw the units that come, until the window closes or None comes.
+
+    It yields to the engine: a lower priority, one thread for a software GL renderer (Mesa's
+    llvmpipe would take every core), and no more frames a second than the motion has.
+    """
+    with contextlib.suppress(OSError):
+        os.nice(NICE)
+    os.environ.setdefault("LP_NUM_THREADS", "1")
     from dany.viewer.unit_view import UnitView
     from dany.viewer.window import WindowError, run_window
 
@@ -42,6 +51,7 @@ def _window_main(units, back, fps: float, unit_frames: int, title: str) -> None:
             on_lambda=lambda lam: back.put(("lambda", float(lam))),
             stop=stop,
             on_open=lambda: back.put(("open", None)),
+            max_fps=fps,
         )
     except WindowError as exc:
         back.put(("error", str(exc)))

@@ -190,11 +190,13 @@ def run_window(
     vsync: bool = True,
     stop: threading.Event | None = None,
     on_open: Callable[[], None] | None = None,
+    max_fps: float | None = None,
 ) -> WindowStats:
     """Open a window and draw `source.latest()` until the user quits (or max_frames are drawn).
 
     Setting `stop` (from any thread) closes the window too; `on_open` is called once the
     window is up, before the first frame, so work that needs the window can wait for it.
+    `max_fps` caps the frame rate (a software renderer would otherwise draw as fast as it can).
     """
     import glfw
     import moderngl
@@ -225,7 +227,7 @@ def run_window(
         glfw.set_scroll_callback(window, controls.scroll)
         if on_open is not None:
             on_open()
-        _draw_loop(window, ctx, scene, source, controls, stats, max_frames, stop)
+        _draw_loop(window, ctx, scene, source, controls, stats, max_frames, stop, max_fps)
         scene.release()
     finally:
         glfw.terminate()
@@ -274,13 +276,15 @@ def _glfw_error() -> str:
     return description or "unknown glfw error"
 
 
-def _draw_loop(window, ctx, scene, source, controls, stats, max_frames, stop=None) -> None:
+def _draw_loop(window, ctx, scene, source, controls, stats, max_frames, stop=None, max_fps=None) -> None:
     import glfw
 
     framer = Framer()
     framed = False
     last = time.perf_counter()
     while not glfw.window_should_close(window) and not (stop is not None and stop.is_set()):
+        if max_fps is not None:  # no faster than asked, whatever the swap interval does
+            time.sleep(max(0.0, last + 1.0 / max_fps - time.perf_counter()))
         glfw.poll_events()
         state = source.latest()
         w, h = glfw.get_framebuffer_size(window)

@@ -82,6 +82,7 @@ from dany.engine.model.danymodel import DanyModel
 from dany.engine.model.lam import aligned_units
 from dany.engine.motion.take import Take
 from dany.engine.music.layout import BEAT
+from dany.engine.runtime import offline
 from dany.engine.runtime.controls import Controls
 from dany.engine.runtime.stream import StreamEngine
 
@@ -186,7 +187,7 @@ class Runner:
         self.model, self.takes, self.cfg, self.device = model, list(takes), cfg, device
         self.unit = model.cfg.unit_frames
         self._nn = NearestNeighbour.fit(train, self.unit) if "nn_retrieval" in cfg.methods else None
-        self._cache: dict[tuple[str, int], list[np.ndarray]] = {}
+        self._cache: dict[tuple, list] = {}  # (method, seed) or (method, lambda, seed) -> partners
 
     def seeds(self, method: str) -> list[int]:
         n = 1 if method in DETERMINISTIC else self.cfg.samples
@@ -199,17 +200,39 @@ class Runner:
             if key not in self._cache:
                 self._cache[key] = [self._free(method, take, seed) for take in self.takes]
             return [(p, _schedule_mask(len(p), lam, self.unit)) for p in self._cache[key]]
-        controls = replace(self.cfg.controls, lam=lam)
-        out = []
+        if (method, lam, seed) not in self._cache:
+            self._batch(method, lam, seed)
+        return self._cache[(method, lam, seed)]
+
+    def _batch(self, method: str, lam: float, seed: int) -> None:
+        """Every (lambda, seed) of a model method at once, per take: the stream engine's partners
+        as one batch of solos (each placed alone), which dance exactly what each would alone."""
+        pairs = [(x, s) for x in self.cfg.lambdas_for(method) for s in self.seeds(method)]
+        pairs = [*pairs, (lam, seed)] if (lam, seed) not in pairs else pairs
+        pairs = [p for p in pairs if (method, *p) not in self._cache]
+        kw = {
+            "partners": len(pairs),
+            "lambdas": [x for x, _ in pairs],
+            "seeds": [s for _, s in pairs],
+            "together": False,
+            "device": self.device,
+        }
+        outs: list[Partners] = [[] for _ in pairs]
         for take in self.takes:
             if method == "dany":
-                engine = StreamEngine(self.model, controls, seed=seed, device=self.device)
+                engine = StreamEngine(self.model, self.cfg.controls, **kw)
             else:
                 engine = AblationEngine(
-                    self.model, controls, without=method.removeprefix("no_"), seed=seed, device=self.device
+                    self.model, self.cfg.controls, without=method.removeprefix("no_"), **kw
                 )
-            out.append(run_engine(engine, take.lead, take.music))
-        return out
+            _, _, results = offline.run_engine(engine, take.lead, take.music)
+            n, f = len(take.lead), self.unit
+            for i in range(len(pairs)):
+                units = [r if i == 0 else r.troupe[i - 1] for r in results]
+                partner = np.concatenate([u.partner for u in units])[:n]
+                outs[i].append((partner, np.repeat([u.aligned for u in units], f)[:n]))
+        for (x, s), out in zip(pairs, outs, strict=True):
+            self._cache[(method, x, s)] = out
 
     def _free(self, method: str, take: Take, seed: int) -> np.ndarray:
         if method == "copy_lead":

@@ -5,7 +5,7 @@ keys and values made once per unit), the VQ-VAE encoder and its decoder. At thes
 sizes (a window of 16 tokens, 128 channels) Python and operator dispatch cost more
 than the arithmetic, so a traced, frozen graph of the same call runs 20-30 % faster.
 A graph holds the weights it was traced with and the shapes it was traced for: it is
-made the first time a shape comes (about 0.15 s), cached by shape, and never used for
+made the first time a shape comes (about 0.3 s with its first runs), cached by shape, and never used for
 training. Graphs are made for full windows only, the steady state of a stream; its
 first units, while the window fills, run eagerly. Outputs agree with the eager calls
 to float rounding (about 1e-6).
@@ -28,6 +28,7 @@ from torch import nn
 from dany.engine.model.danymodel import DanyModel
 
 log = logging.getLogger(__name__)
+PROFILED_RUNS = 3  # a new graph's first runs profile and optimise it (measured: 340, 20, 1.7 ms, then 1.3)
 
 Memory = list[tuple[torch.Tensor, torch.Tensor]]
 
@@ -64,7 +65,10 @@ class ShapeTraced:
             warnings.simplefilter("ignore", DeprecationWarning)  # see the module's docstring
             try:
                 traced = torch.jit.trace(_Call(self.owner, self.fn).eval(), tensors, check_trace=False)
-                return torch.jit.freeze(traced)
+                graph = torch.jit.freeze(traced)
+                for _ in range(PROFILED_RUNS):  # TorchScript optimises a graph over its first runs
+                    graph(*tensors)
+                return graph
             except Exception as exc:  # a torch without TorchScript: the same call, eagerly
                 log.warning("tracing failed (%s); running eagerly", exc)
                 return self.fn

@@ -74,8 +74,8 @@ class StreamEngine:
     """Causal partner generation over a sliding window of the last W units, for one partner or a troupe.
 
     A troupe (partners > 1) shares the lead's encoding and the music, and every model
-    pass runs all partners as one batch; each partner keeps its own seed (seed + i),
-    lambda and history, so partner i of a troupe dances what it would dance alone.
+    pass runs all partners as one batch; each partner keeps its own seed (seed + i, or
+    `seeds`), lambda and history, so partner i of a troupe dances what it would dance alone.
     Together, the partners are placed in slots around the lead and kept apart; with
     `together=False` each is placed as if it danced alone (batched solos, for evaluation).
     """
@@ -93,14 +93,17 @@ class StreamEngine:
         forecaster: str = "repeat",
         partners: int = 1,
         lambdas: Sequence[float] | None = None,
+        seeds: Sequence[int] | None = None,
         together: bool = True,
         traced: bool = False,
     ) -> None:
         self.forecast = forecast  # each step makes the next unit's partner (docs/design.md, Forecast)
         if forecaster not in FORECASTERS:
             raise ValueError(f"forecaster must be one of {', '.join(FORECASTERS)}, got {forecaster!r}")
-        if not 1 <= partners <= MAX_PARTNERS:
-            raise ValueError(f"partners must lie in 1..{MAX_PARTNERS}, got {partners}")
+        if partners < 1 or (together and partners > MAX_PARTNERS):
+            raise ValueError(f"partners must lie in 1..{MAX_PARTNERS} (together), got {partners}")
+        if seeds is not None and len(seeds) != partners:
+            raise ValueError(f"give one seed per partner ({partners}), got {len(seeds)}")
         if lambdas is not None:
             lambdas = [float(x) for x in lambdas]
             if len(lambdas) not in (1, partners):
@@ -110,6 +113,7 @@ class StreamEngine:
             lambdas = lambdas * partners if len(lambdas) == 1 else lambdas
         self.forecaster = forecaster
         self.partners, self.lambdas, self.together = partners, lambdas, together
+        self.seeds = [int(x) for x in seeds] if seeds is not None else [seed + i for i in range(partners)]
         self.batch_guidance = batch_guidance  # False: one forward per condition variant (benchmarks)
         self.model = model.eval().to(device)
         self.kernels = Kernels(self.model, traced=traced)  # traced: graphs for full windows (kernels.py)
@@ -138,7 +142,7 @@ class StreamEngine:
         f = self.cfg.unit_frames
         self.index = 0
         lams = self.lambdas or [None] * self.partners
-        self.dancers = [Dancer(self.seed + i, lams[i], w) for i in range(self.partners)]
+        self.dancers = [Dancer(self.seeds[i], lams[i], w) for i in range(self.partners)]
         self.lead_gen = torch.Generator(device="cpu").manual_seed(self.seed)  # the dpgd forecaster's
         self.lead_frames: deque[np.ndarray] = deque(maxlen=w * f + 1)  # +1: the oldest frame's step
         self.lead_tokens: deque[torch.Tensor] = deque(maxlen=w)  # (2, C) per unit
