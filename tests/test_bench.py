@@ -28,8 +28,17 @@ def test_quick_json_is_well_formed(tmp_path, tiny_model_path, capsys):
     assert data["paper_configuration"]["units"] == 1
     assert data["paper_configuration"]["speedup_of_default_live"] > 1
     assert data["offline"]["realtime_factor"] > 0
+    assert data["offline"]["batch"] == 8 and data["offline"]["batch_realtime_factor"] > 0
+    # a troupe of 1 and of 4 partners, each one batched pass per unit
+    assert [r["partners"] for r in data["troupe"]] == [1, 4]
+    for row in data["troupe"]:
+        assert row["units"] == 2 and 0 < row["median_ms"] <= row["p99_ms"]
     assert data["end_to_end"] is None
     assert plot.stat().st_size > 1000
+    assert main(["bench", "--tables", str(out)]) == 0  # the README's tables, from the file alone
+    tables = capsys.readouterr().out
+    assert "| 4 (live default) |" in tables and "| partners | units |" in tables
+    assert f"{data['offline']['batch_realtime_factor']:.1f}x" in tables
 
 
 @pytest.mark.parametrize(

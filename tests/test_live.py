@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -453,3 +454,39 @@ def test_sigterm_flushes_the_recording_with_everything_so_far(lead, cut_live):
     check_sent_stream(rx)
     matched, same = sent_as_recorded(rx, record)
     assert matched >= 2 * F and same >= matched - F, (matched, same)
+
+
+def test_live_view_draws_in_its_own_process_and_the_engine_goes_on(tiny_model_path, lead):
+    """--view: the window in a spawned process of its own; the session runs, ends and says so."""
+    if shutil.which("xvfb-run") is None:
+        pytest.skip("xvfb-run not installed (apt-get install xvfb)")
+    rx = Receiver()
+    port_in = free_port()
+    cmd = [sys.executable, "-m", "dany", "live", "--osc-in", f"127.0.0.1:{port_in}", "--osc-out"]
+    cmd += [f"127.0.0.1:{rx.port}", "--audio", "none", "--quiet", "--view", "--duration", "6"]
+    cmd += ["--checkpoint", str(tiny_model_path), "--partners", "2"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(["xvfb-run", "-a", *cmd], cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            time.sleep(4.0)  # the engine's warm-up and the window process's start
+            for k in range(48):
+                tx.sendto(encode_joints("/lead/joints", k, 1000.0 + k / FPS, lead[k]), ("127.0.0.1", port_in))
+                time.sleep(1 / FPS)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+        rx.close()
+    assert proc.returncode == 0, err
+    assert "2 partners" in err and "Traceback" not in err
+    addresses = {OscMessage(d).address for _, d in rx.got}
+    assert {"/partner/joints", "/partner/1/joints", "/engine/status"} <= addresses
+
+
+def test_live_view_without_a_display_is_one_line(tiny_model_path):
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    cmd = [sys.executable, "-m", "dany", "live", "--osc-in", f"127.0.0.1:{free_port()}", "--audio", "none"]
+    cmd += ["--quiet", "--view", "--duration", "20", "--checkpoint", str(tiny_model_path)]
+    done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    assert "dany live: error: cannot open a window" in done.stderr and "Traceback" not in done.stderr

@@ -94,6 +94,19 @@ def test_both_dancers_drawn_in_their_colours(off):
     assert abs(lead_cols.mean() - partner_cols.mean()) > 15
 
 
+def test_a_troupe_is_drawn_each_partner_in_its_own_colour(off):
+    lead, partner = couple()
+    second = partner + np.float32([0, 0, 0.7])  # violet, behind the first (blue) as the camera sees it
+    third = lead - np.float32([0, 0, 0.7])  # teal, on the lead's other side
+    img = off.render(ViewState(lead=lead, partner=partner, troupe=(second, third)))
+    r, g, b = (img[..., k].astype(float) for k in range(3))
+    violet = (b > 120) & (r > 0.45 * b) & (r < 0.8 * b) & (g < 0.5 * b)
+    teal = (g > 100) & (b > 100) & (r < 0.3 * g) & (abs(g - b) < 40)
+    assert lead_mask(img).sum() > 50 and partner_mask(img).sum() > 50
+    assert violet.sum() > 50 and teal.sum() > 50
+    assert off.render(ViewState(lead=lead, partner=partner)).shape == img.shape
+
+
 def test_joint_drawn_where_the_camera_projects_it(off):
     lead, _ = couple()
     img = off.render(ViewState(lead=lead))

@@ -126,7 +126,8 @@ class FootPlanter:
     ) -> np.ndarray:
         """The pelvis floor position (2,) for one model frame (25, 3) facing `facing`, pulled to `goal`.
 
-        `keep_out`: (point (2,), gap) pairs, torsos the partner's torso stays `gap` away from."""
+        `keep_out`: (point (2,), gap) pairs, torsos the partner's torso stays `gap` away from; the
+        last one (the lead) holds exactly, the others up to what it leaves."""
         goal = np.asarray(goal, dtype=np.float64)
         feet = rotate_y(pose[self.feet].astype(np.float64), facing)[:, [0, 2]]  # pelvis-relative, world axes
         height = pose[self.feet, 1] + pose[PELVIS, 1]  # world heights of the foot joints
@@ -151,9 +152,10 @@ class FootPlanter:
         torso = rotate_y(body(pose)[list(TORSO)].mean(axis=0).astype(np.float64)[None, None], facing)[
             0, 0, [0, 2]
         ]
-        for point, gap in keep_out:
-            if gap > 0:
-                root = self._keep_out(root, goal, torso, point, gap)
+        for _ in range(2 if len(keep_out) > 1 else 1):  # twice: a push from one may go into another
+            for point, gap in keep_out:
+                if gap > 0:
+                    root = self._keep_out(root, goal, torso, point, gap)
         self.root = root
         self.torso = root + torso
         self.support = support
@@ -252,7 +254,7 @@ class Placer:
         self.facing = self._facing(float(self._turns[t]), lead_root, self._along[t], self.planter.root)
         self._facing_out[t] = self.facing
         goal = self._goal(lead_root, self._offsets[t], self.planter.root)
-        away = [(self._lead_torso[t], self.placement.min_gap), *keep_out]
+        away = [*keep_out, (self._lead_torso[t], self.placement.min_gap)]  # the lead's last: it holds
         self._root_out[t] = self.planter.step(self._frames[t], goal, self.facing, away)
         return self.planter.torso
 

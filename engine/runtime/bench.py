@@ -158,6 +158,45 @@ def compute_rows(
     return rows
 
 
+@dataclass(frozen=True)
+class TroupeRow:
+    """A troupe of `partners` around one lead, one batched pass per unit, the live default controls."""
+
+    partners: int
+    units: int
+    median_ms: float
+    p99_ms: float
+    unit_ms: float
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def troupe_rows(
+    model: DanyModel,
+    sizes: Sequence[int],
+    lead: np.ndarray,
+    music: np.ndarray | None,
+    *,
+    units: int,
+    warmup: int,
+    max_seconds: float,
+    device: str = "cpu",
+    progress: Callable[[str], None] | None = None,
+) -> list[TroupeRow]:
+    """One row per troupe size, each timed on its own traced, warmed engine."""
+    unit_ms = 1000.0 * model.cfg.unit_frames / model.cfg.fps
+    rows = []
+    for n in sizes:
+        if progress:
+            progress(f"troupe of {n}")
+        timer = UnitTimer(model, lead, music, device=device, partners=n)
+        times = timer.measure(Controls(), units=units, warmup=warmup, max_seconds=max_seconds)
+        p50, p99 = np.percentile(times, [50, 99])
+        rows.append(TroupeRow(n, len(times), float(p50), float(p99), unit_ms))
+    return rows
+
+
 def realtime_factor(
     model: DanyModel,
     lead: np.ndarray,
@@ -166,19 +205,30 @@ def realtime_factor(
     *,
     runs: int,
     device: str,
+    batch: int = 8,
 ) -> dict:
-    """Offline generation speed: seconds of motion per second of compute (median of runs)."""
+    """Offline generation speed: seconds of motion per second of compute (median of runs), for one
+    partner (`dany generate`) and for a batch of `batch` solos (how `dany evaluate` runs seeds and
+    lambdas): partner seconds per second."""
     seconds = len(lead) / model.cfg.fps
-    took = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        generate(model, lead, music, controls, device=device)
-        took.append(time.perf_counter() - t0)
-    med = float(np.median(took))
+
+    def median_s(**kw) -> float:
+        took = []
+        for _ in range(runs):
+            t0 = time.perf_counter()
+            generate(model, lead, music, controls, device=device, **kw)
+            took.append(time.perf_counter() - t0)
+        return float(np.median(took))
+
+    med = median_s()
+    batch_s = median_s(partners=batch, seeds=list(range(batch)), together=False)
     return {
         "motion_s": seconds,
         "runs": runs,
         "median_s": med,
         "realtime_factor": seconds / med,
         "seconds_per_minute": 60.0 * med / seconds,
+        "batch": batch,
+        "batch_median_s": batch_s,
+        "batch_realtime_factor": batch * seconds / batch_s,
     }

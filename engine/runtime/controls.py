@@ -108,4 +108,6 @@ class Controls:
             object.__setattr__(self, f, int(getattr(self, f)))
 
 
-PAPER_CONTROLS = Controls(steps=50, dpgd_steps=10, strength=1.0)
+PAPER_CONTROLS = Controls(
+    steps=50, dpgd_steps=10, strength=1.0, pin_aligned=False
+)  # aligned units guided, not pinned

@@ -33,6 +33,7 @@ def generate(
     traced: bool = False,
     partners: int = 1,
     lambdas: Sequence[float] | None = None,
+    seeds: Sequence[int] | None = None,
     together: bool = True,
     progress: Callable[[int, int], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, list[UnitResult]]:
@@ -49,6 +50,7 @@ def generate(
         traced=traced,
         partners=partners,
         lambdas=lambdas,
+        seeds=seeds,
         together=together,
     )
     return run_engine(engine, lead, music, progress=progress)

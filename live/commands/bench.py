@@ -26,6 +26,12 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-e2e", action="store_true", help="skip the end-to-end loopback run")
     p.add_argument("--json", type=Path, help="write every figure to this JSON file")
     p.add_argument("--plot", type=Path, help="write the latency distributions to this PNG")
+    p.add_argument(
+        "--tables",
+        type=Path,
+        metavar="BENCH.json",
+        help="measure nothing: print the README's tables from a --json file of an earlier run",
+    )
 
 
 def _table(rows) -> str:
@@ -41,7 +47,65 @@ def _table(rows) -> str:
     return "\n".join(lines)
 
 
+def _troupe_table(rows: list[dict]) -> str:
+    lines = ["| partners | units | median ms | p99 ms | share of unit (p99) |", "|---|---|---|---|---|"]
+    for r in rows:
+        share = r["p99_ms"] / r["unit_ms"]
+        lines.append(
+            f"| {r['partners']} | {r['units']} | {r['median_ms']:.1f} | {r['p99_ms']:.1f} | {share:.0%} |"
+        )
+    return "\n".join(lines)
+
+
+def readme_tables(result: dict) -> str:
+    """The README's latency tables from a `dany bench --json` result."""
+    env = result["environment"]
+    compute = {(r["config"], r["steps"], r["guidance"]): r for r in result["compute"]}
+    lines = [
+        f"`dany bench{' --quick' if result['quick'] else ''} --threads {env['threads']}`, {env['date']}, "
+        f"{env['cpu']}, {env['device']}, torch {env['torch']}",
+        "",
+        "| default model, DMTD steps (+2 DPGD) | guidance batched: median, p99 (share of unit) | no guidance |",
+        "|---|---|---|",
+    ]
+    for (config, steps, guidance), r in compute.items():
+        if config != "default" or guidance != "batched":
+            continue
+        none = compute.get((config, steps, "none"))
+        live = " (live default)" if steps == 4 else ""
+        lines.append(
+            f"| {steps}{live} | {r['median_ms']:.1f} ms, p99 {r['p99_ms']:.1f} ({r['p99_ms'] / r['unit_ms']:.0%}) "
+            f"| {'' if none is None else format(none['median_ms'], '.1f') + ' ms'} |"
+        )
+    if result.get("troupe"):
+        lines += ["", _troupe_table(result["troupe"])]
+    off = result["offline"]
+    lines += [
+        "",
+        f"Offline: one partner {off['realtime_factor']:.1f}x real time; {off['batch']} solos batched "
+        f"(as `dany evaluate` runs seeds and lambdas) {off['batch_realtime_factor']:.1f}x (partner seconds "
+        "per second).",
+    ]
+    paper = result.get("paper_configuration")
+    if paper:
+        lines.append(
+            f"The paper's configuration: {paper['median_ms'] / 1000:.1f} s per unit, "
+            f"{paper['speedup_of_default_live']:.0f}x the live default."
+        )
+    for key, name in (("end_to_end", "lagged"), ("end_to_end_forecast", "--forecast")):
+        e2e = result.get(key)
+        if e2e:
+            lines.append(
+                f"End to end, {name}: latency median {e2e['latency_abs_median_ms']:.0f} ms, p99 "
+                f"{e2e['latency_abs_p99_ms']:.0f} ms; pacing jitter p99 {e2e['pacing_jitter_p99_abs_ms']:.1f} ms; "
+                f"frames in order: {e2e['in_order']}."
+            )
+    return "\n".join(lines)
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.tables is not None:
+        return _print_tables(args.tables)
     check_at_least(args.threads, 1, "--threads")
     check_at_least(args.units, 1, "--units")
     for option, path in (("--json", args.json), ("--plot", args.plot)):
@@ -54,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
     from dany.engine.model.danymodel import DEFAULT_MODEL, PAPER_CONFIG, DanyModel
     from dany.engine.motion.files import read_npz
     from dany.engine.music.takemusic import features_for
-    from dany.engine.runtime.bench import UnitTimer, compute_rows, environment, realtime_factor
+    from dany.engine.runtime.bench import UnitTimer, compute_rows, environment, realtime_factor, troupe_rows
     from dany.engine.runtime.controls import PAPER_CONTROLS, Controls
     from dany.engine.runtime.device import resolve_device
     from dany.live.e2e import end_to_end
@@ -79,7 +143,8 @@ def run(args: argparse.Namespace) -> int:
         paper_size.music_mean.copy_(model.music_mean)
         paper_size.music_std.copy_(model.music_std)
         models["paper-size"] = (paper_size, Controls())
-    bar = tqdm(desc="timing", total=len(models) * len(steps) * len(guidance) + 1, leave=False)
+    sizes = (1, 4) if quick else (1, 2, 4, 8)
+    bar = tqdm(desc="timing", total=len(models) * len(steps) * len(guidance) + len(sizes) + 1, leave=False)
 
     def tick(label: str) -> None:
         bar.set_postfix_str(label)
@@ -89,6 +154,17 @@ def run(args: argparse.Namespace) -> int:
         models,
         steps,
         guidance,
+        take.lead,
+        music,
+        units=units,
+        warmup=3,
+        max_seconds=8 if quick else 30,
+        device=args.device,
+        progress=tick,
+    )
+    troupe = troupe_rows(
+        model,
+        sizes,
         take.lead,
         music,
         units=units,
@@ -116,6 +192,7 @@ def run(args: argparse.Namespace) -> int:
     rtf = realtime_factor(model, take.lead, music, Controls(), runs=1 if quick else 3, device=args.device)
 
     print(_table(rows))
+    print("\n" + _troupe_table([r.as_dict() for r in troupe]))
     print(
         f"\npaper configuration (DPGD 10 + DMTD 50 steps, 4 passes, {paper['window_frames']}-frame window, "
         f"paper-size networks): median {paper['median_ms']:.0f} ms per unit over {paper['units']} units; "
@@ -123,7 +200,8 @@ def run(args: argparse.Namespace) -> int:
     )
     print(
         f"offline generation: {rtf['realtime_factor']:.1f}x real time "
-        f"({rtf['seconds_per_minute']:.1f} s per minute of motion, median of {rtf['runs']})"
+        f"({rtf['seconds_per_minute']:.1f} s per minute of motion, median of {rtf['runs']}); "
+        f"{rtf['batch']} solos batched: {rtf['batch_realtime_factor']:.1f}x (partner seconds per second)"
     )
     e2e = e2e_forecast = None
     if not args.no_e2e:
@@ -162,6 +240,7 @@ def run(args: argparse.Namespace) -> int:
         "environment": env,
         "quick": quick,
         "compute": [r.as_dict() for r in rows],
+        "troupe": [r.as_dict() for r in troupe],
         "paper_configuration": paper,
         "offline": rtf,
         "end_to_end": e2e,
@@ -196,3 +275,16 @@ def _plot(rows, paper_times, e2e, path: Path, unit_ms: float) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def _print_tables(path: Path) -> int:
+    import json
+
+    from dany.engine.errors import UserError
+
+    try:
+        result = json.loads(path.read_text())
+        print(readme_tables(result))
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise UserError(f"--tables {path}: not a `dany bench --json` result ({exc})") from exc
+    return 0

@@ -1,0 +1,51 @@
+"""Traced kernels: the same partner as the eager engine, graphs made once, in the warm-up."""
+
+import numpy as np
+import pytest
+import torch
+from conftest import CMU, TINY_MODEL
+
+from dany.engine.model.danymodel import DanyModel
+from dany.engine.motion.files import read_npz
+from dany.engine.music.takemusic import features_for
+from dany.engine.runtime.controls import Controls
+from dany.engine.runtime.kernels import ShapeTraced
+from dany.engine.runtime.offline import generate, run_engine
+from dany.engine.runtime.stream import StreamEngine
+
+
+@pytest.fixture(scope="module")
+def model(tiny_model_path):
+    return DanyModel.load(tiny_model_path)
+
+
+@pytest.fixture(scope="module")
+def take():
+    t = read_npz(CMU / "take_10.npz")
+    t.lead, t.partner = t.lead[:160], t.partner[:160]
+    t.music = features_for(t)
+    return t
+
+
+def test_traced_engine_dances_what_the_eager_one_does(model, take):
+    eager, _, eager_units = generate(model, take.lead, take.music, Controls(lam=0.5), seed=2)
+    traced, _, traced_units = generate(model, take.lead, take.music, Controls(lam=0.5), seed=2, traced=True)
+    assert [r.partner_codes for r in traced_units] == [r.partner_codes for r in eager_units]
+    np.testing.assert_allclose(traced, eager, atol=1e-4)  # float rounding of the graphs (about 1e-6 m)
+
+
+def test_warm_up_makes_every_graph_a_performance_needs(model, take):
+    engine = StreamEngine(model, Controls(lam=0.5), seed=0, traced=True, partners=2)
+    engine.warm_up(music=True)
+    graphs = {name: len(fn.graphs) for name, fn in engine.kernels._graphs.items()}
+    assert graphs == {"dpgd": 2, "dmtd": 2, "encode": 1, "decode": 1}  # 1 or 2 partners needing the models
+    run_engine(engine, take.lead, take.music)  # past a full window (4 units), both own and aligned
+    assert {name: len(fn.graphs) for name, fn in engine.kernels._graphs.items()} == graphs
+
+
+def test_a_failed_trace_runs_eagerly(caplog):
+    owner = torch.nn.Linear(2, 2)
+    fn = ShapeTraced(owner, lambda x: owner(x).detach().numpy())  # numpy out: a trace cannot hold it
+    x = torch.ones(1, 2)
+    np.testing.assert_allclose(fn(x), owner(x).detach().numpy())
+    assert "tracing failed" in caplog.text and TINY_MODEL.window_units == 4
