@@ -116,6 +116,25 @@ def tiny_data():
     return data
 
 
+def cmu_take(name: str, frames: int):
+    """A CMU take cut to its first `frames` frames, with percussion on its footwork beat."""
+    from dany.engine.motion.files import read_npz
+    from dany.engine.music.takemusic import features_for
+
+    take = read_npz(CMU / f"{name}.npz")
+    take.lead, take.partner = take.lead[:frames], take.partner[:frames]
+    take.music = features_for(take)
+    return take
+
+
+@pytest.fixture(scope="session")
+def tiny_model(tiny_model_path):
+    """The tiny model, loaded once (tests must not change it)."""
+    from dany.engine.model.danymodel import DanyModel
+
+    return DanyModel.load(tiny_model_path)
+
+
 @pytest.fixture(scope="session")
 def tiny_model_path(tmp_path_factory, tiny_data) -> Path:
     """A tiny model file trained for a few steps per stage (seconds, not minutes)."""

@@ -3,11 +3,8 @@
 import numpy as np
 import pytest
 import torch
-from conftest import CMU, TINY_MODEL
+from conftest import TINY_MODEL, cmu_take
 
-from dany.engine.model.danymodel import DanyModel
-from dany.engine.motion.files import read_npz
-from dany.engine.music.takemusic import features_for
 from dany.engine.runtime.controls import Controls
 from dany.engine.runtime.kernels import ShapeTraced
 from dany.engine.runtime.offline import generate, run_engine
@@ -15,16 +12,13 @@ from dany.engine.runtime.stream import StreamEngine
 
 
 @pytest.fixture(scope="module")
-def model(tiny_model_path):
-    return DanyModel.load(tiny_model_path)
+def model(tiny_model):
+    return tiny_model
 
 
 @pytest.fixture(scope="module")
 def take():
-    t = read_npz(CMU / "take_10.npz")
-    t.lead, t.partner = t.lead[:160], t.partner[:160]
-    t.music = features_for(t)
-    return t
+    return cmu_take("take_10", 160)
 
 
 def test_traced_engine_dances_what_the_eager_one_does(model, take):

@@ -2,28 +2,21 @@
 
 import numpy as np
 import pytest
-from conftest import CMU
+from conftest import cmu_take
 
-from dany.engine.model.danymodel import DanyModel
-from dany.engine.motion.files import read_npz
-from dany.engine.music.takemusic import features_for
 from dany.engine.runtime.controls import Controls
 from dany.engine.runtime.offline import generate
 from dany.engine.runtime.stream import StreamEngine
 
 
 @pytest.fixture(scope="module")
-def model(tiny_model_path):
-    return DanyModel.load(tiny_model_path)
+def model(tiny_model):
+    return tiny_model
 
 
 @pytest.fixture(scope="module")
 def take():
-    t = read_npz(CMU / "take_10.npz")
-    t.lead = t.lead[:160]
-    t.partner = t.partner[:160]
-    t.music = features_for(t)
-    return t
+    return cmu_take("take_10", 160)
 
 
 def _units(x, f=8):

@@ -4,13 +4,11 @@ import itertools
 
 import numpy as np
 import pytest
-from conftest import CMU, TINY_MODEL
+from conftest import TINY_MODEL, cmu_take
 
-from dany.engine.model.danymodel import DanyModel
 from dany.engine.motion.files import read_npz, save_take
 from dany.engine.motion.placement import TROUPE_GAP, slots
 from dany.engine.motion.skeleton import torso_xz
-from dany.engine.music.takemusic import features_for
 from dany.engine.runtime.controls import Controls
 from dany.engine.runtime.offline import generate, troupe_of
 from dany.engine.runtime.stream import StreamEngine
@@ -18,17 +16,13 @@ from dany.live.cli import main
 
 
 @pytest.fixture(scope="module")
-def model(tiny_model_path):
-    return DanyModel.load(tiny_model_path)
+def model(tiny_model):
+    return tiny_model
 
 
 @pytest.fixture(scope="module")
 def take():
-    t = read_npz(CMU / "take_10.npz")
-    t.lead = t.lead[:200]
-    t.partner = t.partner[:200]
-    t.music = features_for(t)
-    return t
+    return cmu_take("take_10", 200)
 
 
 def test_each_partner_dances_what_it_would_dance_alone(model, take):
