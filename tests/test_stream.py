@@ -111,3 +111,16 @@ def test_lead_only_without_music_and_bad_shapes(model, take):
         engine.step(take.lead[:7])
     with pytest.raises(ValueError):
         engine.set_controls(lam=2.0)
+
+
+def test_a_forecast_partner_is_placed_against_a_lead_guess_without_jumps(model, take):
+    engine = StreamEngine(model, Controls(lam=0.5), seed=3, forecast=True)
+    units = _units(take.lead)
+    first = engine._lead_to_place(units[0])
+    np.testing.assert_allclose(first, engine.extrapolate(units[0]))  # nothing to join yet
+    second = engine._lead_to_place(units[1])
+    guess = engine.extrapolate(units[1])
+    # it starts one frame of motion on from where the last guess ended, and ends on the new guess
+    np.testing.assert_allclose(second[0], first[-1] + (guess[1] - guess[0]), atol=1e-5)
+    np.testing.assert_allclose(second[-1], guess[-1], atol=1e-6)
+    assert np.abs(second[0] - guess[0]).max() > 0.01  # the new guess alone would have jumped
