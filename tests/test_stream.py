@@ -120,7 +120,9 @@ def test_a_forecast_partner_is_placed_against_a_lead_guess_without_jumps(model, 
     np.testing.assert_allclose(first, engine.extrapolate(units[0]))  # nothing to join yet
     second = engine._lead_to_place(units[1])
     guess = engine.extrapolate(units[1])
-    # it starts one frame of motion on from where the last guess ended, and ends on the new guess
-    np.testing.assert_allclose(second[0], first[-1] + (guess[1] - guess[0]), atol=1e-5)
+    # it starts 7/8 of the way from the new guess to one frame on from where the last guess ended,
+    # and ends on the new guess
+    carried = first[-1] + (guess[1] - guess[0])
+    np.testing.assert_allclose(second[0], guess[0] + 7 / 8 * (carried - guess[0]), atol=1e-5)
     np.testing.assert_allclose(second[-1], guess[-1], atol=1e-6)
     assert np.abs(second[0] - guess[0]).max() > 0.01  # the new guess alone would have jumped
