@@ -126,3 +126,5 @@ def test_a_forecast_partner_is_placed_against_a_lead_guess_without_jumps(model, 
     np.testing.assert_allclose(second[0], guess[0] + 7 / 8 * (carried - guess[0]), atol=1e-5)
     np.testing.assert_allclose(second[-1], guess[-1], atol=1e-6)
     assert np.abs(second[0] - guess[0]).max() > 0.01  # the new guess alone would have jumped
+    away = units[2] + np.float32([2.0, 0.0, 0.0])  # the lead back 2 m away (after a rest): no join
+    np.testing.assert_allclose(engine._lead_to_place(away), engine.extrapolate(away))

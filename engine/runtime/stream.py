@@ -32,6 +32,7 @@ from dany.engine.runtime.kernels import Kernels
 from dany.engine.runtime.unit import Member, UnitResult
 
 JOIN_FRAMES = 8  # forecasting: frames over which the placement's lead moves from the old guess to the new
+JOIN_MAX_M = 1.5  # a guess this far from the last (5.6 m/s over a unit: the lead rested, came back) starts afresh
 FORECASTERS = ("repeat", "dpgd")  # how a forecasting engine guesses the lead's next unit
 
 # The guidance variants: which conditions each keeps (lead, music). Named as in guidance.compose.
@@ -305,9 +306,11 @@ class StreamEngine:
         the old guess to the new one at a seam: on training takes that jump made the forecast
         partner's acceleration p99 41 % higher than the lagged partner's; joined, 5 %)."""
         guess = self.extrapolate(lead_unit)
-        if self._guessed is not None:
-            f = len(guess)
-            carried = self._guessed[-1] + (guess[1] - guess[0] if f > 1 else 0.0)  # one more frame of it
+        f = len(guess)
+        carried = (
+            None if self._guessed is None else self._guessed[-1] + (guess[1] - guess[0] if f > 1 else 0.0)
+        )
+        if carried is not None and np.linalg.norm((carried - guess[0])[PELVIS, [0, 2]]) < JOIN_MAX_M:
             fade = np.clip(1.0 - np.arange(1, f + 1, dtype=np.float32) / JOIN_FRAMES, 0.0, 1.0)[:, None, None]
             guess = guess + fade * (carried - guess[0])[None]
         self._guessed = guess
