@@ -468,3 +468,14 @@ def test_live_window_over_osc_opens_and_closes_under_xvfb(xdisplay):
     cmd = [sys.executable, "-m", "dany", "view", "--osc", "127.0.0.1:0", "--size", "160x120"]
     done = subprocess.run([*cmd, "--max-frames", "4"], env=env, capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
+
+
+def test_a_troupe_is_seen_along_the_lead_to_its_middle_not_from_the_side():
+    from dany.viewer.camera import side_yaw
+
+    lead, partner = couple(0.0)
+    left, right = partner + np.float32([0.4, 0, 0.7]), partner + np.float32([-0.4, 0, 0.7])
+    # one partner ahead and to the left: seen from the side of the line between them
+    assert side_yaw(lead, left) == pytest.approx(np.arctan2(0.7, -0.4), abs=1e-3)
+    # two spread left and right: seen along the line to their middle, so neither hides the other
+    assert side_yaw(lead, left, right[None]) == pytest.approx(0.0, abs=1e-3)

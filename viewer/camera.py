@@ -108,13 +108,27 @@ def fit_distance(radius: float, fovy: float, aspect: float, margin: float = 1.1)
     return max(margin * max(radius, 0.3) / math.sin(half), 0.5)
 
 
-def side_yaw(lead: np.ndarray, partner: np.ndarray | None) -> float:
-    """Yaw that looks at the couple from the side, so neither dancer hides the other."""
+def side_yaw(lead: np.ndarray, partner: np.ndarray | None, troupe: np.ndarray | None = None) -> float:
+    """Yaw that looks at the couple from the side, so neither dancer hides the other.
+
+    A troupe (partners after the first, (..., P-1, 24, 3)) stands spread around the lead:
+    seen from the side they would hide each other, so the camera looks along the lead's
+    line to their middle instead, and they spread across the picture.
+    """
     if partner is None:
         return 0.0
-    d = np.nanmean(partner[..., PELVIS, :].reshape(-1, 3) - lead[..., PELVIS, :].reshape(-1, 3), axis=0)
+    partners = (
+        partner[..., None, :, :] if troupe is None else np.concatenate([partner[..., None, :, :], troupe], -3)
+    )
+    d = np.nanmean(
+        partners[..., PELVIS, :].reshape(-1, 3)
+        - np.repeat(lead[..., PELVIS, :].reshape(-1, 3), partners.shape[-3], axis=0),
+        axis=0,
+    )
     if not np.isfinite(d).all() or math.hypot(d[0], d[2]) < 1e-3:
         return 0.0
+    if troupe is not None and troupe.shape[-3] > 0:
+        return math.atan2(d[0], d[2])  # along the line from the lead to the troupe's middle
     # the camera sits on the perpendicular of the line between the pelvises
     return math.atan2(d[2], -d[0])
 

@@ -72,7 +72,7 @@ def frame_clip(camera: Camera, clip: Clip, aspect: float) -> bool:
     A couple that stays near one spot gets a still camera on the whole take; one
     that travels further than its own size gets followed.
     """
-    camera.yaw = side_yaw(clip.lead, clip.partner)
+    camera.yaw = side_yaw(clip.lead, clip.partner, clip.troupe)
     points = clip.points()
     if len(points) == 0:
         return False
@@ -168,7 +168,8 @@ def contact_sheet(
             for c, i in enumerate(frames):
                 state = clip.state(i, note=label)
                 partner = None if state.partner is None else state.partner[None]
-                off.camera.yaw = side_yaw(state.lead[None], partner)
+                troupe = np.stack(state.troupe)[None] if state.troupe else None
+                off.camera.yaw = side_yaw(state.lead[None], partner, troupe)
                 points = state.points()
                 if len(points):
                     off.camera.frame(points, aspect, margin=1.3)

@@ -296,7 +296,8 @@ def _draw_loop(window, ctx, scene, source, controls, stats, max_frames, stop=Non
         framer.update(state.points(), dt)
         if not framed and framer.center is not None and state.lead is not None:
             # first sight of the couple: look from their side
-            scene.camera.yaw = side_yaw(np.asarray(state.lead), state.partner)
+            troupe = np.stack(state.troupe) if state.troupe else None
+            scene.camera.yaw = side_yaw(np.asarray(state.lead), state.partner, troupe)
             framed = True
         if controls.follow:
             framer.apply(scene.camera, w / h, fit=True)
