@@ -43,3 +43,12 @@ def test_a_failed_trace_runs_eagerly(caplog):
     x = torch.ones(1, 2)
     np.testing.assert_allclose(fn(x), owner(x).detach().numpy())
     assert "tracing failed" in caplog.text and TINY_MODEL.window_units == 4
+
+
+def test_warm_up_covers_a_forecasting_troupe_without_guidance(model, take):
+    engine = StreamEngine(model, Controls(guidance=False), traced=True, partners=2, forecast=True)
+    engine.warm_up(music=True)
+    graphs = {name: len(fn.graphs) for name, fn in engine.kernels._graphs.items()}
+    assert graphs["decode"] == 2  # the troupe's windows and the forecast lead's
+    run_engine(engine, take.lead, take.music)
+    assert {name: len(fn.graphs) for name, fn in engine.kernels._graphs.items()} == graphs

@@ -32,7 +32,9 @@ from dany.engine.runtime.kernels import Kernels
 from dany.engine.runtime.unit import Member, UnitResult
 
 JOIN_FRAMES = 8  # forecasting: frames over which the placement's lead moves from the old guess to the new
-JOIN_MAX_M = 1.5  # a guess this far from the last (5.6 m/s over a unit: the lead rested, came back) starts afresh
+JOIN_MAX_M = (
+    1.5  # a guess this far from the last (5.6 m/s over a unit: the lead rested, came back) starts afresh
+)
 FORECASTERS = ("repeat", "dpgd")  # how a forecasting engine guesses the lead's next unit
 
 # The guidance variants: which conditions each keeps (lead, music). Named as in guidance.compose.
@@ -165,12 +167,13 @@ class StreamEngine:
         cfg, k = self.cfg, self.kernels
         w, c, d = cfg.window_units, cfg.vqvae.code_dim, cfg.denoiser.dim
         k.encode(torch.zeros(1, w * cfg.unit_frames, MODEL_ROWS, 3, device=self.device))
-        k.decode(torch.zeros(self.partners, w, 2, c, device=self.device))
+        for p in {self.partners, 1} if self.forecast else {self.partners}:  # a forecast decodes the lead too
+            k.decode(torch.zeros(p, w, 2, c, device=self.device))
+        variants = 1 if not self.controls.guidance else 3 if music else 2
         for p in range(1, self.partners + 1):
             x = torch.zeros(p, 2 * w, c, device=self.device)
             t = torch.zeros(p, dtype=torch.long, device=self.device)
             k.dpgd(x, t, x, torch.zeros(p, 2 * w, dtype=torch.bool, device=self.device))
-            variants = 3 if music else 2
             k.dmtd(x, t, self.model.dmtd.net.memory(torch.zeros(p * variants, 3 * w, d, device=self.device)))
 
     # ---- one unit -------------------------------------------------------------------------
