@@ -343,6 +343,27 @@ def test_osc_source_keeps_the_latest_frames_and_reads_latency():
     assert src.dropped == 1
 
 
+def test_osc_source_shows_a_troupe_sent_on_partner_i_joints():
+    from dany.viewer.osc_source import OscSource
+
+    src = OscSource("127.0.0.1", 0)
+    lead, partner = couple()
+
+    def send(dgram: bytes) -> None:
+        src.dispatcher.call_handlers_for_packet(dgram, ("127.0.0.1", 1))
+
+    send(osc_message("/partner/joints", 1, 0.1, *partner.ravel().tolist()))
+    send(osc_message("/partner/2/joints", 1, 0.1, *(partner + 1).ravel().tolist()))
+    send(osc_message("/partner/1/joints", 1, 0.1, *(partner + 2).ravel().tolist()))
+    send(osc_message("/partner/9/joints", 1, 0.1, *partner.ravel().tolist()))  # beyond a troupe: ignored
+    state = src.latest()
+    np.testing.assert_allclose(state.partner, partner, atol=1e-6)
+    assert len(state.troupe) == 2  # partners 1 and 2, in their order
+    np.testing.assert_allclose(state.troupe[0], partner + 2, atol=1e-6)
+    np.testing.assert_allclose(state.troupe[1], partner + 1, atol=1e-6)
+    assert src.dropped == 0
+
+
 def test_osc_source_rejects_malformed_frames_as_the_live_input_does():
     from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
     from pythonosc.osc_message import OscMessage
