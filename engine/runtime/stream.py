@@ -32,9 +32,7 @@ from dany.engine.runtime.kernels import Kernels
 from dany.engine.runtime.unit import Member, UnitResult
 
 JOIN_FRAMES = 8  # forecasting: frames over which the placement's lead moves from the old guess to the new
-JOIN_MAX_M = (
-    1.5  # a guess this far from the last (5.6 m/s over a unit: the lead rested, came back) starts afresh
-)
+JOIN_MAX_M = 1.5  # a guess this far from the last (5.6 m/s in a unit: after a rest) starts afresh
 FORECASTERS = ("repeat", "dpgd")  # how a forecasting engine guesses the lead's next unit
 
 # The guidance variants: which conditions each keeps (lead, music). Named as in guidance.compose.
@@ -42,7 +40,7 @@ VARIANTS = {"u": (False, False), "l": (True, False), "m": (False, True), "lm": (
 
 
 class Dancer:
-    """One partner's own part of the stream: its noise, lambda phase, codes so far and placement."""
+    """One partner's own part of the stream: its noise, lambda and lambda phase, its codes so far."""
 
     def __init__(self, seed: int, lam: float | None, window_units: int) -> None:
         self.seed = seed
