@@ -401,11 +401,9 @@ class LiveSession:
         if mode == "skipped":
             self.stats.skipped += 1
         # Before any partner exists there is nothing to hold; the lead's own pose stands in.
-        count, lam = self.engine.partners, self.engine.controls.lam
-        poses = self._last_partners or [unit.joints[-1]] * count
+        lams = self.engine.partner_lambdas
+        poses = self._last_partners or [unit.joints[-1]] * len(lams)
         held = [np.repeat(pose[None], len(unit.frames), axis=0).astype(np.float32) for pose in poses]
-        last = self.last.troupe if self.last is not None and len(self.last.troupe) == count - 1 else None
-        lams = [lam] + ([m.lam for m in last] if last is not None else [lam] * (count - 1))
         index, frames = self._number(unit)
         record = UnitResult(
             arrival=self._arrival.pop(unit.index, math.nan),
@@ -413,7 +411,7 @@ class LiveSession:
             aligned=False,
             compute_ms=0.0,
             mode=mode,
-            lam=self.engine.controls.lam,
+            lam=lams[0],
             steps=0,
             dropped_inputs=self.dropped_inputs(),
             partner=held[0],

@@ -9,7 +9,6 @@ back as lambda changes, and it says when it could not open or was closed.
 from __future__ import annotations
 
 import contextlib
-import logging
 import multiprocessing
 import os
 import queue
@@ -19,7 +18,6 @@ from dataclasses import replace
 
 from dany.engine.runtime.unit import UnitResult
 
-log = logging.getLogger(__name__)
 NICE = 10  # the window process's priority below the engine's
 
 

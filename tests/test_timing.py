@@ -47,7 +47,6 @@ class StubEngine:
 
     forecast = False
     opening = None
-    partners = 1
 
     def __init__(self, clock: FakeClock, compute, dead_after: float | None = None) -> None:
         self.cfg = SimpleNamespace(fps=FPS, unit_frames=F)
@@ -64,6 +63,10 @@ class StubEngine:
 
     def reset(self) -> None:
         pass
+
+    @property
+    def partner_lambdas(self) -> list[float]:
+        return [self.controls.lam]
 
     def step(self, lead, music=None) -> UnitResult:
         seconds = self.compute(self.k)

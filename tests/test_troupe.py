@@ -31,15 +31,13 @@ def test_each_partner_dances_what_it_would_dance_alone(model, take):
     _, _, apart = generate(model, take.lead, take.music, partners=3, lambdas=lambdas, seed=4, together=False)
     for i, lam in enumerate(lambdas):
         solo, aligned, alone = generate(model, take.lead, take.music, Controls(lam=lam), seed=4 + i)
-        member = [r if i == 0 else r.troupe[i - 1] for r in troupe]
+        member = [r.members[i] for r in troupe]
         assert [m.partner_codes for m in member] == [r.partner_codes for r in alone]
         assert [m.aligned for m in member] == [r.aligned for r in alone]
         # apart, each is also placed as it is alone: the same frames to float rounding
-        placed = np.concatenate([r.partner if i == 0 else r.troupe[i - 1].partner for r in apart])[
-            : len(solo)
-        ]
+        placed = np.concatenate([r.members[i].partner for r in apart])[: len(solo)]
         np.testing.assert_allclose(placed, solo, atol=1e-4)
-    shares = [np.mean([r.aligned if i == 0 else r.troupe[i - 1].aligned for r in troupe]) for i in range(3)]
+    shares = [np.mean([r.members[i].aligned for r in troupe]) for i in range(3)]
     assert shares[0] < shares[1] < shares[2]  # each its own lambda
 
 

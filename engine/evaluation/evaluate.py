@@ -228,7 +228,7 @@ class Runner:
             _, _, results = offline.run_engine(engine, take.lead, take.music)
             n, f = len(take.lead), self.unit
             for i in range(len(pairs)):
-                units = [r if i == 0 else r.troupe[i - 1] for r in results]
+                units = [r.members[i] for r in results]
                 partner = np.concatenate([u.partner for u in units])[:n]
                 outs[i].append((partner, np.repeat([u.aligned for u in units], f)[:n]))
         for (x, s), out in zip(pairs, outs, strict=True):

@@ -269,11 +269,6 @@ class Placer:
             self.frame(t)
         return self.end()
 
-    def reset(self) -> None:
-        self.heading.reset()
-        self.planter.reset()
-        self.facing = None
-
 
 def slots(partners: int) -> list[float]:
     """Bearings (radians, about the lead, from the learnt offset) of a troupe's places: evenly spread,
@@ -313,7 +308,3 @@ class Floor:
                 ]
                 placer.frame(t, others)
         return np.stack([placer.end() for placer in self.placers])
-
-    def reset(self) -> None:
-        for placer in self.placers:
-            placer.reset()

@@ -103,6 +103,5 @@ def troupe_of(results: list[UnitResult], frames: int) -> Troupe | None:
     aligned = np.concatenate([np.repeat([[m.aligned for m in r.troupe]], f, axis=0) for r in results])[
         :frames
     ]
-    last = results[-1]
-    lambdas = np.array([last.lam, *(m.lam for m in last.troupe)], dtype=np.float64)
+    lambdas = np.array([m.lam for m in results[-1].members], dtype=np.float64)
     return Troupe(partners.astype(np.float32), aligned, lambdas)

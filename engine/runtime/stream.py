@@ -43,7 +43,6 @@ class Dancer:
     """One partner's own part of the stream: its noise, lambda and lambda phase, its codes so far."""
 
     def __init__(self, seed: int, lam: float | None, window_units: int) -> None:
-        self.seed = seed
         self.lam = lam  # None: the controls' lambda
         self.gen = torch.Generator(device="cpu").manual_seed(seed)
         self.schedule = LambdaSchedule()
@@ -51,8 +50,12 @@ class Dancer:
         self.vectors: deque[torch.Tensor] = deque(maxlen=window_units)  # (2, C) code vectors
         self.aligned: deque[bool] = deque(maxlen=window_units)
 
+    def lam_for(self, ctl: Controls) -> float:
+        """The lambda this partner dances under `ctl`: its own, or the controls'."""
+        return ctl.lam if self.lam is None else self.lam
+
     def next_aligned(self, ctl: Controls) -> None:
-        self.aligned.append(self.schedule.next(ctl.lam if self.lam is None else self.lam))
+        self.aligned.append(self.schedule.next(self.lam_for(ctl)))
 
 
 @dataclass
@@ -128,6 +131,11 @@ class StreamEngine:
         self.seed = seed
         self.abar = cosine_alphas_cumprod().to(self.device)
         self.reset()
+
+    @property
+    def partner_lambdas(self) -> list[float]:
+        """Every partner's lambda in force, partner 0 first."""
+        return [d.lam_for(self.controls) for d in self.dancers]
 
     # ---- controls -------------------------------------------------------------------------
     def set_controls(self, controls: Controls | None = None, /, **changes) -> Controls:
@@ -244,23 +252,22 @@ class StreamEngine:
         placed = self._decode_and_place(lead_world)  # (P, f, 24, 3)
         compute_ms = 1000.0 * (time.perf_counter() - started)
         self._adapt(compute_ms, ctl.steps, steps)
-        codes = [(int(i[0]), int(i[1])) for i in idx]
-        lams = [ctl.lam if d.lam is None else d.lam for d in self.dancers]
-        troupe = tuple(
-            Member(partner=placed[p], aligned=bool(d.aligned[-1]), lam=lams[p], partner_codes=codes[p])
+        members = [
+            Member(placed[p], bool(d.aligned[-1]), d.lam_for(ctl), (int(idx[p, 0]), int(idx[p, 1])))
             for p, d in enumerate(self.dancers)
-        )
+        ]
+        first = members[0]
         result = UnitResult(
             index=self.index,
-            aligned=troupe[0].aligned,
+            aligned=first.aligned,
             compute_ms=compute_ms,
             mode=mode,  # "full", or "fewer-steps" after a missed deadline
-            lam=lams[0],
+            lam=first.lam,
             steps=steps,
-            partner=placed[0],
-            partner_codes=codes[0],
+            partner=first.partner,
+            partner_codes=first.partner_codes,
             lead_codes=(int(lead_idx[0]), int(lead_idx[1])),
-            troupe=troupe[1:],
+            troupe=tuple(members[1:]),
         )
         self.index += 1
         return result

@@ -61,9 +61,16 @@ class UnitResult:
     due: float = math.nan
 
     @property
+    def members(self) -> tuple[Member, ...]:
+        """Every partner of the unit as a Member, partner 0 (this record's own fields) first; none if not computed."""
+        if self.partner is None:
+            return ()
+        return (Member(self.partner, self.aligned, self.lam, self.partner_codes), *self.troupe)
+
+    @property
     def partners(self) -> list[np.ndarray]:
         """Every partner's frames, partner 0 first (one for a single partner; none if not computed)."""
-        return [] if self.partner is None else [self.partner, *(m.partner for m in self.troupe)]
+        return [m.partner for m in self.members]
 
     def __post_init__(self) -> None:
         arrays = {

@@ -150,29 +150,15 @@ def run(args: argparse.Namespace) -> int:
         bar.set_postfix_str(label)
         bar.update(1)
 
-    rows = compute_rows(
-        models,
-        steps,
-        guidance,
-        take.lead,
-        music,
-        units=units,
-        warmup=3,
-        max_seconds=8 if quick else 30,
-        device=args.device,
-        progress=tick,
-    )
-    troupe = troupe_rows(
-        model,
-        sizes,
-        take.lead,
-        music,
-        units=units,
-        warmup=3,
-        max_seconds=8 if quick else 30,
-        device=args.device,
-        progress=tick,
-    )
+    timing = {
+        "units": units,
+        "warmup": 3,
+        "max_seconds": 8 if quick else 30,
+        "device": args.device,
+        "progress": tick,
+    }
+    rows = compute_rows(models, steps, guidance, take.lead, music, **timing)
+    troupe = troupe_rows(model, sizes, take.lead, music, **timing)
     # The paper's own configuration, streamed the same way: DPGD 10 + DMTD 50 steps, four
     # passes per step, 256-frame (32-unit) windows, paper-size networks.
     paper_model = models.get("paper-size", (None,))[0] or DanyModel(PAPER_CONFIG, model.placement)

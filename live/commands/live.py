@@ -52,6 +52,7 @@ DEFAULT_OUT = f"{DEFAULT_HOST}:{DEFAULT_OUT_PORT}"
 DEFAULT_VMC_IN = f"{DEFAULT_HOST}:{DEFAULT_VMC_PORT}"
 FALLBACK_DEVICE_RATE = 48000  # when the device will not say its own rate
 STATUS_EVERY_S = 1.0
+WAIT_POLL_S = 0.1  # how often the main thread looks at the duration and the window
 
 
 class _Unset:
@@ -369,15 +370,14 @@ def _wait(session, status: _Status, duration: float | None, quiet: bool, viewer=
     end = None if duration is None else time.monotonic() + duration
     next_line = time.monotonic() + STATUS_EVERY_S
     while session.running:
-        now = time.monotonic()
-        if end is not None and now >= end:
+        if end is not None and time.monotonic() >= end:
             return
         if viewer is not None:
             if viewer.error is not None:
                 raise UserError(viewer.error)
             if not viewer.alive:
                 return
-        time.sleep(max(0.0, min(0.1, next_line - now, (end or now + 1) - now)))
+        time.sleep(WAIT_POLL_S)
         if time.monotonic() >= next_line:
             next_line += STATUS_EVERY_S
             if not quiet:
