@@ -87,3 +87,14 @@ def test_seams_are_continuous_in_position_and_velocity():
     acc = np.abs(np.diff(out[:, 0, 0], 2))
     assert acc[[6, 14, 22]].min() > 0  # no frozen last frame before a seam
     assert acc.max() < 0.02
+
+
+def test_a_partial_join_fades_out_that_share_of_the_seam_jump():
+    unit = np.zeros((8, 24, 3), np.float32)
+    first, second = unit.copy(), unit + 0.1  # the second unit starts 10 cm off, standing still
+    for weight, seam_step in ((0.0, 0.1), (0.35, 0.065), (1.0, 0.0)):
+        blender = SeamBlender(weight=weight)
+        blender(first)
+        joined = blender(second)
+        assert float(joined[0, 0, 0] - first[-1, 0, 0]) == pytest.approx(seam_step, abs=1e-6)
+        assert np.allclose(joined[-1], second[-1], atol=0.01)  # the fade is over by the unit's end

@@ -4,6 +4,9 @@ import numpy as np
 import pytest
 from conftest import cmu_take
 
+from dany.engine.evaluation.metrics.smoothness import seam_ratios
+from dany.engine.model.danymodel import DanyModel
+from dany.engine.motion.blend import ENGINE_JOIN
 from dany.engine.runtime.controls import Controls
 from dany.engine.runtime.offline import generate
 from dany.engine.runtime.stream import StreamEngine
@@ -128,3 +131,18 @@ def test_a_forecast_partner_is_placed_against_a_lead_guess_without_jumps(model, 
     assert np.abs(second[0] - guess[0]).max() > 0.01  # the new guess alone would have jumped
     away = units[2] + np.float32([2.0, 0.0, 0.0])  # the lead back 2 m away (after a rest): no join
     np.testing.assert_allclose(engine._lead_to_place(away), engine.extrapolate(away))
+
+
+def test_the_engine_joins_each_decoded_unit_to_the_frames_before_it():
+    """The shipped model's partner accelerates less where units meet with the join than without."""
+    model = DanyModel.load()
+    take = cmu_take("take_10", 320)
+
+    def seam_ratio(weight):
+        engine = StreamEngine(model, Controls(lam=0.5), seed=3)
+        for dancer in engine.dancers:
+            dancer.join.weight = weight
+        units = zip(_units(take.lead), _units(take.music), strict=True)
+        return seam_ratios(np.concatenate([engine.step(lu, mu).partner for lu, mu in units]), 8, 30.0)[0]
+
+    assert seam_ratio(ENGINE_JOIN) < 0.95 * seam_ratio(0.0)

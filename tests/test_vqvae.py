@@ -56,10 +56,35 @@ def test_shapes_from_poses_to_codes_and_back():
         recon = model.decode(vectors)
     assert latents.shape == (3, 6, 2, 16)
     assert idx.shape == (3, 6, 2) and idx.dtype == torch.long
-    assert int(idx.min()) >= 0 and int(idx.max()) < 32
+    assert int(idx.min()) >= 0 and int(idx.max()) < 32 * 32  # one index per level, packed base K
     assert vectors.shape == (3, 6, 2, 16)
     assert recon.shape == (3, 48, MODEL_ROWS, 3)
-    assert torch.equal(model.quantize(vectors), idx)  # code vectors are their own nearest codes
+
+
+def test_single_codebook_vectors_are_their_own_nearest_codes():
+    model = make_vqvae(cfg=replace(TINY, levels=1))
+    with torch.no_grad():
+        idx = model.quantize(model.encode(random_poses(3, 48)))
+    assert int(idx.max()) < 32
+    assert torch.equal(model.quantize(model.codes(idx)), idx)
+
+
+def test_residual_levels_quantise_what_the_first_codebook_leaves():
+    """Coarse codes in the first codebook, fine ones in the second: a latent that is a coarse
+    plus a fine code is found exactly, where the first codebook alone misses by the fine part."""
+    half = make_vqvae().upper
+    coarse = torch.eye(16) * 3.0  # 16 far-apart codes; the book's other 16 lie far away
+    fine = torch.randn(32, 16, generator=torch.Generator().manual_seed(4)) * 0.1
+    half.codebook.embedding.data = torch.cat([coarse, 100 + torch.zeros(16, 16)])
+    half.residuals[0].embedding.data = fine
+    i, j = torch.tensor([[3, 7, 0]]), torch.tensor([[5, 31, 12]])
+    latents = coarse[i] + fine[j]  # (1, 3, 16)
+    packed = half.indices(latents)
+    assert torch.equal(packed, i + 32 * j)
+    assert torch.equal(half.levels_of(packed)[0], i) and torch.equal(half.levels_of(packed)[1], j)
+    torch.testing.assert_close(half.lookup(packed), latents)
+    first_only = half.codebook.lookup(half.codebook.indices(latents))
+    assert float((first_only - latents).norm(dim=-1).min()) > 0.2
 
 
 @pytest.mark.parametrize("frames", [7, 12, 50])
@@ -239,6 +264,21 @@ def test_model_checkpoint_round_trip_gives_identical_output(tmp_path):
         assert torch.equal(model.tokens(model.vqvae.codes(idx)), loaded.tokens(loaded.vqvae.codes(idx)))
 
 
+def test_a_model_saved_before_residual_codebooks_loads_with_one(tmp_path):
+    """Model files written before `levels` existed have one codebook per half and still load."""
+    torch.manual_seed(0)
+    single = dataclasses.replace(TINY_MODEL, vqvae=replace(TINY, levels=1))
+    model = DanyModel(single).eval()
+    payload = model.payload()
+    del payload["config"]["vqvae"]["levels"]
+    path = tmp_path / "old.pt"
+    save_checkpoint(path, "dany", payload)
+    loaded = DanyModel.load(path)
+    assert loaded.cfg.vqvae.levels == 1 and len(loaded.vqvae.upper.books) == 1
+    poses = to_model(np.random.default_rng(3).normal(size=(32, 24, 3)) * 0.2 + [0, 1, 0], 30.0)[None]
+    assert torch.equal(loaded.encode(poses), model.encode(poses))
+
+
 def test_vqvae_training_checkpoint_reloads_and_resumes(tmp_path, take):
     ckpt = tmp_path / "vqvae.pt"
     train = TrainConfig(steps=4, batch_size=2, lr=1e-3, warmup=1, checkpoint_every=2)
@@ -262,7 +302,8 @@ def test_vqvae_training_checkpoint_reloads_and_resumes(tmp_path, take):
     assert load_checkpoint(ckpt, "vqvae")["train"]["step"] == 6
     report = reconstruction_report(rebuilt, [take])
     assert report.frames == 2 * 296 and 0 < report.mpjpe_mm < 1000
-    assert 0 < report.usage_upper <= 1 and 0 < report.usage_lower <= 1
+    assert len(report.usage_upper) == len(report.usage_lower) == TINY.levels
+    assert all(0 < u <= 1 for u in report.usage_upper + report.usage_lower)
     assert "mm MPJPE" in str(report)
 
 

@@ -130,7 +130,7 @@ def random_walk(model: DanyModel, lead: np.ndarray, *, seed: int = 0, stay: floa
     u = model.cfg.unit_frames
     n_units = -(-len(lead) // u)
     rng = np.random.default_rng(seed)
-    k = model.cfg.vqvae.codebook_size
+    k = model.cfg.vqvae.code_count
     idx = np.empty((n_units, 2), dtype=np.int64)
     idx[0] = rng.integers(0, k, 2)
     for i in range(1, n_units):

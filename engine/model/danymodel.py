@@ -56,7 +56,8 @@ class ModelConfig:
     def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
         data = dict(data)
         if "vqvae" in data:
-            data["vqvae"] = from_dict(VQVAEConfig, data["vqvae"])
+            # models saved before residual quantisation had one codebook per half
+            data["vqvae"] = from_dict(VQVAEConfig, {"levels": 1, **data["vqvae"]})
         if "denoiser" in data:
             data["denoiser"] = from_dict(DenoiserConfig, data["denoiser"])
         return from_dict(cls, data)
@@ -102,10 +103,10 @@ class DanyModel(nn.Module):
         """Normalised tokens (B, 2N, C) -> code vectors (B, N, 2, C)."""
         return from_tokens(tokens) * self.code_std[:, None] + self.code_mean
 
-    def token_codebooks(self) -> torch.Tensor:
-        """Both codebooks in token space (2, K, C)."""
-        books = torch.stack([h.codebook.embedding for h in self.vqvae.halves])
-        return (books - self.code_mean[:, None]) / self.code_std[:, None, None]
+    @torch.no_grad()
+    def snap(self, tokens: torch.Tensor) -> torch.Tensor:
+        """Tokens (B, 2N, C) moved to their nearest codes (residual level by level)."""
+        return self.tokens(self.vqvae.codes(self.vqvae.quantize(self.vectors(tokens))))
 
     def music_units(self, music: torch.Tensor) -> torch.Tensor:
         """Per-frame features (B, T, D) -> standardised per-unit blocks (B, N, F, D)."""

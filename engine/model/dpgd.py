@@ -6,7 +6,6 @@ import torch
 from torch import nn
 
 from dany.engine.model.denoiser import Denoiser, DenoiserConfig
-from dany.engine.model.tokens import halves
 
 
 class DPGD(nn.Module):
@@ -24,25 +23,15 @@ class DPGD(nn.Module):
         return self.net(x_t, t, extra=torch.cat([selected * m, m], dim=-1))
 
 
-def nearest_code_distance(x: torch.Tensor, codebooks: torch.Tensor) -> torch.Tensor:
-    """Squared distance (B, 2N) of each token to the nearest code of its half's codebook.
-
-    x (B, 2N, C) with upper tokens first; codebooks (2, K, C).
-    """
-    out = []
-    for half, tokens in enumerate(halves(x)):
-        d = torch.cdist(tokens, codebooks[half][None].expand(len(tokens), -1, -1)) ** 2
-        out.append(d.min(dim=-1).values)
-    return torch.cat(out, dim=1)
-
-
 def dpgd_loss(
-    out: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, codebooks: torch.Tensor, gamma: float
+    out: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, snapped: torch.Tensor, gamma: float
 ):
-    """Paper eq. 5: MSE on the known tokens + gamma * nearest-code distance on the filled ones."""
+    """Paper eq. 5: MSE on the known tokens + gamma * nearest-code distance on the filled ones.
+
+    ``snapped`` is ``out`` moved to its nearest codes (no gradient), so the second term pulls
+    each filled token towards the code it would become.
+    """
     m = mask.to(out.dtype)
     mse = (((out - target) ** 2).mean(-1) * m).sum() / m.sum().clamp(min=1)
-    code = (nearest_code_distance(out, codebooks) / out.shape[-1] * (1 - m)).sum() / (1 - m).sum().clamp(
-        min=1
-    )
+    code = (((out - snapped) ** 2).mean(-1) * (1 - m)).sum() / (1 - m).sum().clamp(min=1)
     return {"omega": mse, "codebook": code, "total": mse + gamma * code}

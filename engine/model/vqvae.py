@@ -19,7 +19,8 @@ from dany.engine.motion.skeleton import LOWER_BODY, UPPER_BODY
 
 @dataclass(frozen=True)
 class VQVAEConfig:
-    codebook_size: int = 128  # K: few enough that a few minutes of dance use most of them
+    codebook_size: int = 128  # K per codebook: few enough that a few minutes of dance use most of them
+    levels: int = 2  # residual quantisation: each further codebook quantises what the ones before left
     code_dim: int = 64  # C
     hidden: int = 128
     res_blocks: int = 2  # dilated residual blocks per scale
@@ -36,11 +37,18 @@ class VQVAEConfig:
             raise ValueError(f"downsample must be a power of two, got {d}")
         if self.codebook_size < 2 or self.code_dim < 1:
             raise ValueError("codebook_size must be >= 2 and code_dim >= 1")
+        if self.levels < 1:
+            raise ValueError(f"levels must be at least 1, got {self.levels}")
         if not 0.0 <= self.ema_decay < 1.0:
             raise ValueError(f"ema_decay must lie in [0, 1), got {self.ema_decay}")
 
+    @property
+    def code_count(self) -> int:
+        """Distinct codes of one half: a code index packs one index per level, base K."""
+        return self.codebook_size**self.levels
 
-PAPER_VQVAE = VQVAEConfig(codebook_size=512, code_dim=512, hidden=512, res_blocks=3)
+
+PAPER_VQVAE = VQVAEConfig(codebook_size=512, levels=1, code_dim=512, hidden=512, res_blocks=3)
 
 
 class CausalConv(nn.Conv1d):
@@ -185,6 +193,10 @@ class Codebook(nn.Module):
             self.idle[dead] = 0
 
 
+def _codebook(cfg: VQVAEConfig) -> Codebook:
+    return Codebook(cfg.codebook_size, cfg.code_dim, cfg.dead_code_after, cfg.ema_decay)
+
+
 class HalfVQVAE(nn.Module):
     def __init__(self, joints: tuple[int, ...], cfg: VQVAEConfig) -> None:
         super().__init__()
@@ -192,7 +204,45 @@ class HalfVQVAE(nn.Module):
         dim = 3 * len(joints)
         self.encoder = Encoder(dim, cfg)
         self.decoder = Decoder(dim, cfg)
-        self.codebook = Codebook(cfg.codebook_size, cfg.code_dim, cfg.dead_code_after, cfg.ema_decay)
+        self.codebook = _codebook(cfg)  # the first level (the only one of a single-codebook model)
+        self.residuals = nn.ModuleList(_codebook(cfg) for _ in range(cfg.levels - 1))
+        self.size = cfg.codebook_size
+
+    @property
+    def books(self) -> list[Codebook]:
+        return [self.codebook, *self.residuals]
+
+    def indices(self, z: torch.Tensor) -> torch.Tensor:
+        """Packed code indices (...) of latents (..., C): level l's index times K**l, summed."""
+        rest, packed = z, torch.zeros(z.shape[:-1], dtype=torch.long, device=z.device)
+        for level, book in enumerate(self.books):
+            idx = book.indices(rest)
+            rest = rest - book.lookup(idx)
+            packed = packed + idx * self.size**level
+        return packed
+
+    def levels_of(self, packed: torch.Tensor) -> list[torch.Tensor]:
+        """Each level's index of packed indices."""
+        return [packed // self.size**level % self.size for level in range(len(self.books))]
+
+    def lookup(self, packed: torch.Tensor) -> torch.Tensor:
+        """Code vectors (..., C): the sum of each level's code."""
+        out = None
+        for book, idx in zip(self.books, self.levels_of(packed), strict=True):
+            q = book.lookup(idx)
+            out = q if out is None else out + q
+        return out
+
+    def quantise(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Training-time quantisation of z (B, N, C): straight-through output, packed indices, code vectors."""
+        rest, total = z, None
+        packed = torch.zeros(z.shape[:-1], dtype=torch.long, device=z.device)
+        for level, book in enumerate(self.books):
+            _, idx, q = book(rest)
+            rest = rest - q.detach()
+            total = q if total is None else total + q
+            packed = packed + idx * self.size**level
+        return z + (total - z).detach(), packed, total
 
 
 class PoseVQVAE(nn.Module):
@@ -222,12 +272,12 @@ class PoseVQVAE(nn.Module):
         return torch.stack([h.encoder(self._frames_in(poses, h)).transpose(1, 2) for h in self.halves], dim=2)
 
     def quantize(self, latents: torch.Tensor) -> torch.Tensor:
-        """Nearest-code indices (B, N, 2) of latents (B, N, 2, C)."""
-        return torch.stack([h.codebook.indices(latents[:, :, i]) for i, h in enumerate(self.halves)], dim=2)
+        """Nearest-code indices (B, N, 2) of latents (B, N, 2, C), residual level by level."""
+        return torch.stack([h.indices(latents[:, :, i]) for i, h in enumerate(self.halves)], dim=2)
 
     def codes(self, indices: torch.Tensor) -> torch.Tensor:
         """Code vectors (B, N, 2, C) of indices (B, N, 2)."""
-        return torch.stack([h.codebook.lookup(indices[:, :, i]) for i, h in enumerate(self.halves)], dim=2)
+        return torch.stack([h.lookup(indices[:, :, i]) for i, h in enumerate(self.halves)], dim=2)
 
     def decode(self, vectors: torch.Tensor) -> torch.Tensor:
         """Model frames (B, N*d, 25, 3) from code vectors (B, N, 2, C)."""
@@ -243,7 +293,7 @@ class PoseVQVAE(nn.Module):
         lat = self.encode(poses)
         quant, idx, q = [], [], []
         for i, h in enumerate(self.halves):
-            st, ix, qv = h.codebook(lat[:, :, i])
+            st, ix, qv = h.quantise(lat[:, :, i])
             quant.append(st)
             idx.append(ix)
             q.append(qv)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+ENGINE_JOIN = 0.35  # the share of the seam mismatch the stream engine fades out (docs/design.md, Seams)
+
 
 class SeamBlender:
     """Fades out, over each new unit, where it leaves the motion so far: in position and in velocity.
@@ -13,12 +15,14 @@ class SeamBlender:
     velocity mismatch, are corrected by a curve that starts with both and falls to
     nothing with zero slope (a smoothstep) at the next unit's first frame. So the
     joined motion is continuous in position and velocity, and no frame is frozen at a
-    seam. The engine does not use it (its decoder joins units); the nearest-neighbour
-    baseline does.
+    seam. `weight` is the share of the mismatch corrected: 1 for the nearest-neighbour
+    baseline, whose units are cut from different takes; `ENGINE_JOIN` for the stream
+    engine, whose decoder already joins units with their history.
     """
 
-    def __init__(self, acceleration_carry: float = 0.5) -> None:
+    def __init__(self, acceleration_carry: float = 0.5, weight: float = 1.0) -> None:
         self.acceleration_carry = acceleration_carry
+        self.weight = weight
         self.reset()
 
     def __call__(self, frames: np.ndarray) -> np.ndarray:
@@ -33,7 +37,7 @@ class SeamBlender:
             t = np.arange(n, dtype=np.float32)
             s = t / n
             fade = (1.0 - 3.0 * s**2 + 2.0 * s**3)[:, None, None]
-            out += (offset[None] + slope[None] * t[:, None, None]) * fade
+            out += self.weight * (offset[None] + slope[None] * t[:, None, None]) * fade
         history = out if self.last is None else np.concatenate([self.last, out])
         self.last = history[-3:].copy()
         return out

@@ -24,8 +24,9 @@ from dany.engine.model.diffusion import cosine_alphas_cumprod, ddim_timesteps, i
 from dany.engine.model.guidance import compose
 from dany.engine.model.lam import LambdaSchedule
 from dany.engine.model.tokens import history_mask, newest, newest_mask, to_tokens, token_mask
+from dany.engine.motion.blend import ENGINE_JOIN, SeamBlender
 from dany.engine.motion.placement import Floor
-from dany.engine.motion.pose import MODEL_ROWS, body
+from dany.engine.motion.pose import MODEL_ROWS, ROOT_MOTION, body
 from dany.engine.motion.skeleton import PELVIS
 from dany.engine.runtime.controls import KNOB, MAX_PARTNERS, Controls
 from dany.engine.runtime.kernels import Kernels
@@ -40,7 +41,8 @@ VARIANTS = {"u": (False, False), "l": (True, False), "m": (False, True), "lm": (
 
 
 class Dancer:
-    """One partner's own part of the stream: its noise, lambda and lambda phase, its codes so far."""
+    """One partner's own part of the stream: its noise, lambda and lambda phase, its codes so far,
+    and the join of its decoded units."""
 
     def __init__(self, seed: int, lam: float | None, window_units: int) -> None:
         self.lam = lam  # None: the controls' lambda
@@ -49,6 +51,7 @@ class Dancer:
         self.tokens: deque[torch.Tensor] = deque(maxlen=window_units)  # (2, C) normalised, per unit
         self.vectors: deque[torch.Tensor] = deque(maxlen=window_units)  # (2, C) code vectors
         self.aligned: deque[bool] = deque(maxlen=window_units)
+        self.join = SeamBlender(weight=ENGINE_JOIN)
 
     def lam_for(self, ctl: Controls) -> float:
         """The lambda this partner dances under `ctl`: its own, or the controls'."""
@@ -451,10 +454,13 @@ class StreamEngine:
         return denoise
 
     def _decode_and_place(self, lead_world: np.ndarray) -> np.ndarray:
-        """Every partner's newest unit (P, f, 24, 3): decoded with its history, stood on the floor."""
+        """Every partner's newest unit (P, f, 24, 3): decoded with its history, joined to the frames
+        before it (the body rows; see docs/design.md, Seams), stood on the floor."""
         f = self.cfg.unit_frames
         vectors = torch.stack([torch.stack(list(d.vectors)) for d in self.dancers])  # (P, n, 2, C)
         poses = self.kernels.decode(vectors)[:, -f:].cpu().numpy()  # (P, 8, 25, 3) model frames
+        for p, dancer in enumerate(self.dancers):
+            poses[p, :, :ROOT_MOTION] = dancer.join(poses[p, :, :ROOT_MOTION])
         return self.floor(poses, lead_world)
 
     def _adapt(self, compute_ms: float, wanted: int, ran: int) -> None:

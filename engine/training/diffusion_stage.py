@@ -71,7 +71,7 @@ def dpgd_step(model: DanyModel, abar: torch.Tensor):
         t = torch.randint(0, TRAIN_STEPS, (b,), generator=gen)
         x_t = q_sample(selected, t, torch.randn(selected.shape, generator=gen), abar)
         out = model.dpgd(x_t, t, selected, mask)
-        return dpgd_loss(out, partner, mask, model.token_codebooks().detach(), model.cfg.gamma)
+        return dpgd_loss(out, partner, mask, model.snap(out.detach()), model.cfg.gamma)
 
     return loss
 

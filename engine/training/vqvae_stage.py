@@ -55,23 +55,27 @@ def train_vqvae(
 @dataclass(frozen=True)
 class ReconReport:
     mpjpe_mm: float  # mean per-joint position error, root-relative in the heading frame, held-out takes
-    usage_upper: float  # share of upper-body codes used on the held-out takes
-    usage_lower: float
+    usage_upper: tuple[float, ...]  # per codebook level: share of its codes used on the held-out takes
+    usage_lower: tuple[float, ...]
     frames: int
 
     def __str__(self) -> str:
+        def shares(usage: tuple[float, ...]) -> str:
+            return " / ".join(f"{u:.0%}" for u in usage)
+
         return (
             f"held-out reconstruction: {self.mpjpe_mm:.1f} mm MPJPE over {self.frames} frames; "
-            f"codebook usage upper {self.usage_upper:.0%}, lower {self.usage_lower:.0%}"
+            f"codebook usage (per level) upper {shares(self.usage_upper)}, lower {shares(self.usage_lower)}"
         )
 
 
 @torch.no_grad()
 def reconstruction_report(model: PoseVQVAE, takes: Sequence[Take]) -> ReconReport:
-    """Held-out MPJPE (mm) of encode -> quantise -> decode, and codebook usage."""
+    """Held-out MPJPE (mm) of encode -> quantise -> decode, and each codebook's usage."""
     model.eval()
     d = model.cfg.downsample
-    errors, used_u, used_l, frames = [], set(), set(), 0
+    errors, frames = [], 0
+    used: list[list[set[int]]] = [[set() for _ in h.books] for h in model.halves]
     for take in takes:
         for joints in [take.lead] + ([take.partner] if take.partner is not None else []):
             n = len(joints) // d * d
@@ -79,8 +83,10 @@ def reconstruction_report(model: PoseVQVAE, takes: Sequence[Take]) -> ReconRepor
             idx = model.quantize(model.encode(poses))
             recon = model.decode(model.codes(idx))
             errors.append((body(recon) - body(poses)).norm(dim=-1).mean(dim=-1)[0].numpy())
-            used_u.update(idx[0, :, 0].tolist())
-            used_l.update(idx[0, :, 1].tolist())
+            for half, (h, sets) in enumerate(zip(model.halves, used, strict=True)):
+                for level, codes in zip(sets, h.levels_of(idx[0, :, half]), strict=True):
+                    level.update(codes.tolist())
             frames += n
     k = model.cfg.codebook_size
-    return ReconReport(float(np.concatenate(errors).mean() * 1000), len(used_u) / k, len(used_l) / k, frames)
+    upper, lower = (tuple(len(s) / k for s in sets) for sets in used)
+    return ReconReport(float(np.concatenate(errors).mean() * 1000), upper, lower, frames)
