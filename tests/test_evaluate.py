@@ -15,6 +15,7 @@ from dany.engine.evaluation.baselines import (
     mirror_lead,
     random_walk,
     run_engine,
+    used_codes,
 )
 from dany.engine.evaluation.evaluate import METHODS, METRICS, find_run
 from dany.engine.evaluation.metrics import canonical_pose
@@ -133,7 +134,7 @@ def test_baseline_shapes(model, tiny_data):
         copy_lead(model, take.lead),
         mirror_lead(model, take.lead),
         nn(model, take.lead),
-        random_walk(model, take.lead, seed=1),
+        random_walk(model, take.lead, used_codes(model, tiny_data.train), seed=1),
     ):
         assert partner.shape == (45, 24, 3) and partner.dtype == np.float32
         assert np.isfinite(partner).all()
@@ -141,6 +142,16 @@ def test_baseline_shapes(model, tiny_data):
         engine = AblationEngine(model, Controls(lam=0.6, steps=1, dpgd_steps=1), without=without)
         partner, aligned = run_engine(engine, take.lead, take.music)
         assert partner.shape == (45, 24, 3) and aligned.shape == (45,)
+
+
+def test_the_random_walk_draws_only_codes_the_training_dancers_use(model, tiny_data):
+    codes = used_codes(model, tiny_data.train)
+    k = model.cfg.vqvae.codebook_size
+    assert all(0 < len(c) <= model.cfg.vqvae.code_count for c in codes)
+    assert all(len(c) < k * k // 2 for c in codes)  # most pairs of residual codes never occur
+    lead = tiny_data.held_out[0].lead[:64]
+    walks = [random_walk(model, lead, codes, seed=seed) for seed in (1, 2)]
+    assert not np.allclose(walks[0], walks[1])
 
 
 def test_nn_retrieval_finds_the_real_partner_of_a_training_lead(model, tiny_data):

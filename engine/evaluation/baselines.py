@@ -120,21 +120,50 @@ class NearestNeighbour:
 
 
 @torch.no_grad()
-def random_walk(model: DanyModel, lead: np.ndarray, *, seed: int = 0, stay: float = 0.5) -> np.ndarray:
-    """Random code indices decoded by the VQ-VAE, placed like the partner.
+def used_codes(model: DanyModel, takes: Sequence[Take]) -> tuple[np.ndarray, np.ndarray]:
+    """The codes (packed indices) each half uses on the dancers of these takes: what a random walk
+    draws from. With residual codebooks most combinations of levels never occur in a dance, and
+    drawing them would make poses no dancer takes."""
+    u = model.cfg.unit_frames
+    used: list[set[int]] = [set(), set()]
+    for take in takes:
+        for joints in (take.lead, take.partner):
+            n = 0 if joints is None else len(joints) // u * u
+            if n:
+                idx = model.encode(to_model(joints[:n], take.fps)[None])[0].cpu().numpy()
+                for half in (0, 1):
+                    used[half].update(idx[:, half].tolist())
+    if not used[0] or not used[1]:
+        raise ValueError("the random walk needs at least one training dancer of one unit or more")
+    return np.array(sorted(used[0])), np.array(sorted(used[1]))
+
+
+@torch.no_grad()
+def random_walk(
+    model: DanyModel,
+    lead: np.ndarray,
+    codes: tuple[np.ndarray, np.ndarray],
+    *,
+    seed: int = 0,
+    stay: float = 0.5,
+) -> np.ndarray:
+    """Random codes decoded by the VQ-VAE, placed like the partner.
 
     Each unit keeps the previous unit's code (upper and lower body each on its own)
-    with probability ``stay``, else draws one uniformly from the codebook; so a
-    code lasts 1 / (1 - stay) units on average.
+    with probability ``stay``, else draws one uniformly from that half's `codes`
+    (`used_codes` of the training takes); so a code lasts 1 / (1 - stay) units on average.
     """
     u = model.cfg.unit_frames
     n_units = -(-len(lead) // u)
     rng = np.random.default_rng(seed)
-    k = model.cfg.vqvae.code_count
+
+    def draw() -> np.ndarray:
+        return np.array([codes[half][rng.integers(0, len(codes[half]))] for half in (0, 1)])
+
     idx = np.empty((n_units, 2), dtype=np.int64)
-    idx[0] = rng.integers(0, k, 2)
+    idx[0] = draw()
     for i in range(1, n_units):
-        fresh = rng.integers(0, k, 2)
+        fresh = draw()
         idx[i] = np.where(rng.random(2) < stay, idx[i - 1], fresh)
     vectors = model.vqvae.codes(torch.from_numpy(idx)[None].to(model.device))
     poses = model.vqvae.decode(vectors)[0].cpu().numpy()

@@ -51,6 +51,7 @@ from dany.engine.evaluation.baselines import (
     mirror_lead,
     random_walk,
     run_engine,
+    used_codes,
 )
 from dany.engine.evaluation.metrics import (
     FeatureStats,
@@ -187,6 +188,7 @@ class Runner:
         self.model, self.takes, self.cfg, self.device = model, list(takes), cfg, device
         self.unit = model.cfg.unit_frames
         self._nn = NearestNeighbour.fit(train, self.unit) if "nn_retrieval" in cfg.methods else None
+        self._walk_codes = used_codes(model, train) if "random_walk" in cfg.methods else None
         self._cache: dict[tuple, list] = {}  # (method, seed) or (method, lambda, seed) -> partners
 
     def seeds(self, method: str) -> list[int]:
@@ -243,7 +245,8 @@ class Runner:
             assert self._nn is not None
             return self._nn(self.model, take.lead)
         if method == "random_walk":
-            return random_walk(self.model, take.lead, seed=seed, stay=self.cfg.walk_stay)
+            assert self._walk_codes is not None
+            return random_walk(self.model, take.lead, self._walk_codes, seed=seed, stay=self.cfg.walk_stay)
         assert take.partner is not None
         return take.partner
 

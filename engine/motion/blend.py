@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-ENGINE_JOIN = 0.35  # the share of the seam mismatch the stream engine fades out (docs/design.md, Seams)
+ENGINE_JOIN = 0.4  # the share of the seam mismatch the stream engine fades out (docs/design.md, Seams)
 
 
 class SeamBlender:
