@@ -120,7 +120,7 @@ def test_known_answers(evaluated):
     assert find_run(results, "copy_lead", 0.0)["metrics"]["aligned_error_mm"] is None  # no aligned frames
     assert abs(real["fid_k"]) < 1e-6 and abs(real["fid_cd"]) < 1e-6 and abs(real["mfid"]) < 1e-6
     assert find_run(results, "copy_lead", 0.5)["metrics"]["gen_div"] == 0.0
-    assert find_run(results, "random_walk", 0.5)["metrics"]["gen_div"] > 0.0  # seeds differ
+    assert find_run(results, "dany", 0.5)["metrics"]["gen_div"] > 0.0  # seeds differ
     for run in (copy1, walk1, real):  # the partner-quality metrics are defined on every run
         assert 0.0 <= run["torso_overlap"] <= 1.0 and run["min_gap_m"] >= 0.0 and run["couple_distance"] > 0.0
         assert 0.0 <= run["facing_deg"] <= 180.0 and run["accel_p99"] > 0.0 and run["jump_p999_m"] > 0.0

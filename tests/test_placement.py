@@ -11,8 +11,8 @@ from dany.engine.evaluation.metrics import foot_sliding_rate
 from dany.engine.evaluation.metrics.couple import torso_distance
 from dany.engine.motion.blend import SeamBlender
 from dany.engine.motion.files import read_npz
-from dany.engine.motion.placement import FootPlanter, Placement, Placer
-from dany.engine.motion.pose import ROOT_MOTION, root_xz, to_model
+from dany.engine.motion.placement import Placement, Placer
+from dany.engine.motion.pose import root_xz, to_model
 from dany.engine.motion.skeleton import torso_xz
 
 TAKE = Path(__file__).resolve().parents[1] / "data" / "cmu_salsa" / "take_10.npz"
@@ -98,21 +98,3 @@ def test_a_partial_join_fades_out_that_share_of_the_seam_jump():
         joined = blender(second)
         assert float(joined[0, 0, 0] - first[-1, 0, 0]) == pytest.approx(seam_step, abs=1e-6)
         assert np.allclose(joined[-1], second[-1], atol=0.01)  # the fade is over by the unit's end
-
-
-@pytest.mark.parametrize("speed, planted", [(0.3, True), (1.5, False)])
-def test_a_low_foot_the_decoded_motion_glides_is_a_step_not_a_support(couple, speed, planted):
-    """A body standing still in its own frame, carried over the floor by its decoded root motion:
-    slow, a low foot holds it where it stands; fast (a glide), it travels as decoded."""
-    _, partner = couple
-    frames = np.repeat(to_model(partner, FPS)[:1], 30, axis=0)
-    frames[:, ROOT_MOTION] = (0.0, 0.0, speed)  # m/s forward in the heading frame
-    planter = FootPlanter(FPS)
-    root = np.zeros(2)
-    start = planter.step(frames[0], root, 0.0, [])
-    for frame in frames[1:]:
-        root = planter.step(frame, root, 0.0, [])  # the pull's goal is where it is: no pull
-    travelled = float(np.linalg.norm(root - start))
-    assert travelled == (
-        pytest.approx(0.0, abs=0.02) if planted else pytest.approx(speed * 29 / FPS, rel=0.05)
-    )

@@ -91,9 +91,7 @@ class FootPlanter:
 
     While a foot touches the floor it stays put and the pelvis moves over it (the
     root follows from the foot); between supports the root travels with the decoded
-    velocity. A foot touches when it is low and, as decoded (its own motion plus the
-    root's), crosses the floor slower than ``contact_speed``: a low foot the decoded
-    motion slides is a step, not a support (None: height alone). Either way a pull towards the target (the lead's position plus the
+    velocity. Either way a pull towards the target (the lead's position plus the
     learnt offset) keeps the couple together: slow while planted, faster in the air.
     A torso closer to the lead's than ``min_gap`` is pushed straight out to it.
     """
@@ -106,12 +104,10 @@ class FootPlanter:
         floor_window_s: float = 2.0,
         planted_time_s: float = 3.0,
         swing_time_s: float = 1.0,
-        contact_speed: float | None = 1.0,  # m/s over the floor: a low foot moving faster is stepping
         feet: tuple[int, ...] = FEET,
     ) -> None:
         self.fps = fps
         self.contact_height = contact_height
-        self.contact_speed = contact_speed
         self.planted_gain = _gain(planted_time_s, fps)
         self.swing_gain = _gain(swing_time_s, fps)
         self.feet = list(feet)
@@ -124,7 +120,6 @@ class FootPlanter:
         self.support: int | None = None  # index into feet of the planted joint
         self.support_xz: np.ndarray | None = None
         self.lows: deque[float] = deque(maxlen=self.floor_frames)
-        self.last_feet: np.ndarray | None = None  # pelvis-relative floor positions, world axes
 
     def step(
         self, pose: np.ndarray, goal: np.ndarray, facing: float, keep_out: Sequence[tuple[np.ndarray, float]]
@@ -140,14 +135,6 @@ class FootPlanter:
         # so contact is judged against the lowest foot height of the last few seconds.
         self.lows.append(float(height.min()))
         touching = height < min(self.lows) + self.contact_height
-        c, s = math.cos(facing), math.sin(facing)
-        vx, vz = velocity(pose, self.fps).astype(np.float64)
-        travel = np.array([c * vx + s * vz, -s * vx + c * vz])  # the decoded root step, world axes (m)
-        if self.contact_speed is not None and self.last_feet is not None:
-            # a low foot the decoded motion moves over the floor is stepping, not standing
-            speed = np.linalg.norm(travel[None] + feet - self.last_feet, axis=-1) * self.fps
-            touching &= speed < self.contact_speed
-        self.last_feet = feet
         # Keep the planted joint while it touches (hysteresis), else plant the lowest touching one.
         support = self.support if self.support is not None and touching[self.support] else None
         if support is None and touching.any():
@@ -158,7 +145,9 @@ class FootPlanter:
             root = self.support_xz - feet[support]  # the foot stays put, the body moves over it
             root = root + self.planted_gain * (goal - root)
         else:
-            root = self.root + travel
+            c, s = math.cos(facing), math.sin(facing)
+            vx, vz = velocity(pose, self.fps).astype(np.float64)
+            root = self.root + np.array([c * vx + s * vz, -s * vx + c * vz])
             root = root + self.swing_gain * (goal - root)
         torso = rotate_y(body(pose)[list(TORSO)].mean(axis=0).astype(np.float64)[None, None], facing)[
             0, 0, [0, 2]

@@ -159,6 +159,7 @@ class StreamEngine:
         self.lead_gen = torch.Generator(device="cpu").manual_seed(self.seed)  # the dpgd forecaster's
         self.lead_frames: deque[np.ndarray] = deque(maxlen=w * f + 1)  # +1: the oldest frame's step
         self.lead_tokens: deque[torch.Tensor] = deque(maxlen=w)  # (2, C) per unit
+        self.lead_codes: deque[torch.Tensor] = deque(maxlen=w)  # (2,) their code indices
         self.music: deque[np.ndarray | None] = deque(maxlen=w)
         together = self.together and self.partners > 1
         self.floor = Floor(self.model.placement, self.cfg.fps, self.partners, together=together)
@@ -218,10 +219,11 @@ class StreamEngine:
         error_mm = math.nan
         if self._ahead is not None:  # this unit was forecast and its partner already made
             error_mm = float(1000.0 * np.linalg.norm(self._ahead - body(lead_frames), axis=-1).mean())
-            self.lead_tokens[-1], self.music[-1] = lead_token, music
+            self.lead_tokens[-1], self.lead_codes[-1], self.music[-1] = lead_token, lead_idx, music
             self._ahead = None
         else:
             self.lead_tokens.append(lead_token)
+            self.lead_codes.append(lead_idx)
             self.music.append(music)
             for dancer in self.dancers:
                 dancer.next_aligned(ctl)
@@ -232,8 +234,9 @@ class StreamEngine:
             started = time.perf_counter()
 
         # Forecast: the lead's next codes, then the partner for them (see docs/design.md).
-        ahead = self._forecast_lead(ctl)
+        ahead, ahead_idx = self._forecast_lead(ctl)
         self.lead_tokens.append(ahead)
+        self.lead_codes.append(ahead_idx)
         self.music.append(music)  # the music of the unit to come is not here yet: the last unit's
         for dancer in self.dancers:
             dancer.next_aligned(ctl)
@@ -246,6 +249,10 @@ class StreamEngine:
         tokens = self._generate(ctl, steps)  # (P, 2, C) normalised tokens of the new unit
         vectors = self.model.vectors(tokens)  # (P, 1, 2, C): a one-unit window each
         idx = self.model.vqvae.quantize(vectors)[:, 0]  # (P, 2) nearest codes
+        if ctl.pin_aligned:  # a pinned unit is the lead's codes (residual snapping need not give them back)
+            for p, dancer in enumerate(self.dancers):
+                if dancer.aligned[-1]:
+                    idx[p] = self.lead_codes[-1]
         snapped = self.model.vqvae.codes(idx[:, None])[:, 0]  # (P, 2, C)
         normalised = self.model.tokens(snapped[:, None])
         for p, dancer in enumerate(self.dancers):
@@ -275,11 +282,11 @@ class StreamEngine:
         self.index += 1
         return result
 
-    def _forecast_lead(self, ctl: Controls) -> torch.Tensor:
-        """The lead's next unit (2, C) tokens, by `forecaster`: "repeat" (the lead's last unit again)
-        or "dpgd" (DPGD fills the newest unit of the lead's window, its past known)."""
+    def _forecast_lead(self, ctl: Controls) -> tuple[torch.Tensor, torch.Tensor]:
+        """The lead's next unit: tokens (2, C) and codes (2,), by `forecaster`: "repeat" (the lead's
+        last unit again) or "dpgd" (DPGD fills the newest unit of the lead's window, its past known)."""
         if self.forecaster == "repeat":
-            return self.lead_tokens[-1].clone()
+            return self.lead_tokens[-1].clone(), self.lead_codes[-1].clone()
         units = torch.stack([*self.lead_tokens, torch.zeros_like(self.lead_tokens[-1])])
         units = units[-self.cfg.window_units :]  # the lead's past, the unit to come unknown
         n = len(units)
@@ -294,8 +301,8 @@ class StreamEngine:
             inpaint(dpgd, selected, known[..., None]), noise, ddim_timesteps(ctl.dpgd_steps), self.abar
         )
         vectors = self.model.vectors(newest(out))  # (1, 1, 2, C)
-        snapped = self.model.vqvae.codes(self.model.vqvae.quantize(vectors))
-        return self.model.tokens(snapped)[0]
+        idx = self.model.vqvae.quantize(vectors)
+        return self.model.tokens(self.model.vqvae.codes(idx))[0], idx[0, 0]
 
     def _decode_lead_newest(self) -> np.ndarray:
         """The forecast lead unit's body (8, 24, 3), as an aligned partner would copy it, decoded."""
