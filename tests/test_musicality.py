@@ -115,14 +115,10 @@ def test_training_variants_warp_each_take_under_every_soundtrack_and_cache_them(
     take = Take("t10", take.lead[:150], take.fps, take.partner[:150])
     cfg = variants.VariantConfig(time_warps=(1.0, 1.25))
     out = variants.training_variants([take], [KICK], tmp_path, cfg)
-    names = ["t10#0", "t10#1", "t10#2", "t10~#0", "t10~#1", "t10~#2"]
-    names += ["t10@1.25#0", "t10@1.25#1", "t10@1.25#2", "t10@1.25~#0", "t10@1.25~#1", "t10@1.25~#2"]
-    assert [t.name for t in out] == names
+    assert [t.name for t in out] == ["t10#0", "t10#1", "t10#2", "t10@1.25#0", "t10@1.25#1", "t10@1.25#2"]
     assert all(t.music.shape == (len(t), 419) for t in out)
-    assert len(out[6]) == 120 and out[6].lead is out[7].lead  # one warped dance under three soundtracks
-    assert out[9].lead is out[10].lead and abs(len(out[9]) - 120) < 15  # its drifting version
+    assert len(out[3]) == 120 and out[3].lead is out[4].lead  # one warped dance under three soundtracks
     assert not np.allclose(out[0].music, out[1].music)  # percussion, the kick loop, the loop over percussion
-    assert not np.allclose(out[0].music[:100], out[3].music[:100])  # the drifting soundtrack is its own
 
     def no_features(*_a, **_k):
         raise AssertionError("recomputed a cached soundtrack")
@@ -130,23 +126,6 @@ def test_training_variants_warp_each_take_under_every_soundtrack_and_cache_them(
     monkeypatch.setattr(variants, "music_features", no_features)
     again = variants.training_variants([take], [KICK], tmp_path, cfg)
     np.testing.assert_array_equal(again[2].music, out[2].music)
-
-
-def test_a_drifting_version_plays_dance_and_music_along_one_swinging_rate():
-    from dany.engine.motion.timewarp import drift_positions
-    from dany.engine.training.variants import _drift_audio
-
-    pos = drift_positions(300, 0.1, 90.0, 0.0)
-    rates = np.diff(pos)
-    assert rates.min() == pytest.approx(0.9, abs=0.002) and rates.max() == pytest.approx(1.1, abs=0.002)
-    assert pos[-1] <= 299 and len(pos) == pytest.approx(300, abs=3)  # the whole dance, no more
-    # a click at source time 4 s sounds when the drifting dance reaches its source frame 120
-    audio = np.zeros(10 * SR, np.float32)
-    audio[4 * SR : 4 * SR + 50] = 1.0
-    out = _drift_audio(audio, pos, 30.0, SR)
-    heard = np.argmax(out > 0.5) / SR
-    assert heard * 30.0 == pytest.approx(np.interp(120.0, pos, np.arange(len(pos))), abs=0.1)
-    assert heard != pytest.approx(4.0, abs=0.05)  # it moved
 
 
 def test_a_recording_without_beats_is_a_one_line_error_naming_it(tmp_path):

@@ -4,15 +4,9 @@ The diffusion stages learn from whole-take variants, encoded once (`CodeWindows`
 every take is also danced at the rates of `TIME_WARPS`, and each version carries
 several soundtracks on its own footwork beat grid: the rendered kick/hi-hat, and
 each training recording fitted to the grid (`fitting.fit_to_grid`) from a random
-beat, at a random gain, alone and with the percussion mixed in.
-
-At a steady tempo the dance so far already says when the next step falls, so a
-model can learn to ignore the music. Each rate therefore also has a *drifting*
-version (`drift`): dance and soundtracks played together at a rate that swings
-smoothly about it (by up to `drift_depth`, over `drift_period_s`), as a band
-speeds up and slows down; there the music knows the next beat better than the
-steps before it. Feature extraction and the phase vocoder take minutes, so the
-variants are cached in the run folder and `dany train` resumes without redoing them.
+beat, at a random gain, alone and with the percussion mixed in. Feature
+extraction and the phase vocoder take minutes, so the variants are cached in the
+run folder and `dany train` resumes without redoing them.
 """
 
 from __future__ import annotations
@@ -26,7 +20,7 @@ import numpy as np
 
 from dany.engine.errors import AudioError
 from dany.engine.motion.take import Take
-from dany.engine.motion.timewarp import drift_positions, resample, warp_take
+from dany.engine.motion.timewarp import warp_take
 from dany.engine.music.beatgrid import beat_grid, render_percussion
 from dany.engine.music.features import MusicConfig, load_audio, music_features
 from dany.engine.music.fitting import TrackBeats, fit_to_grid
@@ -38,30 +32,7 @@ OVER_PERCUSSION = (False, True)  # each recording alone, and mixed over the perc
 @dataclass(frozen=True)
 class VariantConfig:
     time_warps: tuple[float, ...] = TIME_WARPS
-    drift: bool = True  # also each rate with its tempo swinging about it
-    drift_depth: tuple[float, float] = (0.06, 0.12)  # the swing's depth, drawn per take and rate
-    drift_period_s: tuple[float, float] = (3.0, 8.0)  # and its period
     seed: int = 0
-
-
-def _drift_map(take: Take, rng: np.random.Generator, cfg: VariantConfig) -> np.ndarray:
-    """Source frame positions of the take played at a rate swinging smoothly about 1."""
-    depth = rng.uniform(*cfg.drift_depth)
-    period = rng.uniform(*cfg.drift_period_s) * take.fps
-    return drift_positions(len(take), depth, period, rng.uniform(0, 2 * np.pi))
-
-
-def _drift_take(take: Take, positions: np.ndarray) -> Take:
-    partner = resample(take.partner, positions) if take.partner is not None else None
-    return Take(f"{take.name}~", resample(take.lead, positions), take.fps, partner)
-
-
-def _drift_audio(audio: np.ndarray, positions: np.ndarray, fps: float, rate: int) -> np.ndarray:
-    """A soundtrack of the take played along the same positions (its pitch follows the rate, as on
-    a turntable)."""
-    n = int(round(len(positions) / fps * rate))
-    frames = np.interp(np.arange(n) / rate * fps, np.arange(len(positions)), positions)
-    return resample(audio, frames / fps * rate).astype(np.float32)
 
 
 def _soundtracks(take: Take, tracks: Sequence[TrackBeats], rng: np.random.Generator) -> list[np.ndarray]:
@@ -108,29 +79,19 @@ def training_variants(
     out: list[Take] = []
     new = {}
     jobs = [(take, r) for take in takes for r in cfg.time_warps]
-    n_sounds = 1 + len(OVER_PERCUSSION) * len(beats)  # what _soundtracks makes
     for i, (take, r) in enumerate(jobs):
         warped = warp_take(take, r)
-        # the same draws whether or not some are cached
-        versions = [(warped, None, np.random.default_rng((cfg.seed, i)))]
-        if cfg.drift:
-            positions = _drift_map(warped, np.random.default_rng((cfg.seed, i, 1)), cfg)
-            versions.append(
-                (_drift_take(warped, positions), positions, np.random.default_rng((cfg.seed, i, 2)))
-            )
-        for version, positions, rng in versions:
-            sounds = None
-            for s in range(n_sounds):
-                name = f"{version.name}#{s}"
-                if name not in stored:
-                    if sounds is None:
-                        sounds = _soundtracks(warped, beats, rng)
-                        if positions is not None:
-                            sounds = [_drift_audio(a, positions, warped.fps, rate) for a in sounds]
-                    mcfg = MusicConfig(fps=int(round(version.fps)))
-                    new[name] = music_features(sounds[s], mcfg, n_frames=len(version))
-                music = stored.get(name, new.get(name))
-                out.append(Take(name, version.lead, version.fps, version.partner, music=music))
+        rng = np.random.default_rng((cfg.seed, i))  # the same draws whether or not some are cached
+        sounds = None
+        for s in range(1 + len(OVER_PERCUSSION) * len(beats)):  # what _soundtracks makes
+            name = f"{warped.name}#{s}"
+            if name not in stored:
+                if sounds is None:
+                    sounds = _soundtracks(warped, beats, rng)
+                mcfg = MusicConfig(fps=int(round(warped.fps)))
+                new[name] = music_features(sounds[s], mcfg, n_frames=len(warped))
+            music = stored.get(name, new.get(name))
+            out.append(Take(name, warped.lead, warped.fps, warped.partner, music=music))
         if progress is not None:
             progress(i + 1, len(jobs))
     if cache_file is not None and new:
