@@ -292,11 +292,13 @@ class Receiver(Collector):
 class LiveProcess:
     """`dany live` as a subprocess on loopback, lead-only, with the tiny model."""
 
-    def __init__(self, port_in: int, port_out: int, *extra: str) -> None:
+    def __init__(self, port_in: int, port_out: int, *extra: str, preexec_fn=None) -> None:
         env = {**os.environ, "OMP_NUM_THREADS": "1"}
         cmd = [sys.executable, "-m", "dany", "live", "--osc-in", f"127.0.0.1:{port_in}"]
         cmd += ["--osc-out", f"127.0.0.1:{port_out}", "--audio", "none", "--quiet", *extra]
-        self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True)
+        self.proc = subprocess.Popen(
+            cmd, cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True, preexec_fn=preexec_fn
+        )
         self.port_in = port_in
         self.lines: list[str] = []
         self._ready = threading.Event()
@@ -345,6 +347,31 @@ def bad_datagrams(lead: np.ndarray) -> list[bytes]:
     short.add_arg(1, "i")
     short.add_arg(0.5, "d")
     return junk + nans + [short.build().dgram]
+
+
+def test_ctrl_c_stops_a_live_show_started_in_the_background(tiny_model_path, tmp_path):
+    """A script's `dany live &` starts with SIGINT ignored; Ctrl-C (SIGINT) still ends the show
+    in order, the recording written."""
+    record = tmp_path / "bg.npz"
+
+    def ignore_sigint() -> None:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    live = LiveProcess(
+        free_port(),
+        free_port(),
+        "--checkpoint",
+        str(tiny_model_path),
+        "--record",
+        str(record),
+        preexec_fn=ignore_sigint,
+    )
+    try:
+        live.wait_ready()
+        live.proc.send_signal(signal.SIGINT)
+        assert live.proc.wait(30) == 0, live.output
+    finally:
+        live.proc.kill()
 
 
 def test_live_and_replay_processes_on_loopback(tiny_model_path, lead, tmp_path, cut_live):

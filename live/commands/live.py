@@ -469,6 +469,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"live: {recorder.recovered}", file=sys.stderr, flush=True)
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if main_thread else None
+    # Ctrl-C stops the show even when a script started it in the background (which ignores SIGINT).
+    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler) if main_thread else None
     session = viewer = None
     try:
         if args.view:
@@ -510,7 +512,7 @@ def run(args: argparse.Namespace) -> int:
         if main_thread:
             # A second Ctrl-C or SIGTERM must not cut the last flush short.
             signal.signal(signal.SIGTERM, signal.SIG_IGN)
-            old_int = signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
         if webcam is not None:
             webcam.close()
             feed.close()
@@ -530,7 +532,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"live: error: cannot write {args.record}: {exc}{kept}", file=sys.stderr)
         if main_thread:
             signal.signal(signal.SIGTERM, previous)
-            signal.signal(signal.SIGINT, old_int)
+            signal.signal(signal.SIGINT, previous_int)
     if session is not None:
         print(_summary(session, sender, recorder), file=sys.stderr, flush=True)
     return 0
