@@ -124,15 +124,10 @@ def used_codes(model: DanyModel, takes: Sequence[Take]) -> tuple[np.ndarray, np.
     """The codes (packed indices) each half uses on the dancers of these takes: what a random walk
     draws from. With residual codebooks most combinations of levels never occur in a dance, and
     drawing them would make poses no dancer takes."""
-    u = model.cfg.unit_frames
     used: list[set[int]] = [set(), set()]
-    for take in takes:
-        for joints in (take.lead, take.partner):
-            n = 0 if joints is None else len(joints) // u * u
-            if n:
-                idx = model.encode(to_model(joints[:n], take.fps)[None])[0].cpu().numpy()
-                for half in (0, 1):
-                    used[half].update(idx[:, half].tolist())
+    for idx in model.dancer_codes(takes):
+        for half in (0, 1):
+            used[half].update(idx[:, half].tolist())
     if not used[0] or not used[1]:
         raise ValueError("the random walk needs at least one training dancer of one unit or more")
     return np.array(sorted(used[0])), np.array(sorted(used[1]))

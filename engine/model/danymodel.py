@@ -6,6 +6,7 @@ One checkpoint file holds it all with its config; loading rebuilds it from the c
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,6 +26,7 @@ from dany.engine.model.vqvae import PAPER_VQVAE, PoseVQVAE, VQVAEConfig
 from dany.engine.motion.placement import Placement
 from dany.engine.motion.pose import to_model, turn_root_motion
 from dany.engine.motion.skeleton import mirror
+from dany.engine.motion.take import Take
 from dany.engine.music.layout import MUSIC_DIM
 
 KIND = "dany"
@@ -129,6 +131,17 @@ class DanyModel(nn.Module):
         """Model frames (B, T, 25, 3) -> code indices (B, N, 2), on the model's device."""
         x = torch.as_tensor(poses, dtype=torch.float32, device=self.device)
         return self.vqvae.quantize(self.vqvae.encode(x))
+
+    def dancer_codes(self, takes: Sequence[Take]) -> list[torch.Tensor]:
+        """Code indices (N, 2) of every dancer (lead, partner) of these takes, cut to whole units."""
+        d = self.cfg.unit_frames
+        out = []
+        for take in takes:
+            for joints in (take.lead, take.partner):
+                n = 0 if joints is None else len(joints) // d * d
+                if n:
+                    out.append(self.encode(to_model(joints[:n], take.fps)[None])[0])
+        return out
 
     # ---- checkpoints ----------------------------------------------------------------------
     def payload(self) -> dict[str, Any]:

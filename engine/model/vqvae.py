@@ -213,36 +213,37 @@ class HalfVQVAE(nn.Module):
         return [self.codebook, *self.residuals]
 
     def indices(self, z: torch.Tensor) -> torch.Tensor:
-        """Packed code indices (...) of latents (..., C): level l's index times K**l, summed."""
-        rest, packed = z, torch.zeros(z.shape[:-1], dtype=torch.long, device=z.device)
-        for level, book in enumerate(self.books):
+        """Packed code indices (...) of latents (..., C), nearest code level by level."""
+        levels, rest = [], z
+        for book in self.books:
             idx = book.indices(rest)
             rest = rest - book.lookup(idx)
-            packed = packed + idx * self.size**level
-        return packed
+            levels.append(idx)
+        return self.pack(levels)
+
+    def pack(self, levels: list[torch.Tensor]) -> torch.Tensor:
+        """One index per position from each level's: level l's index times K**l, summed."""
+        return sum(idx * self.size**level for level, idx in enumerate(levels))
 
     def levels_of(self, packed: torch.Tensor) -> list[torch.Tensor]:
-        """Each level's index of packed indices."""
+        """Each level's index of packed indices (the inverse of `pack`)."""
         return [packed // self.size**level % self.size for level in range(len(self.books))]
 
     def lookup(self, packed: torch.Tensor) -> torch.Tensor:
         """Code vectors (..., C): the sum of each level's code."""
-        out = None
-        for book, idx in zip(self.books, self.levels_of(packed), strict=True):
-            q = book.lookup(idx)
-            out = q if out is None else out + q
-        return out
+        return sum(book.lookup(idx) for book, idx in zip(self.books, self.levels_of(packed), strict=True))
 
-    def quantise(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Training-time quantisation of z (B, N, C): straight-through output, packed indices, code vectors."""
-        rest, total = z, None
-        packed = torch.zeros(z.shape[:-1], dtype=torch.long, device=z.device)
-        for level, book in enumerate(self.books):
+    def quantize_for_training(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Quantisation of z (B, N, C) that trains the codebooks: straight-through output, packed
+        indices, code vectors."""
+        levels, codes, rest = [], [], z
+        for book in self.books:
             _, idx, q = book(rest)
             rest = rest - q.detach()
-            total = q if total is None else total + q
-            packed = packed + idx * self.size**level
-        return z + (total - z).detach(), packed, total
+            levels.append(idx)
+            codes.append(q)
+        total = sum(codes)
+        return z + (total - z).detach(), self.pack(levels), total
 
 
 class PoseVQVAE(nn.Module):
@@ -293,7 +294,7 @@ class PoseVQVAE(nn.Module):
         lat = self.encode(poses)
         quant, idx, q = [], [], []
         for i, h in enumerate(self.halves):
-            st, ix, qv = h.quantise(lat[:, :, i])
+            st, ix, qv = h.quantize_for_training(lat[:, :, i])
             quant.append(st)
             idx.append(ix)
             q.append(qv)

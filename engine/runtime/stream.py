@@ -23,7 +23,7 @@ from dany.engine.model.danymodel import DanyModel
 from dany.engine.model.diffusion import cosine_alphas_cumprod, ddim_timesteps, inpaint, q_sample, sample
 from dany.engine.model.guidance import compose
 from dany.engine.model.lam import LambdaSchedule
-from dany.engine.model.tokens import history_mask, newest, newest_mask, to_tokens, token_mask
+from dany.engine.model.tokens import from_tokens, history_mask, newest, newest_mask, to_tokens, token_mask
 from dany.engine.motion.blend import ENGINE_JOIN, SeamBlender
 from dany.engine.motion.placement import Floor
 from dany.engine.motion.pose import MODEL_ROWS, ROOT_MOTION, body
@@ -158,8 +158,7 @@ class StreamEngine:
         self.dancers = [Dancer(self.seeds[i], lams[i], w) for i in range(self.partners)]
         self.lead_gen = torch.Generator(device="cpu").manual_seed(self.seed)  # the dpgd forecaster's
         self.lead_frames: deque[np.ndarray] = deque(maxlen=w * f + 1)  # +1: the oldest frame's step
-        self.lead_tokens: deque[torch.Tensor] = deque(maxlen=w)  # (2, C) per unit
-        self.lead_codes: deque[torch.Tensor] = deque(maxlen=w)  # (2,) their code indices
+        self.lead_codes: deque[torch.Tensor] = deque(maxlen=w)  # (2,) code indices per unit
         self.music: deque[np.ndarray | None] = deque(maxlen=w)
         together = self.together and self.partners > 1
         self.floor = Floor(self.model.placement, self.cfg.fps, self.partners, together=together)
@@ -215,14 +214,12 @@ class StreamEngine:
         music = None if music_unit is None else np.asarray(music_unit, dtype=np.float32)
 
         lead_idx, lead_frames = self._encode_lead(lead_unit)
-        lead_token = self.model.tokens(self.model.vqvae.codes(lead_idx[None, None]))[0]
         error_mm = math.nan
         if self._ahead is not None:  # this unit was forecast and its partner already made
             error_mm = float(1000.0 * np.linalg.norm(self._ahead - body(lead_frames), axis=-1).mean())
-            self.lead_tokens[-1], self.lead_codes[-1], self.music[-1] = lead_token, lead_idx, music
+            self.lead_codes[-1], self.music[-1] = lead_idx, music
             self._ahead = None
         else:
-            self.lead_tokens.append(lead_token)
             self.lead_codes.append(lead_idx)
             self.music.append(music)
             for dancer in self.dancers:
@@ -234,9 +231,7 @@ class StreamEngine:
             started = time.perf_counter()
 
         # Forecast: the lead's next codes, then the partner for them (see docs/design.md).
-        ahead, ahead_idx = self._forecast_lead(ctl)
-        self.lead_tokens.append(ahead)
-        self.lead_codes.append(ahead_idx)
+        self.lead_codes.append(self._forecast_lead(ctl))
         self.music.append(music)  # the music of the unit to come is not here yet: the last unit's
         for dancer in self.dancers:
             dancer.next_aligned(ctl)
@@ -246,13 +241,10 @@ class StreamEngine:
 
     def _partner_unit(self, ctl, steps, mode, lead_world, lead_idx, started) -> UnitResult:
         """Generate, snap, decode and place the window's newest unit, for every partner."""
-        tokens = self._generate(ctl, steps)  # (P, 2, C) normalised tokens of the new unit
+        tokens, pinned = self._generate(ctl, steps)  # (P, 2, C) normalised tokens of the new unit
         vectors = self.model.vectors(tokens)  # (P, 1, 2, C): a one-unit window each
         idx = self.model.vqvae.quantize(vectors)[:, 0]  # (P, 2) nearest codes
-        if ctl.pin_aligned:  # a pinned unit is the lead's codes (residual snapping need not give them back)
-            for p, dancer in enumerate(self.dancers):
-                if dancer.aligned[-1]:
-                    idx[p] = self.lead_codes[-1]
+        idx[pinned] = self.lead_codes[-1]  # residual snapping need not give the lead's codes back
         snapped = self.model.vqvae.codes(idx[:, None])[:, 0]  # (P, 2, C)
         normalised = self.model.tokens(snapped[:, None])
         for p, dancer in enumerate(self.dancers):
@@ -282,12 +274,17 @@ class StreamEngine:
         self.index += 1
         return result
 
-    def _forecast_lead(self, ctl: Controls) -> tuple[torch.Tensor, torch.Tensor]:
-        """The lead's next unit: tokens (2, C) and codes (2,), by `forecaster`: "repeat" (the lead's
-        last unit again) or "dpgd" (DPGD fills the newest unit of the lead's window, its past known)."""
+    def _lead_window(self) -> torch.Tensor:
+        """The lead's units so far as tokens (1, 2n, C), from their codes."""
+        return self.model.tokens(self.model.vqvae.codes(torch.stack(list(self.lead_codes))[None]))
+
+    def _forecast_lead(self, ctl: Controls) -> torch.Tensor:
+        """The lead's next unit's codes (2,), by `forecaster`: "repeat" (the lead's last unit again)
+        or "dpgd" (DPGD fills the newest unit of the lead's window, its past known)."""
         if self.forecaster == "repeat":
-            return self.lead_tokens[-1].clone(), self.lead_codes[-1].clone()
-        units = torch.stack([*self.lead_tokens, torch.zeros_like(self.lead_tokens[-1])])
+            return self.lead_codes[-1].clone()
+        past = from_tokens(self._lead_window())[0]  # (n, 2, C)
+        units = torch.cat([past, torch.zeros_like(past[-1:])])
         units = units[-self.cfg.window_units :]  # the lead's past, the unit to come unknown
         n = len(units)
         selected = to_tokens(units[None])
@@ -300,14 +297,12 @@ class StreamEngine:
         out = sample(
             inpaint(dpgd, selected, known[..., None]), noise, ddim_timesteps(ctl.dpgd_steps), self.abar
         )
-        vectors = self.model.vectors(newest(out))  # (1, 1, 2, C)
-        idx = self.model.vqvae.quantize(vectors)
-        return self.model.tokens(self.model.vqvae.codes(idx))[0], idx[0, 0]
+        return self.model.vqvae.quantize(self.model.vectors(newest(out)))[0, 0]
 
     def _decode_lead_newest(self) -> np.ndarray:
         """The forecast lead unit's body (8, 24, 3), as an aligned partner would copy it, decoded."""
         f = self.cfg.unit_frames
-        vectors = self.model.vectors(to_tokens(torch.stack(list(self.lead_tokens))[None]))
+        vectors = self.model.vectors(self._lead_window())
         return body(self.kernels.decode(vectors)[0, -f:].cpu().numpy())
 
     def extrapolate(self, lead_unit: np.ndarray) -> np.ndarray:
@@ -348,14 +343,14 @@ class StreamEngine:
         Every partner draws the unit's noise from its own generator, whether or not its
         unit needs the models (see `_generate`): its stream does not depend on the others'.
         """
-        n = len(self.lead_tokens)
-        lead = to_tokens(torch.stack(list(self.lead_tokens))[None])  # (1, 2n, C)
+        n = len(self.lead_codes)
+        lead = self._lead_window()  # (1, 2n, C)
         aligned = torch.tensor([list(d.aligned) for d in dancers], device=self.device)
         music = None
         if all(m is not None for m in self.music):
             frames = torch.from_numpy(np.concatenate(list(self.music)))[None].to(self.device)
             music = self.model.music_units(frames)
-        zeros = torch.zeros_like(self.lead_tokens[-1])
+        zeros = lead.new_zeros(2, lead.shape[-1])
         held = [list(d.tokens)[-(n - 1) :] if n > 1 else [] for d in dancers]  # (2, C) per held unit
         past = to_tokens(torch.stack([torch.stack([*h, zeros]) for h in held]))
         noise = torch.stack(
@@ -363,8 +358,8 @@ class StreamEngine:
         ).to(self.device)
         return Window(n, lead, aligned, music, past, history_mask(n, self.device), noise)
 
-    def _generate(self, ctl: Controls, steps: int) -> torch.Tensor:
-        """The newest unit's tokens (P, 2, C) for every partner.
+    def _generate(self, ctl: Controls, steps: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The newest unit's tokens (P, 2, C) for every partner, and which are pinned (P,) bool.
 
         An aligned unit with `pin_aligned` is the lead's codes, exactly, whatever the
         models say: it skips them (after drawing its noise, so its stream stays the same).
@@ -376,7 +371,7 @@ class StreamEngine:
             keep = (~pinned).nonzero().squeeze(1)
             w = replace(w, aligned=w.aligned[keep], past=w.past[keep], noise=w.noise[:, keep])
             out[keep] = newest(self._refine(w, self._prefill(w, ctl), ctl, steps))
-        return out
+        return out, pinned
 
     def _prefill(self, w: Window, ctl: Controls) -> torch.Tensor | None:
         """DPGD: fill what is unknown; known = the held past units + the lead's codes if aligned."""

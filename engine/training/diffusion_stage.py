@@ -14,7 +14,6 @@ from dany.engine.model.dmtd import dmtd_loss
 from dany.engine.model.dpgd import dpgd_loss
 from dany.engine.model.lam import aligned_units
 from dany.engine.model.tokens import token_mask, unit_count
-from dany.engine.motion.pose import to_model
 from dany.engine.motion.take import Take
 from dany.engine.training.codepool import CodeWindows
 from dany.engine.training.loop import TrainConfig, fit
@@ -27,14 +26,7 @@ PAST_KNOWN_P = 0.5  # share of DPGD windows whose older units are known, as in a
 @torch.no_grad()
 def fit_statistics(model: DanyModel, takes: Sequence[Take]) -> None:
     """Code and music normalisation from the training takes (VQ-VAE already trained)."""
-    d = model.cfg.unit_frames
-    vecs = []
-    for take in takes:
-        for joints in [take.lead] + ([take.partner] if take.partner is not None else []):
-            n = len(joints) // d * d
-            idx = model.encode(to_model(joints[:n], take.fps)[None])
-            vecs.append(model.vqvae.codes(idx)[0])  # (N, 2, C)
-    v = torch.cat(vecs)
+    v = torch.cat([model.vqvae.codes(idx[None])[0] for idx in model.dancer_codes(takes)])  # (N, 2, C)
     model.code_mean.copy_(v.mean(0))
     model.code_std.copy_((v - v.mean(0)).pow(2).mean(dim=(0, 2)).sqrt().clamp(min=1e-6))
     music = [t.music for t in takes if t.music is not None]
