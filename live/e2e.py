@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import bisect
 import contextlib
+import re
 import select
 import socket
 import subprocess
@@ -20,6 +21,10 @@ from pathlib import Path
 
 import numpy as np
 from pythonosc.osc_message import OscMessage
+
+from dany.live.osc_out import PLACED_IN_TIME
+
+PLACED = re.compile(rf"(\d+) of (\d+) {PLACED_IN_TIME}")
 
 
 def _socket() -> socket.socket:
@@ -191,6 +196,8 @@ def end_to_end(
     frames = [p[0] for p in partner]
     times = [p[1] for p in partner]
     lat = np.array(latency)
+    placed = [re.search(PLACED, line) for line in lines]
+    placed = [m for m in placed if m]
     return {
         "lead_first": lead_first,
         "lead_frames_sent": len(lead_times),
@@ -209,4 +216,7 @@ def end_to_end(
         "pacing_jitter_median_abs_ms": float(np.median(np.abs(jitter)) * 1000),
         "pacing_jitter_p99_abs_ms": float(np.percentile(np.abs(jitter), 99) * 1000),
         "live_peak_rss_mb": rss,
+        # forecasting: the share of frames made a unit early that went out placed against the lead
+        # frame of their instant (the rest went out as first made, placed against a guess)
+        "forecast_placed_in_time": int(placed[-1][1]) / int(placed[-1][2]) if placed else None,
     }

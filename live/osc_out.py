@@ -272,9 +272,13 @@ class LeadClock:
         self._height = float(np.min(ys[recent] - rate * xs[recent]))
 
 
+PLACED_IN_TIME = "forecast frames placed against their lead in time"  # the summary's words, read back by e2e
+
+
 @dataclass
 class _Queued:
     unit: UnitResult
+    poses: np.ndarray  # (f, P, 24, 3): the frames to send, every partner's (revised ones included)
     next: int = 0  # the next frame to consider
     end: int = 0  # frames from end on were replaced (a waiting unit the lead's return overtook)
     started: bool = False  # its status has gone out
@@ -340,6 +344,8 @@ class PartnerSender:
         self.dropped_units = 0  # oldest units dropped because the queue was full
         self.statuses = 0  # /engine/status messages sent
         self.time_resets = 0  # the lead's time went back (its clock restarted): the partner's follows
+        self.revised_frames = 0  # frames of units made ahead, placed against the real lead in time
+        self.late_revisions = 0  # such frames placed too late: they went out as first made
 
     # ---- the public side ------------------------------------------------------------------
     @property
@@ -382,9 +388,25 @@ class PartnerSender:
             if not room:
                 self._queue.popleft()
                 self.dropped_units += 1
-            self._queue.append(_Queued(unit, 0, len(unit.frames)))
+            poses = np.stack([np.asarray(p, dtype=np.float32) for p in unit.partners], axis=1)
+            self._queue.append(_Queued(unit, poses, 0, len(unit.frames)))
             self._cond.notify_all()
             return room
+
+    def revise(self, index: int, j: int, poses: np.ndarray) -> bool:
+        """Replace frame j (every partner's, (P, 24, 3)) of queued unit `index` before it goes out:
+        a unit made ahead, placed against the lead frame just arrived. False when that frame has
+        gone out already or the unit is not queued (it went out as first made)."""
+        with self._cond:
+            for q in self._queue:
+                if q.unit.index == index and q.unit.mode != WAITING:
+                    if q.next <= j < q.end and q.poses.shape[1:] == np.shape(poses):
+                        q.poses[j] = poses
+                        self.revised_frames += 1
+                        return True
+                    break
+            self.late_revisions += 1
+            return False
 
     def detail(self) -> str:
         """' (n late, not sent; n slots held; ...)' for the status line; '' when all went out on time."""
@@ -575,7 +597,7 @@ class PartnerSender:
         unit = q.unit
         if not q.started:
             self._start_unit(q)
-        pose = np.stack([np.asarray(p[j], dtype=np.float32) for p in unit.partners])  # (P, 24, 3)
+        pose = q.poses[j]  # (P, 24, 3)
         waiting = unit.mode == WAITING
         follows = self._last_unit is not None and self._last_unit[2] == waiting
         if follows:

@@ -301,6 +301,7 @@ class LiveSession:
         units = []
         for item in outputs:
             if isinstance(item, ModelFrame):
+                self._place_ahead(item)
                 unit = self.assembler.add(item)
                 if unit is not None:
                     units.append(unit)
@@ -309,6 +310,23 @@ class LiveSession:
                 if item.kind in REBASE_NOTICES and self.sender is not None:
                     self.sender.rebase()  # the lead's time base changed: the schedule starts over
         return units
+
+    def _place_ahead(self, frame: ModelFrame) -> None:
+        """Forecasting: the unit sent ahead gets this frame's partner placed beside the lead frame
+        just arrived (the next one it waits for), and the sender sends that instead of the guess."""
+        ahead = self._ahead
+        if ahead is None or ahead.frames is None:
+            return
+        j = frame.index + self._shift * self.unit_frames - int(ahead.frames[0])
+        if j != self.engine.placed_frames:  # not the frame it waits for (a gap, a rest): settled later
+            return
+        try:
+            poses = self.engine.place_frame(frame.joints)
+        except Exception:
+            log.exception("placing frame %d of unit %d failed", j, ahead.index)
+            return
+        if poses is not None and self.sender is not None:
+            self.sender.revise(ahead.index, j, poses)
 
     def _note(self, kind: str, detail: str) -> None:
         self.stats.notices[kind] += 1
@@ -346,14 +364,15 @@ class LiveSession:
         return unit.index + self._shift, unit.frames + self._shift * self.unit_frames
 
     def _compute(self, unit: LeadUnit, music: np.ndarray | None) -> UnitResult:
-        ahead = self._take_ahead(unit)
         try:
             result = self.engine.step(unit.joints, music)
         except Exception:
             self.stats.errors += 1
             if self.stats.errors <= LOGGED_ERRORS:
                 log.exception("unit %d failed; holding the partner's pose", unit.index)
-            return ahead or self._held(unit, music, "error")
+            return self._held(unit, music, "error")
+        if self.engine.forecast:
+            self._take_ahead(unit, self.engine.settled)
         self.stats.compute_ms.append(result.compute_ms)
         # the unit's number is the lead stream's: the engine counts only the units it computed
         index, frames = self._number(unit)
@@ -378,15 +397,18 @@ class LiveSession:
         )
         return self._emit(record, ahead=True)
 
-    def _take_ahead(self, unit: LeadUnit) -> UnitResult | None:
-        """Record the unit sent ahead for this lead unit, now with its real lead; None when none was."""
+    def _take_ahead(self, unit: LeadUnit, settled: UnitResult | None = None) -> UnitResult | None:
+        """Record the unit sent ahead for this lead unit, now with its real lead and placed against
+        it (`settled`: by the step for this unit; else settled here); None when none was sent."""
         ahead, self._ahead = self._ahead, None
         if ahead is None:
             return None
         if unit.index + self._shift != ahead.index:  # the lead went elsewhere (a rest): as carried on
-            self._record_carried_on(ahead)
+            self._record_carried_on(ahead, settled)
             return None
-        self._record(replace(ahead, lead=unit.joints, held=unit.held, times=unit.times))
+        if settled is None:
+            settled = self.engine.settle(unit.joints)
+        self._record(replace(_placed(ahead, settled), lead=unit.joints, held=unit.held, times=unit.times))
         return ahead
 
     def tempo_bpm(self) -> float:
@@ -456,8 +478,12 @@ class LiveSession:
                 log.exception("observer failed")
         return record
 
-    def _record_carried_on(self, ahead: UnitResult) -> None:
+    def _record_carried_on(self, ahead: UnitResult, settled: UnitResult | None = None) -> None:
+        """Record a unit sent ahead whose lead never came: with the lead carried on from its last pose
+        (`settled`: placed against another lead already, by a step; it went out as first made)."""
         lead = self.engine.extrapolate(ahead.lead)
+        if settled is None:
+            ahead = _placed(ahead, self.engine.settle(lead))
         self._record(replace(ahead, lead=lead, held=np.ones(len(lead), bool)))
 
     def _record(self, record: UnitResult) -> None:
@@ -485,3 +511,12 @@ class LiveSession:
             "notices": dict(self.stats.notices),
             "silent_music_units": 0 if self.music is None else self.music.silent_units,
         }
+
+
+def _placed(ahead: UnitResult, settled: UnitResult | None) -> UnitResult:
+    """A unit as sent ahead, with every partner where `settled` (the engine's same unit, placed
+    against the real lead) has them: what went out, where the sender's frames were revised in time."""
+    if settled is None:
+        return ahead
+    troupe = tuple(replace(m, partner=s.partner) for m, s in zip(ahead.troupe, settled.troupe, strict=True))
+    return replace(ahead, partner=settled.partner, troupe=troupe)

@@ -54,22 +54,47 @@ def test_causal_future_lead_changes_nothing_before(model, take):
 def test_forecasting_makes_each_units_partner_a_unit_early_in_order(model, take):
     engine = StreamEngine(model, Controls(lam=0.5), seed=3, forecast=True)
     units = _units(take.lead)
-    out = []
+    made, placed = [], []  # as made a unit early (placed against a guess), and against its lead
     for k, (lu, mu) in enumerate(zip(units, _units(take.music), strict=True)):
         result = engine.step(lu, mu)
-        if k == 0:
-            out.append(engine.opening)
-        out.append(result)
-    assert [r.index for r in out] == list(range(len(units) + 1))  # every unit once, in order
-    assert np.isnan(out[1].forecast_error_mm) and all(r.forecast_error_mm > 0 for r in out[2:])
-    # offline runs the same engine; the partner of unit k+1 is made before lead unit k+1 is in
+        placed.append(engine.opening if k == 0 else engine.settled)
+        made.append(result)
+    assert [r.index for r in made] == list(range(1, len(units) + 1))  # every unit once, in order
+    assert [r.index for r in placed] == list(range(len(units)))
+    assert np.isnan(made[0].forecast_error_mm) and all(r.forecast_error_mm > 0 for r in made[1:])
+    # placing against the real lead moves the partner, not its dance
+    assert [r.partner_codes for r in placed[1:]] == [r.partner_codes for r in made[:-1]]
+    assert not np.allclose(placed[5].partner, made[4].partner)
+    # offline runs the same engine, the last unit placed against the lead's last unit
+    placed.append(engine.settle(units[-1]))
     partner, _, results = generate(model, take.lead, take.music, Controls(lam=0.5), seed=3, forecast=True)
-    assert np.array_equal(partner, np.concatenate([r.partner for r in out])[: len(take.lead)])
+    assert np.array_equal(partner, np.concatenate([r.partner for r in placed[:-1]])[: len(take.lead)])
     lead2 = take.lead.copy()
     lead2[80:] += np.array([0.5, 0.0, 0.0], dtype=np.float32)  # the lead moves from unit 10 on
-    moved, _, _ = generate(model, lead2, take.music, Controls(lam=0.5), seed=3, forecast=True)
-    assert np.array_equal(moved[:88], partner[:88])  # unit 10's partner was made from unit 9's lead
-    assert not np.allclose(moved[88:], partner[88:])
+    moved, _, moved_results = generate(model, lead2, take.music, Controls(lam=0.5), seed=3, forecast=True)
+    assert np.array_equal(moved[:80], partner[:80])  # causal, frame by frame
+    assert moved_results[10].partner_codes == results[10].partner_codes  # unit 10 made from unit 9's lead
+    assert not np.allclose(moved[80:88], partner[80:88])  # but it stands against the lead of its instant
+
+
+def test_a_forecast_partner_is_placed_frame_by_frame_as_the_lead_comes(model, take):
+    """Frames placed one by one as the lead's arrive are the frames `settle` places at once."""
+    units = _units(take.lead)[:6]
+    whole = StreamEngine(model, Controls(lam=0.5), seed=3, forecast=True)
+    framewise = StreamEngine(model, Controls(lam=0.5), seed=3, forecast=True)
+    assert framewise.place_frame(units[0][0]) is None  # nothing made ahead yet
+    for k, unit in enumerate(units):
+        whole.step(unit)
+        if k > 0:
+            frames = [framewise.place_frame(pose) for pose in unit[:5]]
+            framewise.step(unit)  # settles the last three
+            np.testing.assert_array_equal(np.stack(frames, axis=1), whole.settled.partner[None, :5])
+            np.testing.assert_array_equal(framewise.settled.partner, whole.settled.partner)
+        else:
+            framewise.step(unit)
+        assert framewise.placed_frames == 0
+    with pytest.raises(ValueError):
+        framewise.place_frame(units[0][:2])
 
 
 def test_partner_stands_opposite_the_lead_without_jumps(model, take):
@@ -114,23 +139,6 @@ def test_lead_only_without_music_and_bad_shapes(model, take):
         engine.step(take.lead[:7])
     with pytest.raises(ValueError):
         engine.set_controls(lam=2.0)
-
-
-def test_a_forecast_partner_is_placed_against_a_lead_guess_without_jumps(model, take):
-    engine = StreamEngine(model, Controls(lam=0.5), seed=3, forecast=True)
-    units = _units(take.lead)
-    first = engine._lead_to_place(units[0])
-    np.testing.assert_allclose(first, engine.extrapolate(units[0]))  # nothing to join yet
-    second = engine._lead_to_place(units[1])
-    guess = engine.extrapolate(units[1])
-    # it starts 7/8 of the way from the new guess to one frame on from where the last guess ended,
-    # and ends on the new guess
-    carried = first[-1] + (guess[1] - guess[0])
-    np.testing.assert_allclose(second[0], guess[0] + 7 / 8 * (carried - guess[0]), atol=1e-5)
-    np.testing.assert_allclose(second[-1], guess[-1], atol=1e-6)
-    assert np.abs(second[0] - guess[0]).max() > 0.01  # the new guess alone would have jumped
-    away = units[2] + np.float32([2.0, 0.0, 0.0])  # the lead back 2 m away (after a rest): no join
-    np.testing.assert_allclose(engine._lead_to_place(away), engine.extrapolate(away))
 
 
 def test_the_engine_joins_each_decoded_unit_to_the_frames_before_it():

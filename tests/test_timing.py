@@ -72,22 +72,53 @@ class StubEngine:
         seconds = self.compute(self.k)
         self.clock.t += seconds
         self.k += 1
-        partner = np.asarray(lead, np.float32) + np.float32([0.8, 0.0, 0.0])
+        partner = np.asarray(lead, np.float32) + SIDE
         return UnitResult(self.k, False, seconds * 1000.0, "full", lam=0.5, steps=4, partner=partner)
 
 
+SIDE = np.float32([0.8, 0.0, 0.0])  # where the stubs place the partner: beside the lead
+
+
 class ForecastStub(StubEngine):
-    """A forecasting engine's interface: each step gives the next unit's partner (the lead's last
-    pose carried on), and the first step also the first unit's (`opening`)."""
+    """A forecasting engine's interface: each step gives the next unit's partner placed against a
+    guess (the lead's last pose carried on), and the first step also the first unit's (`opening`).
+    Its frames are placed against the real lead as it comes (`place_frame`, `settle`)."""
 
     forecast = True
+    settled = None
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._coming: UnitResult | None = None
+        self._placed: list[np.ndarray] = []
 
     def step(self, lead, music=None) -> UnitResult:
+        self.settled = self.settle(lead)
         first = self.k == 0
         result = super().step(lead, music)
         if first:
             self.opening = result
-        return replace(result, partner=self.extrapolate(lead) + np.float32([0.8, 0.0, 0.0]))
+        self._coming = replace(result, partner=self.extrapolate(lead) + SIDE)
+        return self._coming
+
+    @property
+    def placed_frames(self) -> int | None:
+        return None if self._coming is None else len(self._placed)
+
+    def place_frame(self, lead_frame) -> np.ndarray | None:
+        if self._coming is None or len(self._placed) == F:
+            return None
+        self._placed.append(np.asarray(lead_frame, np.float32)[None] + SIDE)  # (P, 24, 3)
+        return self._placed[-1]
+
+    def settle(self, lead) -> UnitResult | None:
+        if self._coming is None:
+            return None
+        for pose in lead[len(self._placed) :]:
+            self.place_frame(pose)
+        coming, placed = self._coming, np.concatenate(self._placed)
+        self._coming, self._placed = None, []
+        return replace(coming, partner=placed)
 
     def extrapolate(self, lead):
         return np.repeat(np.asarray(lead[-1:], np.float32), len(lead), axis=0)
@@ -160,6 +191,10 @@ class Sim:
 
     def rebase(self) -> None:
         self._at(self.clock.t, "rebase")
+
+    def revise(self, index: int, j: int, poses: np.ndarray) -> bool:
+        self._at(self.clock.t, "revise", (index, j, poses))
+        return True
 
     # ---- the rig -----------------------------------------------------------------------
     def stream(
@@ -255,6 +290,8 @@ class Sim:
                 self.sender.send_status(payload)
             elif kind == "rebase":
                 self.sender.rebase()
+            elif kind == "revise":
+                self.sender.revise(*payload)
             elif kind == "poll":
                 if t != next_poll:
                     continue
@@ -342,6 +379,22 @@ def test_forecasting_sends_the_partner_of_an_instant_with_the_lead_of_it():
     assert np.percentile(np.abs(gaps - 1 / FPS), 99) < 0.012  # paced as the lagged stream is
     numbers = [u.index for u in sim.pushed if u.mode != WAITING]
     assert numbers == list(range(len(numbers)))  # every unit once, in order
+
+
+def test_a_forecast_partner_stands_against_the_lead_frame_of_its_instant():
+    """Made a unit early, placed as the lead's frames come: what goes out, and what is recorded, is
+    the partner beside the lead of the same instant, not beside the guess it was made with."""
+    sim = Sim(duration=12.0, forecast=True).stream(0.0, 12.0)
+    sim.session.recorder = recorder = ListRecorder()
+    sim.run()
+    sent = [(t, pose) for when, _, t, pose in sim.frames() if when > 2.0]
+    off = np.array([np.abs(pose - (sway(t)[0] + SIDE)).max() for t, pose in sent])
+    assert len(off) > 250 and np.mean(off < 1e-5) > 0.99, np.percentile(off, [50, 99])
+    guessed = [u for u in sim.pushed if u.mode != WAITING and u.index > 10]  # as first made and pushed
+    assert min(np.abs(u.partner - (sway(u.times) + SIDE)).max() for u in guessed) > 0.02  # the guess was off
+    assert sim.sender.revised_frames > 0.9 * len(sent) and sim.sender.late_revisions <= F
+    for unit in recorder.units[10:-1]:
+        np.testing.assert_allclose(unit.partner, unit.lead + SIDE, atol=1e-6)
 
 
 class ListRecorder:

@@ -236,38 +236,26 @@ class Placer:
         f = self.facing + turned
         return float(wrap(f + self.turn_gain * float(wrap(g - f))))
 
-    def begin(self, frames: np.ndarray, lead: np.ndarray) -> None:
-        """Start placing model frames (T, 25, 3) beside lead world joints (T, 24, 3): `frame` each, then `end`."""
+    def place(
+        self, frame: np.ndarray, lead: np.ndarray, keep_out: Sequence[tuple[np.ndarray, float]] = ()
+    ) -> np.ndarray:
+        """World joints (24, 3) of one model frame (25, 3) beside one lead frame (24, 3), the next in
+        time: clear of the lead and of `keep_out` ((point, gap) pairs). The torso's floor position is
+        then `planter.torso`."""
+        lead = lead[None]
         lead_h = self.heading(heading(lead))
-        self._frames = frames
-        self._lead_root = root_xz(lead).astype(np.float64)
-        self._offsets = self.placement.offset_world(lead_h + self.slot)
-        self._along = lead_h + self.placement.relative_heading
-        self._turns = turn(frames, self.fps)
-        self._lead_torso = torso_xz(lead)
-        self._facing_out = np.empty(len(frames))
-        self._root_out = np.empty((len(frames), 2))
-
-    def frame(self, t: int, keep_out: Sequence[tuple[np.ndarray, float]] = ()) -> np.ndarray:
-        """Place frame t, clear of the lead and of `keep_out` ((point, gap) pairs); its torso's floor (2,)."""
-        lead_root = self._lead_root[t]
-        self.facing = self._facing(float(self._turns[t]), lead_root, self._along[t], self.planter.root)
-        self._facing_out[t] = self.facing
-        goal = self._goal(lead_root, self._offsets[t], self.planter.root)
-        away = [*keep_out, (self._lead_torso[t], self.placement.min_gap)]  # the lead's last: it holds
-        self._root_out[t] = self.planter.step(self._frames[t], goal, self.facing, away)
-        return self.planter.torso
-
-    def end(self) -> np.ndarray:
-        """World joints (T, 24, 3) of the frames placed since `begin`."""
-        return to_world(self._frames, self._root_out, self._facing_out).astype(np.float32)
+        lead_root = root_xz(lead)[0].astype(np.float64)
+        offset = self.placement.offset_world(lead_h + self.slot)[0]
+        along = float(lead_h[0]) + self.placement.relative_heading
+        self.facing = self._facing(float(turn(frame, self.fps)), lead_root, along, self.planter.root)
+        goal = self._goal(lead_root, offset, self.planter.root)
+        away = [*keep_out, (torso_xz(lead)[0], self.placement.min_gap)]  # the lead's last: it holds
+        root = self.planter.step(frame, goal, self.facing, away)
+        return to_world(frame, root, np.float64(self.facing)).astype(np.float32)
 
     def __call__(self, frames: np.ndarray, lead: np.ndarray) -> np.ndarray:
         """World joints (T, 24, 3) for model frames (T, 25, 3) beside lead world joints (T, 24, 3)."""
-        self.begin(frames, lead)
-        for t in range(len(frames)):
-            self.frame(t)
-        return self.end()
+        return np.stack([self.place(frame, pose) for frame, pose in zip(frames, lead, strict=True)])
 
 
 def slots(partners: int) -> list[float]:
@@ -293,18 +281,20 @@ class Floor:
         bearings = slots(partners) if together else [0.0] * partners
         self.placers = [Placer(placement, fps, slot=b) for b in bearings]
 
+    def frame(self, frames: np.ndarray, lead: np.ndarray) -> np.ndarray:
+        """World joints (P, 24, 3) of every partner's next model frame (P, 25, 3) beside one lead frame (24, 3)."""
+        if not self.together:
+            return np.stack([placer.place(f, lead) for placer, f in zip(self.placers, frames, strict=True)])
+        out = []
+        for i, (placer, f) in enumerate(zip(self.placers, frames, strict=True)):
+            others = [
+                (p.planter.torso, self.gap)
+                for j, p in enumerate(self.placers)
+                if j != i and p.planter.torso is not None
+            ]
+            out.append(placer.place(f, lead, others))
+        return np.stack(out)
+
     def __call__(self, frames: np.ndarray, lead: np.ndarray) -> np.ndarray:
         """World joints (P, T, 24, 3) for every partner's model frames (P, T, 25, 3) beside the lead (T, 24, 3)."""
-        if not self.together:
-            return np.stack([placer(f, lead) for placer, f in zip(self.placers, frames, strict=True)])
-        for placer, f in zip(self.placers, frames, strict=True):
-            placer.begin(f, lead)
-        for t in range(frames.shape[1]):
-            for i, placer in enumerate(self.placers):
-                others = [
-                    (p.planter.torso, self.gap)
-                    for j, p in enumerate(self.placers)
-                    if j != i and p.planter.torso is not None
-                ]
-                placer.frame(t, others)
-        return np.stack([placer.end() for placer in self.placers])
+        return np.stack([self.frame(frames[:, t], lead[t]) for t in range(frames.shape[1])], axis=1)

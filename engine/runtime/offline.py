@@ -66,8 +66,9 @@ def run_engine(
     """Any stream engine over a recorded lead, unit by unit.
 
     The last partial unit is completed by holding the lead's last pose, then trimmed. A
-    forecasting engine's first step also gives the first unit (`opening`), and its last
-    unit comes from the step before, so the lead's last unit is not stepped.
+    forecasting engine's first step also gives the first unit (`opening`); each later unit
+    was made a step early and is placed against its own lead once that is in (`settled`, as
+    the live session places it frame by frame), so the lead's last unit is only settled.
     """
     f = engine.cfg.unit_frames
     t = len(lead)
@@ -78,17 +79,17 @@ def run_engine(
     if music is not None:
         music_p = np.concatenate([music, np.repeat(music[-1:], pad, axis=0)]) if pad else music
     results = []
-    for k in range(n_units - 1 if engine.forecast else n_units):
+    for k in range(n_units):
         sl = slice(k * f, (k + 1) * f)
-        result = engine.step(lead_p[sl], None if music_p is None else music_p[sl])
-        if engine.forecast and k == 0:
-            results.append(engine.opening)
-        results.append(result)
+        if not engine.forecast:
+            results.append(engine.step(lead_p[sl], None if music_p is None else music_p[sl]))
+        elif 0 < k == n_units - 1:  # made by the step before: nothing to forecast after it
+            results.append(engine.settle(lead_p[sl]))
+        else:
+            engine.step(lead_p[sl], None if music_p is None else music_p[sl])
+            results.append(engine.opening if k == 0 else engine.settled)
         if progress is not None:
             progress(k + 1, n_units)
-    if engine.forecast and n_units == 1:  # one unit: its partner is the opening, nothing to forecast
-        engine.step(lead_p[:f], None if music_p is None else music_p[:f])
-        results = [engine.opening]
     partner = np.concatenate([r.partner for r in results])[:t]
     aligned = np.repeat([r.aligned for r in results], f)[:t]
     return partner, aligned, results

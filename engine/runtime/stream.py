@@ -10,11 +10,12 @@ a recorded lead.
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -32,8 +33,6 @@ from dany.engine.runtime.controls import KNOB, MAX_PARTNERS, Controls
 from dany.engine.runtime.kernels import Kernels
 from dany.engine.runtime.unit import Member, UnitResult
 
-JOIN_FRAMES = 8  # forecasting: frames over which the placement's lead moves from the old guess to the new
-JOIN_MAX_M = 1.5  # a guess this far from the last (5.6 m/s in a unit: after a rest) starts afresh
 FORECASTERS = ("repeat", "dpgd")  # how a forecasting engine guesses the lead's next unit
 
 # The guidance variants: which conditions each keeps (lead, music). Named as in guidance.compose.
@@ -51,6 +50,7 @@ class Dancer:
         self.tokens: deque[torch.Tensor] = deque(maxlen=window_units)  # (2, C) normalised, per unit
         self.vectors: deque[torch.Tensor] = deque(maxlen=window_units)  # (2, C) code vectors
         self.aligned: deque[bool] = deque(maxlen=window_units)
+        self.codes: tuple[int, int] | None = None  # the newest unit's (upper, lower) code indices
         self.join = SeamBlender(weight=ENGINE_JOIN)
 
     def lam_for(self, ctl: Controls) -> float:
@@ -59,6 +59,16 @@ class Dancer:
 
     def next_aligned(self, ctl: Controls) -> None:
         self.aligned.append(self.schedule.next(self.lam_for(ctl)))
+
+
+@dataclass
+class Coming:
+    """Forecasting: the unit made ahead, its result placed against a guess of the lead (for whoever
+    must have it at once), its model frames (P, f, 25, 3), and those placed against the real lead."""
+
+    result: UnitResult
+    frames: np.ndarray
+    placed: list[np.ndarray] = field(default_factory=list)  # (P, 24, 3) per frame, in order
 
 
 @dataclass
@@ -164,8 +174,9 @@ class StreamEngine:
         self.floor = Floor(self.model.placement, self.cfg.fps, self.partners, together=together)
         self.fallback_steps: int | None = None
         self._ahead: np.ndarray | None = None  # the forecast lead unit's decoded body, until it arrives
-        self._guessed: np.ndarray | None = None  # forecasting: the lead the last unit was placed against
+        self._coming: Coming | None = None  # forecasting: the unit made ahead, until it is placed
         self.opening: UnitResult | None = None  # forecasting: the first unit's partner, made lagged
+        self.settled: UnitResult | None = None  # forecasting: the unit made ahead, placed against its lead
 
     @torch.no_grad()
     def warm_up(self, music: bool = True) -> None:
@@ -213,6 +224,8 @@ class StreamEngine:
             steps, mode = self.fallback_steps, "fewer-steps"
         music = None if music_unit is None else np.asarray(music_unit, dtype=np.float32)
 
+        if self.forecast:
+            self.settled = self.settle(lead_unit)
         lead_idx, lead_frames = self._encode_lead(lead_unit)
         error_mm = math.nan
         if self._ahead is not None:  # this unit was forecast and its partner already made
@@ -224,23 +237,63 @@ class StreamEngine:
             self.music.append(music)
             for dancer in self.dancers:
                 dancer.next_aligned(ctl)
-            result = self._partner_unit(ctl, steps, mode, lead_unit, lead_idx, started)
+            frames = self._partner_frames(ctl, steps)
+            result = self._result(ctl, steps, mode, self.floor(frames, lead_unit), lead_idx, started)
             if not self.forecast:
                 return result
             self.opening = result
             started = time.perf_counter()
 
-        # Forecast: the lead's next codes, then the partner for them (see docs/design.md).
+        # Forecast: the lead's next codes, then the partner for them (see docs/design.md, Forecast).
         self.lead_codes.append(self._forecast_lead(ctl))
         self.music.append(music)  # the music of the unit to come is not here yet: the last unit's
         for dancer in self.dancers:
             dancer.next_aligned(ctl)
         self._ahead = self._decode_lead_newest()
-        result = self._partner_unit(ctl, steps, mode, self._lead_to_place(lead_unit), lead_idx, started)
-        return replace(result, forecast=True, forecast_error_mm=error_mm)
+        frames = self._partner_frames(ctl, steps)
+        guessed = copy.deepcopy(self.floor)(frames, self.extrapolate(lead_unit))  # the real one stays put
+        result = self._result(ctl, steps, mode, guessed, lead_idx, started)
+        result = replace(result, forecast=True, forecast_error_mm=error_mm)
+        self._coming = Coming(result, frames)
+        return result
 
-    def _partner_unit(self, ctl, steps, mode, lead_world, lead_idx, started) -> UnitResult:
-        """Generate, snap, decode and place the window's newest unit, for every partner."""
+    # ---- a unit made ahead, placed as its lead arrives ------------------------------------
+    @property
+    def placed_frames(self) -> int | None:
+        """Forecasting: the frames of the unit made ahead placed so far; None when none waits."""
+        return None if self._coming is None else len(self._coming.placed)
+
+    def place_frame(self, lead_frame: np.ndarray) -> np.ndarray | None:
+        """Forecasting: every partner's next frame (P, 24, 3) of the unit made ahead, placed beside
+        the lead frame (24, 3) of the same instant, just arrived; None when no frame is waiting.
+
+        The partner's body was made a unit early; where it stands and faces is decided against
+        the real lead, frame by frame, as the lead's frames come in (docs/design.md, Forecast)."""
+        coming = self._coming
+        if coming is None or len(coming.placed) == len(coming.frames[0]):
+            return None
+        lead_frame = np.asarray(lead_frame, dtype=np.float32)
+        if lead_frame.shape != (24, 3):
+            raise ValueError(f"a lead frame is (24, 3), got {lead_frame.shape}")
+        poses = self.floor.frame(coming.frames[:, len(coming.placed)], lead_frame)
+        coming.placed.append(poses)
+        return poses
+
+    def settle(self, lead_unit: np.ndarray) -> UnitResult | None:
+        """Forecasting: the unit made ahead, every frame placed against its real lead unit (8, 24, 3)
+        (those `place_frame` has not placed yet now); None when no unit was made ahead."""
+        coming, self._coming = self._coming, None
+        if coming is None:
+            return None
+        for pose in np.asarray(lead_unit, dtype=np.float32)[len(coming.placed) :]:
+            coming.placed.append(self.floor.frame(coming.frames[:, len(coming.placed)], pose))
+        placed = np.stack(coming.placed, axis=1)  # (P, f, 24, 3)
+        result = coming.result
+        troupe = tuple(replace(m, partner=p) for m, p in zip(result.troupe, placed[1:], strict=True))
+        return replace(result, partner=placed[0], troupe=troupe)
+
+    def _partner_frames(self, ctl: Controls, steps: int) -> np.ndarray:
+        """Generate and snap the window's newest unit for every partner; its model frames (P, f, 25, 3)."""
         tokens, pinned = self._generate(ctl, steps)  # (P, 2, C) normalised tokens of the new unit
         vectors = self.model.vectors(tokens)  # (P, 1, 2, C): a one-unit window each
         idx = self.model.vqvae.quantize(vectors)[:, 0]  # (P, 2) nearest codes
@@ -250,12 +303,15 @@ class StreamEngine:
         for p, dancer in enumerate(self.dancers):
             dancer.vectors.append(snapped[p])
             dancer.tokens.append(normalised[p])
+            dancer.codes = (int(idx[p, 0]), int(idx[p, 1]))
+        return self._decode()
 
-        placed = self._decode_and_place(lead_world)  # (P, f, 24, 3)
+    def _result(self, ctl, steps, mode, placed, lead_idx, started) -> UnitResult:
+        """The unit's record: every partner's placed frames (P, f, 24, 3), the codes and timing."""
         compute_ms = 1000.0 * (time.perf_counter() - started)
         self._adapt(compute_ms, ctl.steps, steps)
         members = [
-            Member(placed[p], bool(d.aligned[-1]), d.lam_for(ctl), (int(idx[p, 0]), int(idx[p, 1])))
+            Member(placed[p], bool(d.aligned[-1]), d.lam_for(ctl), d.codes)
             for p, d in enumerate(self.dancers)
         ]
         first = members[0]
@@ -306,28 +362,13 @@ class StreamEngine:
         return body(self.kernels.decode(vectors)[0, -f:].cpu().numpy())
 
     def extrapolate(self, lead_unit: np.ndarray) -> np.ndarray:
-        """The lead over the next unit, for placing a forecast partner: its last pose carried on
-        at its last unit's mean floor velocity."""
+        """The lead over the next unit as guessed from this one: its last pose carried on at the
+        unit's mean floor velocity. A forecast partner stands against it until the real lead's
+        frames are in (and for good where they never come)."""
         f = len(lead_unit)
         step = (lead_unit[-1, PELVIS] - lead_unit[0, PELVIS]) / max(1, f - 1)
         step[1] = 0.0
         return lead_unit[-1][None] + step * np.arange(1, f + 1, dtype=np.float32)[:, None, None]
-
-    def _lead_to_place(self, lead_unit: np.ndarray) -> np.ndarray:
-        """The lead a forecast unit is placed against: `extrapolate`, joined to where the last guess
-        ended, the join fading out over JOIN_FRAMES (so the placement never sees the lead jump from
-        the old guess to the new one at a seam: on training takes that jump made the forecast
-        partner's acceleration p99 41 % higher than the lagged partner's; joined, 5 %)."""
-        guess = self.extrapolate(lead_unit)
-        f = len(guess)
-        carried = (
-            None if self._guessed is None else self._guessed[-1] + (guess[1] - guess[0] if f > 1 else 0.0)
-        )
-        if carried is not None and np.linalg.norm((carried - guess[0])[PELVIS, [0, 2]]) < JOIN_MAX_M:
-            fade = np.clip(1.0 - np.arange(1, f + 1, dtype=np.float32) / JOIN_FRAMES, 0.0, 1.0)[:, None, None]
-            guess = guess + fade * (carried - guess[0])[None]
-        self._guessed = guess
-        return guess
 
     def _encode_lead(self, lead_unit: np.ndarray) -> tuple[torch.Tensor, np.ndarray]:
         """The lead unit's codes (2,) and its model frames (8, 25, 3) as an aligned partner copies them."""
@@ -455,15 +496,15 @@ class StreamEngine:
 
         return denoise
 
-    def _decode_and_place(self, lead_world: np.ndarray) -> np.ndarray:
-        """Every partner's newest unit (P, f, 24, 3): decoded with its history, joined to the frames
-        before it (the body rows; see docs/design.md, Seams), stood on the floor."""
+    def _decode(self) -> np.ndarray:
+        """Every partner's newest unit as model frames (P, f, 25, 3): decoded with its history and
+        joined to the frames before it (the body rows; see docs/design.md, Seams)."""
         f = self.cfg.unit_frames
         vectors = torch.stack([torch.stack(list(d.vectors)) for d in self.dancers])  # (P, n, 2, C)
         poses = self.kernels.decode(vectors)[:, -f:].cpu().numpy()  # (P, 8, 25, 3) model frames
         for p, dancer in enumerate(self.dancers):
             poses[p, :, :ROOT_MOTION] = dancer.join(poses[p, :, :ROOT_MOTION])
-        return self.floor(poses, lead_world)
+        return poses
 
     def _adapt(self, compute_ms: float, wanted: int, ran: int) -> None:
         """After a unit over the deadline, run fewer steps; earn them back when there is room."""

@@ -216,7 +216,8 @@ def run(args: argparse.Namespace) -> int:
             f"{e2e_forecast['latency_abs_p99_ms']:.0f} ms); pacing jitter median "
             f"{e2e_forecast['pacing_jitter_median_abs_ms']:.1f} ms, p99 "
             f"{e2e_forecast['pacing_jitter_p99_abs_ms']:.1f} ms; {e2e_forecast['partner_frames']} frames "
-            f"in order: {e2e_forecast['in_order']}"
+            f"in order: {e2e_forecast['in_order']}; placed against the lead frame of their instant: "
+            f"{100 * (e2e_forecast['forecast_placed_in_time'] or 0):.0f} %"
         )
     print(
         "warm-up excluded: the window filled first, then 3 untimed units per configuration (for the "

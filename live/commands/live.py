@@ -401,6 +401,8 @@ def _input_detail(session) -> str:
 def _summary(session, sender, recorder: Recorder | None) -> str:
     import numpy as np
 
+    from dany.live.osc_out import PLACED_IN_TIME
+
     s = session.stats
     ms = np.asarray(list(s.compute_ms))
     timing = (
@@ -412,6 +414,9 @@ def _summary(session, sender, recorder: Recorder | None) -> str:
         f"live: {s.units} units, {sender.sent_frames} partner frames sent{sender.detail()}, {timing}, "
         f"{session.dropped_inputs()} dropped inputs{_input_detail(session)}"
     )
+    placed = sender.revised_frames + sender.late_revisions
+    if placed:  # forecasting: frames made a unit early, placed against the lead of their instant
+        text += f"; {sender.revised_frames} of {placed} {PLACED_IN_TIME}"
     if recorder is not None:
         text += (
             f"; recorded {recorder.units} units to {recorder.path}"
