@@ -19,7 +19,9 @@ from dany.live.osc_in import (
     LeadFrame,
     OscReceiver,
     Rejected,
+    osc_messages,
     parse_datagram,
+    parse_joints,
     parse_status,
     read_header,
 )
@@ -358,6 +360,34 @@ def test_sender_schedule_follows_lead_time_and_drops_what_is_late():
     clock.now = 0.2 + sender.margin  # the thread woke late: 6 slots passed, frames 1..5 were due
     sender.poll(clock.now)
     assert sender.late_frames == 5 and len(sent) == 3  # frame 6 is on time; 1..5 were dropped
+    sender.close()
+
+
+def test_a_queued_frame_can_be_revised_until_it_goes_out():
+    """Forecasting: a unit made ahead is queued at once; each frame is swapped for the one placed
+    against the lead frame of its instant, if that comes before the frame's slot."""
+
+    class Clock:
+        now = 0.0
+
+    clock = Clock()
+    sent = []
+    sender = PartnerSender(None, 30.0, clock=lambda: clock.now, send=sent.append)
+    partner = np.stack([pose(f) for f in range(8)])
+    unit = UnitResult(4, False, 1.0, partner=partner, frames=np.arange(32, 40), times=10 + np.arange(8) / 30)
+    sender.push(unit)
+    revised = pose(100)[None]  # (P, 24, 3)
+    assert sender.revise(4, 0, revised) and sender.revise(4, 1, revised)
+    sender.poll(sender.margin)  # the status and frame 0 go out
+    assert not sender.revise(4, 0, revised)  # frame 0 has gone: too late
+    assert not sender.revise(9, 2, revised)  # no such unit queued
+    clock.now = sender.margin + 1 / 30
+    sender.poll(clock.now)
+    joints = [m for d in sent for m in osc_messages(d) if read_header(m)[0] == "/partner/joints"]
+    out = [parse_joints(m, *read_header(m)[1:]).joints for m in joints]
+    assert len(out) == 2 and all(np.allclose(j, revised[0], atol=1e-6) for j in out)
+    assert np.allclose(unit.partner[0], pose(0))  # the unit as made is left as it was
+    assert (sender.revised_frames, sender.late_revisions) == (2, 2)
     sender.close()
 
 
