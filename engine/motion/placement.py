@@ -18,8 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dany.engine.motion.pose import body, root_xz, to_world, turn, velocity, wrap
-from dany.engine.motion.skeleton import FEET, PELVIS, TORSO, heading, rotate_y, torso_xz
+from dany.engine.motion.pose import root_xz, to_world, turn, velocity
+from dany.engine.motion.skeleton import FEET, PELVIS, TORSO, heading, torso_xz
 from dany.engine.motion.take import Take
 
 
@@ -69,16 +69,22 @@ class HeadingFilter:
         self.keep = math.exp(-1.0 / max(1e-6, time_constant_s * fps))
         self.state: complex | None = None
 
+    def step(self, h: float) -> float:
+        """The smoothed heading after one more frame's heading h (radians)."""
+        z = complex(math.cos(h), math.sin(h))
+        self.state = z if self.state is None else self.keep * self.state + (1 - self.keep) * z
+        return math.atan2(self.state.imag, self.state.real)
+
     def __call__(self, headings: np.ndarray) -> np.ndarray:
-        out = np.empty(len(headings))
-        for i, h in enumerate(headings):
-            z = complex(math.cos(h), math.sin(h))
-            self.state = z if self.state is None else self.keep * self.state + (1 - self.keep) * z
-            out[i] = math.atan2(self.state.imag, self.state.real)
-        return out
+        return np.array([self.step(float(h)) for h in headings])
 
     def reset(self) -> None:
         self.state = None
+
+
+def _wrap(angle: float) -> float:
+    """An angle (radians) wrapped to [-pi, pi), as `pose.wrap`."""
+    return (angle + math.pi) % (2 * math.pi) - math.pi
 
 
 def _gain(time_s: float, fps: float) -> float:
@@ -122,64 +128,75 @@ class FootPlanter:
         self.lows: deque[float] = deque(maxlen=self.floor_frames)
 
     def step(
-        self, pose: np.ndarray, goal: np.ndarray, facing: float, keep_out: Sequence[tuple[np.ndarray, float]]
-    ) -> np.ndarray:
-        """The pelvis floor position (2,) for one model frame (25, 3) facing `facing`, pulled to `goal`.
+        self,
+        pose: np.ndarray,
+        goal: tuple[float, float],
+        facing: float,
+        keep_out: Sequence[tuple[Sequence[float], float]],
+    ) -> tuple[float, float]:
+        """The pelvis floor position (x, z) for one model frame (25, 3) facing `facing`, pulled to `goal`.
 
-        `keep_out`: (point (2,), gap) pairs, torsos the partner's torso stays `gap` away from; the
-        last one (the lead) holds exactly, the others up to what it leaves."""
-        goal = np.asarray(goal, dtype=np.float64)
-        feet = rotate_y(pose[self.feet].astype(np.float64), facing)[:, [0, 2]]  # pelvis-relative, world axes
-        height = pose[self.feet, 1] + pose[PELVIS, 1]  # world heights of the foot joints
+        `keep_out`: (point (x, z), gap) pairs, torsos the partner's torso stays `gap` away from;
+        the last one (the lead) holds exactly, the others up to what it leaves. Plain float
+        arithmetic: a frame is a few dozen numbers, far below what numpy pays off for."""
+        p = pose.tolist()
+        c, s = math.cos(facing), math.sin(facing)
+        gx, gz = float(goal[0]), float(goal[1])
+        feet = [(c * p[j][0] + s * p[j][2], -s * p[j][0] + c * p[j][2]) for j in self.feet]  # world axes
+        height = [p[j][1] + p[PELVIS][1] for j in self.feet]  # world heights of the foot joints
         # Foot joints sit above the floor by a skeleton-dependent amount (ankle and toe markers),
         # so contact is judged against the lowest foot height of the last few seconds.
-        self.lows.append(float(height.min()))
-        touching = height < min(self.lows) + self.contact_height
+        self.lows.append(min(height))
+        floor = min(self.lows) + self.contact_height
+        touching = [h < floor for h in height]
         # Keep the planted joint while it touches (hysteresis), else plant the lowest touching one.
         support = self.support if self.support is not None and touching[self.support] else None
-        if support is None and touching.any():
-            support = int(np.argmin(np.where(touching, height, np.inf)))
+        if support is None and any(touching):
+            support = min((h, i) for i, h in enumerate(height) if touching[i])[1]
         if self.root is None:
-            root = goal
+            rx, rz = gx, gz
         elif support is not None and support == self.support and self.support_xz is not None:
-            root = self.support_xz - feet[support]  # the foot stays put, the body moves over it
-            root = root + self.planted_gain * (goal - root)
+            rx, rz = self.support_xz[0] - feet[support][0], self.support_xz[1] - feet[support][1]
+            rx, rz = rx + self.planted_gain * (gx - rx), rz + self.planted_gain * (gz - rz)
         else:
-            c, s = math.cos(facing), math.sin(facing)
-            vx, vz = velocity(pose, self.fps).astype(np.float64)
-            root = self.root + np.array([c * vx + s * vz, -s * vx + c * vz])
-            root = root + self.swing_gain * (goal - root)
-        torso = rotate_y(body(pose)[list(TORSO)].mean(axis=0).astype(np.float64)[None, None], facing)[
-            0, 0, [0, 2]
-        ]
+            vx, vz = velocity(pose, self.fps).tolist()
+            rx, rz = self.root[0] + c * vx + s * vz, self.root[1] - s * vx + c * vz
+            rx, rz = rx + self.swing_gain * (gx - rx), rz + self.swing_gain * (gz - rz)
+        bx = sum(p[j][0] for j in TORSO) / len(TORSO)
+        bz = sum(p[j][2] for j in TORSO) / len(TORSO)
+        torso = (c * bx + s * bz, -s * bx + c * bz)
         for _ in range(2 if len(keep_out) > 1 else 1):  # twice: a push from one may go into another
             for point, gap in keep_out:
                 if gap > 0:
-                    root = self._keep_out(root, goal, torso, point, gap)
-        self.root = root
-        self.torso = root + torso
+                    rx, rz = self._keep_out((rx, rz), (gx, gz), torso, point, gap)
+        self.root = (rx, rz)
+        self.torso = (rx + torso[0], rz + torso[1])
         self.support = support
-        self.support_xz = root + feet[support] if support is not None else None
-        return root
+        self.support_xz = (rx + feet[support][0], rz + feet[support][1]) if support is not None else None
+        return self.root
 
     @staticmethod
     def _keep_out(
-        root: np.ndarray, goal: np.ndarray, torso: np.ndarray, other: np.ndarray, gap: float
-    ) -> np.ndarray:
+        root: tuple[float, float],
+        goal: tuple[float, float],
+        torso: tuple[float, float],
+        other: Sequence[float],
+        gap: float,
+    ) -> tuple[float, float]:
         """The root moved so the torso (root-relative, world axes) is at least `gap` from `other`,
         straight away from it."""
-        mine = root + torso
-        away = mine - other
-        dist = float(np.hypot(*away))
+        mx, mz = root[0] + torso[0], root[1] + torso[1]
+        ax, az = mx - other[0], mz - other[1]
+        dist = math.hypot(ax, az)
         if dist >= gap:
             return root
         if dist < 1e-6:  # right on top: step out towards where the partner should stand
-            away = goal - other
-            norm = float(np.hypot(*away))
-            away = away / norm if norm > 1e-6 else np.array([0.0, 1.0])
+            ax, az = goal[0] - other[0], goal[1] - other[1]
+            norm = math.hypot(ax, az)
+            ax, az = (ax / norm, az / norm) if norm > 1e-6 else (0.0, 1.0)
         else:
-            away = away / dist
-        return root + (other + gap * away - mine)
+            ax, az = ax / dist, az / dist
+        return root[0] + other[0] + gap * ax - mx, root[1] + other[1] + gap * az - mz
 
 
 class Placer:
@@ -212,50 +229,91 @@ class Placer:
         self.planter = FootPlanter(fps)
         self.facing: float | None = None
 
-    def _goal(self, lead_root: np.ndarray, offset: np.ndarray, root: np.ndarray | None) -> np.ndarray:
-        learnt = offset / max(1e-6, float(np.hypot(*offset)))
+    def _goal(self, lead_root: tuple[float, float], offset: tuple[float, float], root) -> tuple[float, float]:
+        n = max(1e-6, math.hypot(*offset))
+        lx, lz = offset[0] / n, offset[1] / n  # the learnt direction
+        d = self.placement.distance
         if root is None:
-            return lead_root + self.placement.distance * learnt
-        here = root - lead_root
-        norm = float(np.hypot(*here))
-        here = here / norm if norm > 1e-6 else learnt
-        way = self.free_bearing * here + (1.0 - self.free_bearing) * learnt
-        way = way / max(1e-6, float(np.hypot(*way)))
-        return lead_root + self.placement.distance * way
+            return lead_root[0] + d * lx, lead_root[1] + d * lz
+        hx, hz = root[0] - lead_root[0], root[1] - lead_root[1]
+        norm = math.hypot(hx, hz)
+        hx, hz = (hx / norm, hz / norm) if norm > 1e-6 else (lx, lz)
+        b = self.free_bearing
+        wx, wz = b * hx + (1.0 - b) * lx, b * hz + (1.0 - b) * lz
+        n = max(1e-6, math.hypot(wx, wz))
+        return lead_root[0] + d * wx / n, lead_root[1] + d * wz / n
 
-    def _facing(self, turned: float, lead_root: np.ndarray, along: float, root) -> float:
+    def _facing(self, turned: float, lead_root: tuple[float, float], along: float, root) -> float:
         """The heading after a frame's own turn `turned`, pulled towards the lead (see the class)."""
         goal = complex(math.cos(along), math.sin(along))
         if root is not None:
-            to_lead = lead_root - root
-            if float(np.hypot(*to_lead)) > 1e-6:
-                goal += complex(*reversed(to_lead / np.hypot(*to_lead)))  # (z, x) -> angle atan2(x, z)
+            tx, tz = lead_root[0] - root[0], lead_root[1] - root[1]
+            n = math.hypot(tx, tz)
+            if n > 1e-6:
+                goal += complex(tz / n, tx / n)  # (z, x) -> angle atan2(x, z)
         g = math.atan2(goal.imag, goal.real)
         if self.facing is None:
             return g
         f = self.facing + turned
-        return float(wrap(f + self.turn_gain * float(wrap(g - f))))
+        return _wrap(f + self.turn_gain * _wrap(g - f))
 
-    def place(
-        self, frame: np.ndarray, lead: np.ndarray, keep_out: Sequence[tuple[np.ndarray, float]] = ()
-    ) -> np.ndarray:
-        """World joints (24, 3) of one model frame (25, 3) beside one lead frame (24, 3), the next in
-        time: clear of the lead and of `keep_out` ((point, gap) pairs). The torso's floor position is
-        then `planter.torso`."""
-        lead = lead[None]
-        lead_h = self.heading(heading(lead))
-        lead_root = root_xz(lead)[0].astype(np.float64)
-        offset = self.placement.offset_world(lead_h + self.slot)[0]
-        along = float(lead_h[0]) + self.placement.relative_heading
-        self.facing = self._facing(float(turn(frame, self.fps)), lead_root, along, self.planter.root)
-        goal = self._goal(lead_root, offset, self.planter.root)
-        away = [*keep_out, (torso_xz(lead)[0], self.placement.min_gap)]  # the lead's last: it holds
-        root = self.planter.step(frame, goal, self.facing, away)
-        return to_world(frame, root, np.float64(self.facing)).astype(np.float32)
+    def step(
+        self,
+        frame: np.ndarray,
+        turned: float,
+        lead: LeadMarks,
+        keep_out: Sequence[tuple[Sequence[float], float]] = (),
+    ) -> tuple[tuple[float, float], float]:
+        """Place the next model frame (25, 3), whose own turn is `turned`, beside the lead frame of
+        the same instant: its pelvis floor position (x, z) and facing, clear of the lead and of
+        `keep_out` ((point, gap) pairs). The torso's floor position is then `planter.torso`."""
+        lead_h = self.heading.step(lead.heading)
+        h = lead_h + self.slot
+        pl = self.placement
+        c, s = math.cos(h), math.sin(h)
+        offset = (pl.lateral * c + pl.forward * s, -pl.lateral * s + pl.forward * c)  # Placement.offset_world
+        self.facing = self._facing(turned, lead.root, lead_h + pl.relative_heading, self.planter.root)
+        goal = self._goal(lead.root, offset, self.planter.root)
+        away = [*keep_out, (lead.torso, pl.min_gap)]  # the lead's last: it holds
+        return self.planter.step(frame, goal, self.facing, away), self.facing
+
+    def place(self, frame: np.ndarray, lead: np.ndarray) -> np.ndarray:
+        """World joints (24, 3) of the next model frame (25, 3) beside the lead frame (24, 3) of its instant."""
+        return self(frame[None], lead[None])[0]
 
     def __call__(self, frames: np.ndarray, lead: np.ndarray) -> np.ndarray:
         """World joints (T, 24, 3) for model frames (T, 25, 3) beside lead world joints (T, 24, 3)."""
-        return np.stack([self.place(frame, pose) for frame, pose in zip(frames, lead, strict=True)])
+        placed = [
+            self.step(f, a, m)
+            for f, a, m in zip(frames, turn(frames, self.fps).tolist(), lead_marks(lead), strict=True)
+        ]
+        return _world(frames, placed)
+
+
+@dataclass(frozen=True)
+class LeadMarks:
+    """What placement needs of one lead frame: its heading (radians), pelvis and torso floor positions (x, z)."""
+
+    heading: float
+    root: tuple[float, float]
+    torso: tuple[float, float]
+
+
+def lead_marks(lead: np.ndarray) -> list[LeadMarks]:
+    """The marks of each lead frame of (T, 24, 3), computed together."""
+    return [
+        LeadMarks(h, tuple(r), tuple(t))
+        for h, r, t in zip(
+            heading(lead).tolist(), root_xz(lead).tolist(), torso_xz(lead).tolist(), strict=True
+        )
+    ]
+
+
+def _world(frames: np.ndarray, placed: list[tuple[tuple[float, float], float]]) -> np.ndarray:
+    """World joints (T, 24, 3) of model frames (T, 25, 3) at their placed (root, facing)s."""
+    roots = np.array([r for r, _ in placed], dtype=np.float64).reshape(len(frames), 2)
+    facings = np.array([f for _, f in placed], dtype=np.float64)
+    return to_world(frames, roots, facings).astype(np.float32)
 
 
 def slots(partners: int) -> list[float]:
@@ -283,18 +341,20 @@ class Floor:
 
     def frame(self, frames: np.ndarray, lead: np.ndarray) -> np.ndarray:
         """World joints (P, 24, 3) of every partner's next model frame (P, 25, 3) beside one lead frame (24, 3)."""
-        if not self.together:
-            return np.stack([placer.place(f, lead) for placer, f in zip(self.placers, frames, strict=True)])
-        out = []
-        for i, (placer, f) in enumerate(zip(self.placers, frames, strict=True)):
-            others = [
-                (p.planter.torso, self.gap)
-                for j, p in enumerate(self.placers)
-                if j != i and p.planter.torso is not None
-            ]
-            out.append(placer.place(f, lead, others))
-        return np.stack(out)
+        return self(frames[:, None], lead[None])[:, 0]
 
     def __call__(self, frames: np.ndarray, lead: np.ndarray) -> np.ndarray:
         """World joints (P, T, 24, 3) for every partner's model frames (P, T, 25, 3) beside the lead (T, 24, 3)."""
-        return np.stack([self.frame(frames[:, t], lead[t]) for t in range(frames.shape[1])], axis=1)
+        if not self.together:
+            return np.stack([placer(f, lead) for placer, f in zip(self.placers, frames, strict=True)])
+        turns = turn(frames, self.placers[0].fps).tolist()  # (P, T)
+        placed: list[list] = [[] for _ in self.placers]
+        for t, marks in enumerate(lead_marks(lead)):
+            for i, placer in enumerate(self.placers):
+                others = [
+                    (p.planter.torso, self.gap)
+                    for j, p in enumerate(self.placers)
+                    if j != i and p.planter.torso is not None
+                ]
+                placed[i].append(placer.step(frames[i, t], turns[i][t], marks, others))
+        return np.stack([_world(f, placed_i) for f, placed_i in zip(frames, placed, strict=True)])
