@@ -51,28 +51,63 @@ class VQVAEConfig:
 PAPER_VQVAE = VQVAEConfig(codebook_size=512, levels=1, code_dim=512, hidden=512, res_blocks=3)
 
 
-class CausalConv(nn.Conv1d):
-    """Conv1d padded on the left only, so output t sees inputs <= t.
+class TimeConv(nn.Conv1d):
+    """A Conv1d over time on channel-last sequences (B, T, C_in) -> (B, T', C_out), as one matrix
+    product over its stacked taps.
 
-    A dilated one runs as one matrix product over its stacked taps: PyTorch's CPU
-    convolution takes a slow generic path for dilation, 2-6x slower at these sizes.
+    The parameters are a plain Conv1d's (the checkpoint's layout), held tap-major in memory so
+    the product's matrix is a view. On a CPU at these sizes one product costs a fraction of
+    PyTorch's convolution, most of all for a batch of sequences (a troupe): 2-4x.
+    Without `causal`: no padding, and the kernel is the stride (non-overlapping windows) or 1.
     """
 
+    def __init__(
+        self, c_in: int, c_out: int, kernel: int, *, stride: int = 1, dilation: int = 1, causal: bool
+    ):
+        super().__init__(c_in, c_out, kernel, stride=stride, dilation=dilation)
+        if not causal and kernel not in (1, stride):
+            raise ValueError("a non-causal TimeConv has kernel 1 or kernel == stride")
+        self.causal = causal
+        self.weight = nn.Parameter(self.weight.detach().transpose(1, 2).contiguous().transpose(1, 2))
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        k, dilation = self.kernel_size[0], self.dilation[0]
-        x = F.pad(x, ((k - 1) * dilation, 0))
-        if dilation == 1:
-            return super().forward(x)
-        t = x.shape[-1] - (k - 1) * dilation
-        taps = torch.cat([x[..., j * dilation : j * dilation + t] for j in range(k)], dim=1)  # (B, kC, T)
-        return torch.matmul(self.weight.permute(0, 2, 1).flatten(1), taps) + self.bias[:, None]
+        k, d = self.kernel_size[0], self.dilation[0]
+        weight = self.weight.transpose(1, 2).flatten(1)  # (C_out, k C_in), tap-major
+        if not self.causal:  # windows of k frames, side by side
+            b, t, c = x.shape
+            return F.linear(x.reshape(b, t // k, k * c), weight, self.bias)
+        if k > 1:  # output t sees inputs t - (k-1) d .. t
+            t = x.shape[1]
+            x = F.pad(x, (0, 0, (k - 1) * d, 0))
+            x = torch.cat([x[:, j * d : j * d + t] for j in range(k)], dim=-1)
+        return F.linear(x, weight, self.bias)
+
+
+def causal_conv(c_in: int, c_out: int, kernel: int, dilation: int = 1) -> TimeConv:
+    """A conv whose output t sees inputs <= t only."""
+    return TimeConv(c_in, c_out, kernel, dilation=dilation, causal=True)
+
+
+def pointwise(c_in: int, c_out: int) -> TimeConv:
+    return TimeConv(c_in, c_out, 1, causal=False)
+
+
+class Upsample(nn.Module):
+    """Each step of a channel-last sequence (B, T, C) repeated `factor` times (nearest)."""
+
+    def __init__(self, factor: int) -> None:
+        super().__init__()
+        self.factor = factor
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x.repeat_interleave(self.factor, dim=1)
 
 
 class ResBlock(nn.Module):
     def __init__(self, channels: int, dilation: int) -> None:
         super().__init__()
-        self.conv1 = CausalConv(channels, channels, 3, dilation=dilation)
-        self.conv2 = nn.Conv1d(channels, channels, 1)
+        self.conv1 = causal_conv(channels, channels, 3, dilation=dilation)
+        self.conv2 = pointwise(channels, channels)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return x + self.conv2(F.relu(self.conv1(F.relu(x))))
@@ -85,34 +120,34 @@ def _res_stack(channels: int, blocks: int) -> list[nn.Module]:
 class Encoder(nn.Module):
     def __init__(self, in_dim: int, cfg: VQVAEConfig) -> None:
         super().__init__()
-        layers: list[nn.Module] = [CausalConv(in_dim, cfg.hidden, 3)]
+        layers: list[nn.Module] = [causal_conv(in_dim, cfg.hidden, 3)]
         for _ in range(cfg.downsample.bit_length() - 1):
             # kernel 2, stride 2: each output summarises two inputs of the same unit
             layers += [
-                nn.Conv1d(cfg.hidden, cfg.hidden, 2, stride=2),
+                TimeConv(cfg.hidden, cfg.hidden, 2, stride=2, causal=False),
                 *_res_stack(cfg.hidden, cfg.res_blocks),
             ]
-        layers += [nn.ReLU(), nn.Conv1d(cfg.hidden, cfg.code_dim, 1)]
+        layers += [nn.ReLU(), pointwise(cfg.hidden, cfg.code_dim)]
         self.net = nn.Sequential(*layers)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, D, T) -> (B, C, T/d)
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (B, T, D) -> (B, T/d, C)
         return self.net(x)
 
 
 class Decoder(nn.Module):
     def __init__(self, out_dim: int, cfg: VQVAEConfig) -> None:
         super().__init__()
-        layers: list[nn.Module] = [nn.Conv1d(cfg.code_dim, cfg.hidden, 1)]
+        layers: list[nn.Module] = [pointwise(cfg.code_dim, cfg.hidden)]
         for _ in range(cfg.downsample.bit_length() - 1):
             layers += [
                 *_res_stack(cfg.hidden, cfg.res_blocks),
-                nn.Upsample(scale_factor=2, mode="nearest"),
-                CausalConv(cfg.hidden, cfg.hidden, 2),
+                Upsample(2),
+                causal_conv(cfg.hidden, cfg.hidden, 2),
             ]
-        layers += [nn.ReLU(), CausalConv(cfg.hidden, out_dim, 3)]
+        layers += [nn.ReLU(), causal_conv(cfg.hidden, out_dim, 3)]
         self.net = nn.Sequential(*layers)
 
-    def forward(self, z: torch.Tensor) -> torch.Tensor:  # (B, C, N) -> (B, D, N*d)
+    def forward(self, z: torch.Tensor) -> torch.Tensor:  # (B, N, C) -> (B, N*d, D)
         return self.net(z)
 
 
@@ -262,15 +297,11 @@ class PoseVQVAE(nn.Module):
     def halves(self) -> tuple[HalfVQVAE, HalfVQVAE]:
         return self.upper, self.lower
 
-    def _frames_in(self, poses: torch.Tensor, half: HalfVQVAE) -> torch.Tensor:
-        x = poses[:, :, half.joints]  # (B, T, J, 3)
-        return x.flatten(2).transpose(1, 2)  # (B, 3J, T)
-
     def encode(self, poses: torch.Tensor) -> torch.Tensor:
         """Continuous latents (B, N, 2, C) before quantisation; T must be a multiple of d."""
         if poses.shape[1] % self.cfg.downsample:
             raise ValueError(f"{poses.shape[1]} frames is not a multiple of {self.cfg.downsample}")
-        return torch.stack([h.encoder(self._frames_in(poses, h)).transpose(1, 2) for h in self.halves], dim=2)
+        return torch.stack([h.encoder(poses[:, :, h.joints].flatten(2)) for h in self.halves], dim=2)
 
     def quantize(self, latents: torch.Tensor) -> torch.Tensor:
         """Nearest-code indices (B, N, 2) of latents (B, N, 2, C), residual level by level."""
@@ -285,8 +316,7 @@ class PoseVQVAE(nn.Module):
         b, n = vectors.shape[:2]
         out = vectors.new_zeros(b, n * self.cfg.downsample, MODEL_ROWS, 3)
         for i, h in enumerate(self.halves):
-            y = h.decoder(vectors[:, :, i].transpose(1, 2))  # (B, 3J, T)
-            out[:, :, h.joints] = y.transpose(1, 2).reshape(b, -1, len(h.joints), 3)
+            out[:, :, h.joints] = h.decoder(vectors[:, :, i]).unflatten(2, (len(h.joints), 3))
         return out
 
     def forward(self, poses: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:

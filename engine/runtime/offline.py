@@ -78,6 +78,7 @@ def run_engine(
     music_p = None
     if music is not None:
         music_p = np.concatenate([music, np.repeat(music[-1:], pad, axis=0)]) if pad else music
+    engine.encode_ahead(lead_p)  # the lead is all here: its units' codes in a few batched calls
     results = []
     for k in range(n_units):
         sl = slice(k * f, (k + 1) * f)

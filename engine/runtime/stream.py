@@ -168,6 +168,7 @@ class StreamEngine:
         self.dancers = [Dancer(self.seeds[i], lams[i], w) for i in range(self.partners)]
         self.lead_gen = torch.Generator(device="cpu").manual_seed(self.seed)  # the dpgd forecaster's
         self.lead_frames: deque[np.ndarray] = deque(maxlen=w * f + 1)  # +1: the oldest frame's step
+        self._recorded: deque[tuple[np.ndarray, torch.Tensor, np.ndarray]] = deque()  # `encode_ahead`
         self.lead_codes: deque[torch.Tensor] = deque(maxlen=w)  # (2,) code indices per unit
         self.music: deque[np.ndarray | None] = deque(maxlen=w)
         together = self.together and self.partners > 1
@@ -373,10 +374,50 @@ class StreamEngine:
     def _encode_lead(self, lead_unit: np.ndarray) -> tuple[torch.Tensor, np.ndarray]:
         """The lead unit's codes (2,) and its model frames (8, 25, 3) as an aligned partner copies them."""
         self.lead_frames.extend(lead_unit)
-        frames = np.stack(self.lead_frames)
-        window = self.model.lead_as_partner(frames)[len(frames) % self.cfg.unit_frames :]
+        if self._recorded:  # encoded ahead (`encode_ahead`): used while the lead is the one expected
+            expected, idx, frames = self._recorded.popleft()
+            if np.array_equal(expected, lead_unit):
+                return idx, frames
+            self._recorded.clear()
+        window = self._lead_window_frames(np.stack(self.lead_frames))
         idx = self.kernels.encode(torch.as_tensor(window[None], dtype=torch.float32, device=self.device))
         return idx[0, -1].to(self.device), window[-self.cfg.unit_frames :]
+
+    def _lead_window_frames(self, frames: np.ndarray) -> np.ndarray:
+        """Model frames of the lead's window (whole units) from its world frames so far (and the
+        one before the window, which gives the first frame's step)."""
+        return self.model.lead_as_partner(frames)[len(frames) % self.cfg.unit_frames :]
+
+    @torch.no_grad()
+    def encode_ahead(self, lead: np.ndarray, batch: int = 64) -> None:
+        """Encode a recorded lead's units (T, 24, 3), T whole units, before stepping through them:
+        each unit's window as the stream would, `batch` windows per model call instead of one.
+        Offline only: every unit's codes are those of the stream to float rounding (a batched
+        convolution may sum in another order; on the CMU takes no code differs). `step` uses
+        them while its lead units are these, in order, from the engine's current state."""
+        f, keep = self.cfg.unit_frames, self.lead_frames.maxlen
+        history = np.stack(self.lead_frames) if self.lead_frames else np.zeros((0, 24, 3), np.float32)
+        start = len(history)
+        frames = np.concatenate([history, np.asarray(lead, dtype=np.float32)])
+        windows = [
+            self._lead_window_frames(frames[max(0, end - keep) : end])
+            for end in range(start + f, len(frames) + 1, f)
+        ]
+        codes: list[torch.Tensor] = []
+        for i in range(0, len(windows), batch):
+            chunk = windows[i : i + batch]
+            by_length: dict[int, list[int]] = {}
+            for j, w in enumerate(chunk):
+                by_length.setdefault(len(w), []).append(j)
+            out: list[torch.Tensor | None] = [None] * len(chunk)
+            for js in by_length.values():
+                x = torch.as_tensor(np.stack([chunk[j] for j in js]), dtype=torch.float32, device=self.device)
+                idx = self.model.encode(x)[:, -1]  # (B, 2)
+                for j, row in zip(js, idx, strict=True):
+                    out[j] = row
+            codes += out
+        units = np.asarray(lead, dtype=np.float32).reshape(-1, f, 24, 3)
+        self._recorded = deque((u, c, w[-f:]) for u, c, w in zip(units, codes, windows, strict=True))
 
     def _window(self, dancers: list[Dancer]) -> Window:
         """The sliding window's inputs for these partners' newest unit, and their noise for it.
