@@ -38,6 +38,7 @@ Definitions (all at the model frame rate, on whole takes cut to `max_frames`):
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 
@@ -190,6 +191,8 @@ class Runner:
         self._nn = NearestNeighbour.fit(train, self.unit) if "nn_retrieval" in cfg.methods else None
         self._walk_codes = used_codes(model, train) if "random_walk" in cfg.methods else None
         self._cache: dict[tuple, list] = {}  # (method, seed) or (method, lambda, seed) -> partners
+        self.partner_s = 0.0  # seconds of partner motion the model methods generated
+        self.generation_s = 0.0  # and the wall time it took
 
     def seeds(self, method: str) -> list[int]:
         n = 1 if method in DETERMINISTIC else self.cfg.samples
@@ -227,7 +230,10 @@ class Runner:
                 engine = AblationEngine(
                     self.model, self.cfg.controls, without=method.removeprefix("no_"), **kw
                 )
+            started = time.perf_counter()
             _, _, results = offline.run_engine(engine, take.lead, take.music)
+            self.generation_s += time.perf_counter() - started
+            self.partner_s += len(pairs) * len(take.lead) / self.model.cfg.fps
             n, f = len(take.lead), self.unit
             for i in range(len(pairs)):
                 units = [r.members[i] for r in results]
@@ -474,7 +480,17 @@ def evaluate(
         for (method, lam), samples in outputs.items()
         if abs(lam - cfg.table_lambda) < 1e-9
     }
-    return {"settings": _settings(model, takes, cfg), "runs": runs, "profiles": profiles}
+    generation = {
+        "partner_s": runner.partner_s,
+        "wall_s": runner.generation_s,
+        "realtime_factor": runner.partner_s / runner.generation_s if runner.generation_s else math.nan,
+    }
+    return {
+        "settings": _settings(model, takes, cfg),
+        "runs": runs,
+        "profiles": profiles,
+        "generation": generation,  # the model methods' partners: seconds of motion per second
+    }
 
 
 def _settings(model: DanyModel, takes: Sequence[Take], cfg: EvalConfig) -> dict:

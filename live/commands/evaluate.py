@@ -268,6 +268,12 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(str(exc)) from exc
     finally:
         bar.close()
+    gen = results["generation"]
+    if gen["wall_s"] > 0:
+        print(
+            f"generated {gen['partner_s']:.0f} s of partners (DanY and ablations, every lambda and seed) "
+            f"in {gen['wall_s']:.1f} s: {gen['realtime_factor']:.0f}x real time"
+        )
     if args.music is not None or own_music:
         print("music study: the partner's beats against the music's, a shifted null, and without music")
         results["music"] = _music_study(args, model, test, train, cfg)
