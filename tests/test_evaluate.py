@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import cmu_take
 
 from dany.engine.evaluation.baselines import (
     AblationEngine,
@@ -110,6 +111,23 @@ def test_report_has_the_three_tables_and_plots(evaluated):
     assert (evaluated / "lambda_mfid.png").read_bytes()[:4] == b"\x89PNG"
 
 
+def test_seeds_of_the_shipped_model_dance_differently_and_copying_does_not():
+    """GenDiv: the tiny test model collapses to a code or two, so its seeds dance alike; the
+    shipped model's do not."""
+    from dany.engine.evaluation.evaluate import EvalConfig, evaluate
+
+    model = DanyModel.load()
+    take = cmu_take("take_10", 240)
+    cfg = EvalConfig(lambdas=(0.5,), samples=2, methods=("dany", "copy_lead", "real_partner"))
+    results = evaluate(model, [take], [cmu_take("take_05", 240)], cfg)
+    assert find_run(results, "dany", 0.5)["metrics"]["gen_div"] > 1.0
+    assert find_run(results, "copy_lead", 0.5)["metrics"]["gen_div"] == 0.0
+    assert results["generation"]["partner_s"] == pytest.approx(
+        2 * 2 * 240 / 30
+    )  # lambda 0.5 and 0.6, 2 seeds
+    assert results["generation"]["realtime_factor"] > 0
+
+
 def test_known_answers(evaluated):
     results = json.loads((evaluated / "metrics.json").read_text())
     copy1 = find_run(results, "copy_lead", 1.0)["metrics"]
@@ -120,7 +138,6 @@ def test_known_answers(evaluated):
     assert find_run(results, "copy_lead", 0.0)["metrics"]["aligned_error_mm"] is None  # no aligned frames
     assert abs(real["fid_k"]) < 1e-6 and abs(real["fid_cd"]) < 1e-6 and abs(real["mfid"]) < 1e-6
     assert find_run(results, "copy_lead", 0.5)["metrics"]["gen_div"] == 0.0
-    assert find_run(results, "dany", 0.5)["metrics"]["gen_div"] > 0.0  # seeds differ
     for run in (copy1, walk1, real):  # the partner-quality metrics are defined on every run
         assert 0.0 <= run["torso_overlap"] <= 1.0 and run["min_gap_m"] >= 0.0 and run["couple_distance"] > 0.0
         assert 0.0 <= run["facing_deg"] <= 180.0 and run["accel_p99"] > 0.0 and run["jump_p999_m"] > 0.0

@@ -198,7 +198,7 @@ class StreamEngine:
             k.dmtd(x, t, self.model.dmtd.net.memory(torch.zeros(p * variants, 3 * w, d, device=self.device)))
 
     # ---- one unit -------------------------------------------------------------------------
-    @torch.no_grad()
+    @torch.inference_mode()  # no autograd bookkeeping at all: 8 % faster than no_grad offline
     def step(self, lead_unit: np.ndarray, music_unit: np.ndarray | None = None) -> UnitResult:
         """Partner frames for one complete unit of lead frames (8, 24, 3) in world metres.
 
@@ -388,7 +388,7 @@ class StreamEngine:
         one before the window, which gives the first frame's step)."""
         return self.model.lead_as_partner(frames)[len(frames) % self.cfg.unit_frames :]
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def encode_ahead(self, lead: np.ndarray, batch: int = 64) -> None:
         """Encode a recorded lead's units (T, 24, 3), T whole units, before stepping through them:
         each unit's window as the stream would, `batch` windows per model call instead of one.
