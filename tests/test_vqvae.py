@@ -56,7 +56,7 @@ def test_shapes_from_poses_to_codes_and_back():
         recon = model.decode(vectors)
     assert latents.shape == (3, 6, 2, 16)
     assert idx.shape == (3, 6, 2) and idx.dtype == torch.long
-    assert int(idx.min()) >= 0 and int(idx.max()) < 32 * 32  # one index per level, packed base K
+    assert int(idx.min()) >= 0 and int(idx.max()) < 32**TINY.levels  # one index per level, packed base K
     assert vectors.shape == (3, 6, 2, 16)
     assert recon.shape == (3, 48, MODEL_ROWS, 3)
 
@@ -72,7 +72,7 @@ def test_single_codebook_vectors_are_their_own_nearest_codes():
 def test_residual_levels_quantise_what_the_first_codebook_leaves():
     """Coarse codes in the first codebook, fine ones in the second: a latent that is a coarse
     plus a fine code is found exactly, where the first codebook alone misses by the fine part."""
-    half = make_vqvae().upper
+    half = make_vqvae(cfg=replace(TINY, levels=2)).upper
     coarse = torch.eye(16) * 3.0  # 16 far-apart codes; the book's other 16 lie far away
     fine = torch.randn(32, 16, generator=torch.Generator().manual_seed(4)) * 0.1
     half.codebook.embedding.data = torch.cat([coarse, 100 + torch.zeros(16, 16)])

@@ -20,7 +20,7 @@ from dany.engine.motion.skeleton import LOWER_BODY, UPPER_BODY
 @dataclass(frozen=True)
 class VQVAEConfig:
     codebook_size: int = 128  # K per codebook: few enough that a few minutes of dance use most of them
-    levels: int = 2  # residual quantisation: each further codebook quantises what the ones before left
+    levels: int = 3  # residual quantisation: each further codebook quantises what the ones before left
     code_dim: int = 64  # C
     hidden: int = 128
     res_blocks: int = 2  # dilated residual blocks per scale

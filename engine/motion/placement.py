@@ -60,6 +60,11 @@ class Placement:
 
 
 TROUPE_GAP = 0.5  # m: the closest two partners' torsos come (horizontal), side by side with room
+# s: how fast the partner's facing is pulled towards the lead. Chosen on training takes (05, 11, 02;
+# 2 seeds) for the three-codebook model, whose own turns are livelier: at lambda 0.5 / 0 it faced
+# the lead within 39 / 80 degrees at 0.6 s, 32 / 69 at 0.4, 27 / 60 at 0.25 (the real follower:
+# 22), but at 0.25 the couple stood closer (0.39 statures at lambda 0 against 0.46 at 0.4; real 0.52)
+TURN_TIME_S = 0.4
 
 
 class HeadingFilter:
@@ -217,7 +222,7 @@ class Placer:
         fps: float,
         *,
         slot: float = 0.0,
-        turn_time_s: float = 0.6,
+        turn_time_s: float = TURN_TIME_S,
         free_bearing: float = 0.5,
     ) -> None:
         self.placement = placement
