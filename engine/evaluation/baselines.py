@@ -34,22 +34,25 @@ from dany.engine.runtime.controls import Controls
 from dany.engine.runtime.stream import StreamEngine, Window
 
 
-def place(model: DanyModel, poses: np.ndarray, lead: np.ndarray, *, unit: int | None = None) -> np.ndarray:
+def place(
+    model: DanyModel, poses: np.ndarray, lead: np.ndarray, *, unit: int | None = None, lock_feet: bool = True
+) -> np.ndarray:
     """Model frames (T, 25, 3) stood where the stream engine stands the partner for this lead.
 
     The engine's own Placer. With `unit` (units cut from different sequences), the frames
     are first joined by `SeamBlender` at every unit seam, in the model frame, so the
-    placement plants the feet of the joined motion.
+    placement plants the feet of the joined motion. `lock_feet=False`: the pose exactly as
+    given (the lead's own motion), no foot lock.
     """
     if unit is not None:
         blender = SeamBlender()
         poses = np.concatenate([blender(poses[k : k + unit]) for k in range(0, len(poses), unit)])
-    return Placer(model.placement, model.cfg.fps)(poses, lead)
+    return Placer(model.placement, model.cfg.fps, lock_feet=lock_feet)(poses, lead)
 
 
 def lead_target(model: DanyModel, lead: np.ndarray) -> np.ndarray:
     """What a partner copying the lead exactly looks like: the lead's aligned-partner pose, placed."""
-    return place(model, model.lead_as_partner(lead), lead)
+    return place(model, model.lead_as_partner(lead), lead, lock_feet=False)
 
 
 def copy_lead(model: DanyModel, lead: np.ndarray) -> np.ndarray:
@@ -68,7 +71,7 @@ def mirror_lead(model: DanyModel, lead: np.ndarray) -> np.ndarray:
     the way the lead faces, so the placement turns it towards the lead like a copy.
     """
     poses = turn_root_motion(to_model(mirror(lead), model.cfg.fps), -model.placement.relative_heading)
-    return place(model, poses, lead)
+    return place(model, poses, lead, lock_feet=False)
 
 
 @dataclass

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dany.engine.motion.footlock import FootLock
 from dany.engine.motion.pose import root_xz, to_world, turn, velocity
 from dany.engine.motion.skeleton import FEET, PELVIS, TORSO, heading, torso_xz
 from dany.engine.motion.take import Take
@@ -224,6 +225,7 @@ class Placer:
         slot: float = 0.0,
         turn_time_s: float = TURN_TIME_S,
         free_bearing: float = 0.5,
+        lock_feet: bool = True,
     ) -> None:
         self.placement = placement
         self.fps = fps
@@ -232,6 +234,9 @@ class Placer:
         self.free_bearing = free_bearing
         self.heading = HeadingFilter(placement.heading_smoothing_s, fps)
         self.planter = FootPlanter(fps)
+        # every touching foot pinned after the root is placed; off for the lead's own motion placed
+        # as a partner (copy and mirror references), whose feet are real
+        self.lock = FootLock(fps) if lock_feet else None
         self.facing: float | None = None
 
     def _goal(self, lead_root: tuple[float, float], offset: tuple[float, float], root) -> tuple[float, float]:
@@ -292,7 +297,12 @@ class Placer:
             self.step(f, a, m)
             for f, a, m in zip(frames, turn(frames, self.fps).tolist(), lead_marks(lead), strict=True)
         ]
-        return _world(frames, placed)
+        return self.world(frames, placed)
+
+    def world(self, frames: np.ndarray, placed: list[tuple[tuple[float, float], float]]) -> np.ndarray:
+        """World joints (T, 24, 3) of model frames (T, 25, 3) at their placed (root, facing)s, feet pinned."""
+        world = _world(frames, placed)
+        return world if self.lock is None else np.stack([self.lock(pose) for pose in world])
 
 
 @dataclass(frozen=True)
@@ -362,4 +372,6 @@ class Floor:
                     if j != i and p.planter.torso is not None
                 ]
                 placed[i].append(placer.step(frames[i, t], turns[i][t], marks, others))
-        return np.stack([_world(f, placed_i) for f, placed_i in zip(frames, placed, strict=True)])
+        return np.stack(
+            [p.world(f, placed_i) for p, f, placed_i in zip(self.placers, frames, placed, strict=True)]
+        )
