@@ -404,7 +404,7 @@ class LiveSession:
         if ahead is None:
             return None
         if unit.index + self._shift != ahead.index:  # the lead went elsewhere (a rest): as carried on
-            self._record_carried_on(ahead, settled)
+            self._record_carried_on(ahead, stepped=settled is not None)
             return None
         if settled is None:
             settled = self.engine.settle(unit.joints)
@@ -478,11 +478,12 @@ class LiveSession:
                 log.exception("observer failed")
         return record
 
-    def _record_carried_on(self, ahead: UnitResult, settled: UnitResult | None = None) -> None:
-        """Record a unit sent ahead whose lead never came: with the lead carried on from its last pose
-        (`settled`: placed against another lead already, by a step; it went out as first made)."""
+    def _record_carried_on(self, ahead: UnitResult, stepped: bool = False) -> None:
+        """Record a unit sent ahead whose lead never came: with the lead carried on from its last pose,
+        and placed against it (`stepped`: a step for another lead has settled it already, and made
+        the next unit ahead; it is recorded as it went out)."""
         lead = self.engine.extrapolate(ahead.lead)
-        if settled is None:
+        if not stepped:
             ahead = _placed(ahead, self.engine.settle(lead))
         self._record(replace(ahead, lead=lead, held=np.ones(len(lead), bool)))
 

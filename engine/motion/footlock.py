@@ -15,10 +15,30 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Iterable
 
 import numpy as np
 
 LEGS = ((1, 4, 7, 10), (2, 5, 8, 11))  # (hip, knee, ankle, toe): left, right (SMPL-24)
+CONTACT_HEIGHT_M = 0.04  # a foot joint this close above the recent floor touches it
+FLOOR_WINDOW_S = 2.0  # the recent floor: the lowest foot height over this long
+
+
+class FloorLevel:
+    """Where the feet touch, judged from the feet alone: foot joints sit above the floor by a
+    skeleton-dependent amount (ankle and toe markers), so the floor is the lowest foot height of
+    the last `window_s`, and a joint touches within `contact_height` of it."""
+
+    def __init__(
+        self, fps: float, contact_height: float = CONTACT_HEIGHT_M, window_s: float = FLOOR_WINDOW_S
+    ) -> None:
+        self.contact_height = contact_height
+        self.lows: deque[float] = deque(maxlen=max(1, round(window_s * fps)))
+
+    def touch_below(self, heights: Iterable[float]) -> float:
+        """After one more frame's foot joint heights: the height under which a joint touches."""
+        self.lows.append(min(heights))
+        return min(self.lows) + self.contact_height
 
 
 def _sub(a: list[float], b: list[float]) -> list[float]:
@@ -60,15 +80,14 @@ class FootLock:
         self,
         fps: float,
         *,
-        contact_height: float = 0.04,
-        floor_window_s: float = 2.0,
+        contact_height: float = CONTACT_HEIGHT_M,
+        floor_window_s: float = FLOOR_WINDOW_S,
         max_offset: float = 0.12,
         release_frames: int = 4,
     ) -> None:
-        self.contact_height = contact_height
+        self.floor = FloorLevel(fps, contact_height, floor_window_s)
         self.max_offset = max_offset
         self.release_frames = release_frames
-        self.lows: deque[float] = deque(maxlen=max(1, round(floor_window_s * fps)))
         self.anchor: list[tuple[float, float] | None] = [None, None]  # per leg: the pinned ankle's (x, z)
         self.offset = [(0.0, 0.0), (0.0, 0.0)]  # per leg: what was added to the ankle's (x, z) last frame
         self.fading = [0, 0]  # frames of fade left after a release
@@ -76,8 +95,7 @@ class FootLock:
     def __call__(self, joints: np.ndarray) -> np.ndarray:
         """The frame (24, 3) with its touching feet pinned."""
         p = joints.tolist()
-        self.lows.append(min(p[j][1] for leg in LEGS for j in leg[2:]))
-        floor = min(self.lows) + self.contact_height
+        floor = self.floor.touch_below(p[j][1] for leg in LEGS for j in leg[2:])
         changed = False
         for i, (hip, knee, ankle, toe) in enumerate(LEGS):
             touching = min(p[ankle][1], p[toe][1]) < floor

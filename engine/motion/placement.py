@@ -12,14 +12,13 @@ inside the lead.
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from dany.engine.motion.footlock import FootLock
-from dany.engine.motion.pose import root_xz, to_world, turn, velocity
+from dany.engine.motion.footlock import CONTACT_HEIGHT_M, FLOOR_WINDOW_S, FloorLevel, FootLock
+from dany.engine.motion.pose import root_xz, to_world, turn, velocity, wrap
 from dany.engine.motion.skeleton import FEET, PELVIS, TORSO, heading, torso_xz
 from dany.engine.motion.take import Take
 
@@ -52,12 +51,10 @@ class Placement:
         distance = float(np.median(np.linalg.norm(off, axis=-1)))
         return cls(float(np.median(lateral)), float(np.median(forward)), rel, min_gap=gap, distance=distance)
 
-    def offset_world(self, lead_heading: np.ndarray) -> np.ndarray:
-        """Partner pelvis offset (..., 2) as world (x, z) for the lead heading(s)."""
-        h = np.asarray(lead_heading, dtype=np.float64)
-        x = self.lateral * np.cos(h) + self.forward * np.sin(h)
-        z = -self.lateral * np.sin(h) + self.forward * np.cos(h)
-        return np.stack([x, z], axis=-1)
+    def offset_world(self, lead_heading: float) -> tuple[float, float]:
+        """Partner pelvis offset as world (x, z) for a lead heading (radians)."""
+        c, s = math.cos(lead_heading), math.sin(lead_heading)
+        return self.lateral * c + self.forward * s, -self.lateral * s + self.forward * c
 
 
 TROUPE_GAP = 0.5  # m: the closest two partners' torsos come (horizontal), side by side with room
@@ -81,17 +78,6 @@ class HeadingFilter:
         self.state = z if self.state is None else self.keep * self.state + (1 - self.keep) * z
         return math.atan2(self.state.imag, self.state.real)
 
-    def __call__(self, headings: np.ndarray) -> np.ndarray:
-        return np.array([self.step(float(h)) for h in headings])
-
-    def reset(self) -> None:
-        self.state = None
-
-
-def _wrap(angle: float) -> float:
-    """An angle (radians) wrapped to [-pi, pi), as `pose.wrap`."""
-    return (angle + math.pi) % (2 * math.pi) - math.pi
-
 
 def _gain(time_s: float, fps: float) -> float:
     """Per-frame share of an error closed by a first-order pull with this time constant."""
@@ -112,18 +98,17 @@ class FootPlanter:
         self,
         fps: float,
         *,
-        contact_height: float = 0.04,  # above the recent floor
-        floor_window_s: float = 2.0,
+        contact_height: float = CONTACT_HEIGHT_M,
+        floor_window_s: float = FLOOR_WINDOW_S,
         planted_time_s: float = 3.0,
         swing_time_s: float = 1.0,
         feet: tuple[int, ...] = FEET,
     ) -> None:
         self.fps = fps
-        self.contact_height = contact_height
+        self.contact_height, self.floor_window_s = contact_height, floor_window_s
         self.planted_gain = _gain(planted_time_s, fps)
         self.swing_gain = _gain(swing_time_s, fps)
         self.feet = list(feet)
-        self.floor_frames = max(1, round(floor_window_s * fps))
         self.reset()
 
     def reset(self) -> None:
@@ -131,7 +116,7 @@ class FootPlanter:
         self.torso: np.ndarray | None = None  # the torso's floor position (2,) after the last step
         self.support: int | None = None  # index into feet of the planted joint
         self.support_xz: np.ndarray | None = None
-        self.lows: deque[float] = deque(maxlen=self.floor_frames)
+        self.floor = FloorLevel(self.fps, self.contact_height, self.floor_window_s)
 
     def step(
         self,
@@ -150,10 +135,7 @@ class FootPlanter:
         gx, gz = float(goal[0]), float(goal[1])
         feet = [(c * p[j][0] + s * p[j][2], -s * p[j][0] + c * p[j][2]) for j in self.feet]  # world axes
         height = [p[j][1] + p[PELVIS][1] for j in self.feet]  # world heights of the foot joints
-        # Foot joints sit above the floor by a skeleton-dependent amount (ankle and toe markers),
-        # so contact is judged against the lowest foot height of the last few seconds.
-        self.lows.append(min(height))
-        floor = min(self.lows) + self.contact_height
+        floor = self.floor.touch_below(height)
         touching = [h < floor for h in height]
         # Keep the planted joint while it touches (hysteresis), else plant the lowest touching one.
         support = self.support if self.support is not None and touching[self.support] else None
@@ -265,7 +247,7 @@ class Placer:
         if self.facing is None:
             return g
         f = self.facing + turned
-        return _wrap(f + self.turn_gain * _wrap(g - f))
+        return wrap(f + self.turn_gain * wrap(g - f))
 
     def step(
         self,
@@ -278,18 +260,12 @@ class Placer:
         the same instant: its pelvis floor position (x, z) and facing, clear of the lead and of
         `keep_out` ((point, gap) pairs). The torso's floor position is then `planter.torso`."""
         lead_h = self.heading.step(lead.heading)
-        h = lead_h + self.slot
         pl = self.placement
-        c, s = math.cos(h), math.sin(h)
-        offset = (pl.lateral * c + pl.forward * s, -pl.lateral * s + pl.forward * c)  # Placement.offset_world
+        offset = pl.offset_world(lead_h + self.slot)
         self.facing = self._facing(turned, lead.root, lead_h + pl.relative_heading, self.planter.root)
         goal = self._goal(lead.root, offset, self.planter.root)
         away = [*keep_out, (lead.torso, pl.min_gap)]  # the lead's last: it holds
         return self.planter.step(frame, goal, self.facing, away), self.facing
-
-    def place(self, frame: np.ndarray, lead: np.ndarray) -> np.ndarray:
-        """World joints (24, 3) of the next model frame (25, 3) beside the lead frame (24, 3) of its instant."""
-        return self(frame[None], lead[None])[0]
 
     def __call__(self, frames: np.ndarray, lead: np.ndarray) -> np.ndarray:
         """World joints (T, 24, 3) for model frames (T, 25, 3) beside lead world joints (T, 24, 3)."""

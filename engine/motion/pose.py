@@ -26,9 +26,9 @@ MODEL_ROWS = 25
 YAW_SCALE = 0.2  # rad/s -> model units, so a fast spin (10 rad/s) is about as big as a limb
 
 
-def wrap(angle: np.ndarray) -> np.ndarray:
-    """Angles (radians) wrapped to [-pi, pi)."""
-    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
+def wrap(angle: np.ndarray | float) -> np.ndarray | float:
+    """Angles (radians) wrapped to [-pi, pi): an array for an array, a float for a float."""
+    return (angle + np.pi) % (2 * np.pi) - np.pi
 
 
 def to_model(joints: np.ndarray, fps: float = 30.0) -> np.ndarray:

@@ -50,7 +50,6 @@ class Dancer:
         self.tokens: deque[torch.Tensor] = deque(maxlen=window_units)  # (2, C) normalised, per unit
         self.vectors: deque[torch.Tensor] = deque(maxlen=window_units)  # (2, C) code vectors
         self.aligned: deque[bool] = deque(maxlen=window_units)
-        self.codes: tuple[int, int] | None = None  # the newest unit's (upper, lower) code indices
         self.join = SeamBlender(weight=ENGINE_JOIN)
 
     def lam_for(self, ctl: Controls) -> float:
@@ -234,26 +233,19 @@ class StreamEngine:
             self.lead_codes[-1], self.music[-1] = lead_idx, music
             self._ahead = None
         else:
-            self.lead_codes.append(lead_idx)
-            self.music.append(music)
-            for dancer in self.dancers:
-                dancer.next_aligned(ctl)
-            frames = self._partner_frames(ctl, steps)
-            result = self._result(ctl, steps, mode, self.floor(frames, lead_unit), lead_idx, started)
+            frames, idx = self._make_unit(lead_idx, music, ctl, steps)
+            result = self._result(ctl, steps, mode, self.floor(frames, lead_unit), idx, lead_idx, started)
             if not self.forecast:
                 return result
             self.opening = result
             started = time.perf_counter()
 
         # Forecast: the lead's next codes, then the partner for them (see docs/design.md, Forecast).
-        self.lead_codes.append(self._forecast_lead(ctl))
-        self.music.append(music)  # the music of the unit to come is not here yet: the last unit's
-        for dancer in self.dancers:
-            dancer.next_aligned(ctl)
+        # The music of the unit to come is not here yet: it gets the last unit's.
+        frames, idx = self._make_unit(self._forecast_lead(ctl), music, ctl, steps)
         self._ahead = self._decode_lead_newest()
-        frames = self._partner_frames(ctl, steps)
         guessed = copy.deepcopy(self.floor)(frames, self.extrapolate(lead_unit))  # the real one stays put
-        result = self._result(ctl, steps, mode, guessed, lead_idx, started)
+        result = self._result(ctl, steps, mode, guessed, idx, lead_idx, started)
         result = replace(result, forecast=True, forecast_error_mm=error_mm)
         self._coming = Coming(result, frames)
         return result
@@ -286,15 +278,31 @@ class StreamEngine:
         coming, self._coming = self._coming, None
         if coming is None:
             return None
-        for pose in np.asarray(lead_unit, dtype=np.float32)[len(coming.placed) :]:
-            coming.placed.append(self.floor.frame(coming.frames[:, len(coming.placed)], pose))
-        placed = np.stack(coming.placed, axis=1)  # (P, f, 24, 3)
+        n = len(coming.placed)
+        rest = self.floor(
+            coming.frames[:, n:], np.asarray(lead_unit, dtype=np.float32)[n:]
+        )  # causal: as frame by frame
+        placed = (
+            np.concatenate([np.stack(coming.placed, axis=1), rest], axis=1) if n else rest
+        )  # (P, f, 24, 3)
         result = coming.result
         troupe = tuple(replace(m, partner=p) for m, p in zip(result.troupe, placed[1:], strict=True))
         return replace(result, partner=placed[0], troupe=troupe)
 
-    def _partner_frames(self, ctl: Controls, steps: int) -> np.ndarray:
-        """Generate and snap the window's newest unit for every partner; its model frames (P, f, 25, 3)."""
+    def _make_unit(
+        self, lead_idx: torch.Tensor, music: np.ndarray | None, ctl: Controls, steps: int
+    ) -> tuple[np.ndarray, torch.Tensor]:
+        """The window's next unit: the lead's codes for it (as danced or as forecast) and its music
+        join the window, each partner takes its lambda decision, and every partner's unit is made."""
+        self.lead_codes.append(lead_idx)
+        self.music.append(music)
+        for dancer in self.dancers:
+            dancer.next_aligned(ctl)
+        return self._partner_frames(ctl, steps)
+
+    def _partner_frames(self, ctl: Controls, steps: int) -> tuple[np.ndarray, torch.Tensor]:
+        """Generate and snap the window's newest unit for every partner: its model frames
+        (P, f, 25, 3) and code indices (P, 2)."""
         tokens, pinned = self._generate(ctl, steps)  # (P, 2, C) normalised tokens of the new unit
         vectors = self.model.vectors(tokens)  # (P, 1, 2, C): a one-unit window each
         idx = self.model.vqvae.quantize(vectors)[:, 0]  # (P, 2) nearest codes
@@ -304,15 +312,14 @@ class StreamEngine:
         for p, dancer in enumerate(self.dancers):
             dancer.vectors.append(snapped[p])
             dancer.tokens.append(normalised[p])
-            dancer.codes = (int(idx[p, 0]), int(idx[p, 1]))
-        return self._decode()
+        return self._decode(), idx
 
-    def _result(self, ctl, steps, mode, placed, lead_idx, started) -> UnitResult:
-        """The unit's record: every partner's placed frames (P, f, 24, 3), the codes and timing."""
+    def _result(self, ctl, steps, mode, placed, idx, lead_idx, started) -> UnitResult:
+        """The unit's record: every partner's placed frames (P, f, 24, 3) and codes (P, 2), the timing."""
         compute_ms = 1000.0 * (time.perf_counter() - started)
         self._adapt(compute_ms, ctl.steps, steps)
         members = [
-            Member(placed[p], bool(d.aligned[-1]), d.lam_for(ctl), d.codes)
+            Member(placed[p], bool(d.aligned[-1]), d.lam_for(ctl), (int(idx[p, 0]), int(idx[p, 1])))
             for p, d in enumerate(self.dancers)
         ]
         first = members[0]
