@@ -54,7 +54,7 @@ def test_engine_batched_guidance_equals_sequential():
     )
     outs = {}
     for batched in (True, False):
-        engine = StreamEngine(model, Controls(lam=0.5), seed=3, batch_guidance=batched)
+        engine = StreamEngine(model, Controls(lam=0.5, candidates=1), seed=3, batch_guidance=batched)
         outs[batched] = [engine.step(lead[k : k + f], music[k : k + f]) for k in range(0, units * f, f)]
     own = sum(not r.aligned for r in outs[True])
     assert 0 < own < units

@@ -32,7 +32,8 @@ def test_warm_up_makes_every_graph_a_performance_needs(model, take):
     engine = StreamEngine(model, Controls(lam=0.5), seed=0, traced=True, partners=2)
     engine.warm_up(music=True)
     graphs = {name: len(fn.graphs) for name, fn in engine.kernels._graphs.items()}
-    assert graphs == {"dpgd": 2, "dmtd": 2, "encode": 1, "decode": 1}  # 1 or 2 partners needing the models
+    # 1 or 2 partners needing the models, with 1 or 4 drafts each; the troupe, and 1 or 2 partners' drafts
+    assert graphs == {"dpgd": 4, "dmtd": 4, "encode": 1, "decode": 3}
     run_engine(engine, take.lead, take.music)  # past a full window (4 units), both own and aligned
     assert {name: len(fn.graphs) for name, fn in engine.kernels._graphs.items()} == graphs
 
@@ -49,6 +50,6 @@ def test_warm_up_covers_a_forecasting_troupe_without_guidance(model, take):
     engine = StreamEngine(model, Controls(guidance=False), traced=True, partners=2, forecast=True)
     engine.warm_up(music=True)
     graphs = {name: len(fn.graphs) for name, fn in engine.kernels._graphs.items()}
-    assert graphs["decode"] == 2  # the troupe's windows and the forecast lead's
+    assert graphs["decode"] == 4  # the troupe's windows, 1 or 2 partners' 4 drafts, the forecast lead's
     run_engine(engine, take.lead, take.music)
     assert {name: len(fn.graphs) for name, fn in engine.kernels._graphs.items()} == graphs

@@ -27,14 +27,16 @@ def take():
 
 def test_each_partner_dances_what_it_would_dance_alone(model, take):
     lambdas = [0.2, 0.5, 0.9]
-    _, _, troupe = generate(model, take.lead, take.music, partners=3, lambdas=lambdas, seed=4)
+    one = Controls(candidates=1)  # with several drafts, the one kept depends on where a partner stands
+    _, _, troupe = generate(model, take.lead, take.music, one, partners=3, lambdas=lambdas, seed=4)
     _, _, apart = generate(model, take.lead, take.music, partners=3, lambdas=lambdas, seed=4, together=False)
     for i, lam in enumerate(lambdas):
-        solo, aligned, alone = generate(model, take.lead, take.music, Controls(lam=lam), seed=4 + i)
+        _, _, alone = generate(model, take.lead, take.music, Controls(lam=lam, candidates=1), seed=4 + i)
         member = [r.members[i] for r in troupe]
         assert [m.partner_codes for m in member] == [r.partner_codes for r in alone]
         assert [m.aligned for m in member] == [r.aligned for r in alone]
-        # apart, each is also placed as it is alone: the same frames to float rounding
+        # apart (batched solos, drafts and all), each is placed as it is alone: the same frames
+        solo, _, _ = generate(model, take.lead, take.music, Controls(lam=lam), seed=4 + i)
         placed = np.concatenate([r.members[i].partner for r in apart])[: len(solo)]
         np.testing.assert_allclose(placed, solo, atol=1e-4)
     shares = [np.mean([r.members[i].aligned for r in troupe]) for i in range(3)]

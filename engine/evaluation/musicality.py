@@ -1,6 +1,6 @@
 """Does the partner dance to the music? Beat alignment against the music, a shifted null, and no music.
 
-- Music beats: librosa's offline beat tracker on the recording (`offline_beats`),
+- Music beats: librosa's offline beat tracker on the recording (`takemusic.offline_beats`),
   in frames at the model rate; for takes that carry only features, their beat column.
 - Alignment: Bailando's Beat Align Score of the partner's motion beats against them
   (`beat_align_score`).
@@ -28,15 +28,9 @@ import numpy as np
 
 from dany.engine.evaluation.metrics import beat_align_score
 from dany.engine.evaluation.metrics.beats import motion_beats
+from dany.engine.runtime.rhythm import NULL_SHIFTS
 
-NULL_SHIFTS = (0.25, 0.5, 0.75)  # fractions of a beat
 F1_TOLERANCE_S = 0.07  # mir_eval's beat F-measure window
-
-
-def offline_beats(audio: np.ndarray, sample_rate: int, fps: float) -> np.ndarray:
-    """Beat frame indices (at fps) of a recording by librosa's offline tracker."""
-    _, beats = librosa.beat.beat_track(y=np.asarray(audio, np.float32), sr=sample_rate, units="time")
-    return np.round(np.asarray(beats, np.float64) * fps).astype(int)
 
 
 def beat_period(beats: np.ndarray) -> float:

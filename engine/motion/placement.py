@@ -12,6 +12,7 @@ inside the lead.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -63,6 +64,7 @@ TROUPE_GAP = 0.5  # m: the closest two partners' torsos come (horizontal), side 
 # the lead within 39 / 80 degrees at 0.6 s, 32 / 69 at 0.4, 27 / 60 at 0.25 (the real follower:
 # 22), but at 0.25 the couple stood closer (0.39 statures at lambda 0 against 0.46 at 0.4; real 0.52)
 TURN_TIME_S = 0.4
+RECENT_FRAMES = 16  # world frames a Placer keeps of what it placed (the rhythm scoring's history)
 
 
 class HeadingFilter:
@@ -220,6 +222,7 @@ class Placer:
         # as a partner (copy and mirror references), whose feet are real
         self.lock = FootLock(fps) if lock_feet else None
         self.facing: float | None = None
+        self.recent: deque[np.ndarray] = deque(maxlen=RECENT_FRAMES)  # the last world frames placed
 
     def _goal(self, lead_root: tuple[float, float], offset: tuple[float, float], root) -> tuple[float, float]:
         n = max(1e-6, math.hypot(*offset))
@@ -278,7 +281,10 @@ class Placer:
     def world(self, frames: np.ndarray, placed: list[tuple[tuple[float, float], float]]) -> np.ndarray:
         """World joints (T, 24, 3) of model frames (T, 25, 3) at their placed (root, facing)s, feet pinned."""
         world = _world(frames, placed)
-        return world if self.lock is None else np.stack([self.lock(pose) for pose in world])
+        if self.lock is not None:
+            world = np.stack([self.lock(pose) for pose in world])
+        self.recent.extend(world)
+        return world
 
 
 @dataclass(frozen=True)

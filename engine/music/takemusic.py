@@ -1,15 +1,38 @@
-"""Music features for a take: from an audio file, or a percussion track on the couple's beat."""
+"""Music features for a take: from an audio file, or a percussion track on the couple's beat.
+
+A whole recording is known before the dance starts, so its beat column holds its
+beats as librosa's offline tracker finds them (`recording_features`), not as the
+streaming tracker marks them while listening; every other feature is the streaming
+extractor's. A live sound-card input has only the streaming tracker's beats.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
 
+import librosa
 import numpy as np
 
 from dany.engine.motion.take import Take
 from dany.engine.music.beatgrid import beat_grid, render_percussion
 from dany.engine.music.features import MusicConfig, load_audio, music_features
+from dany.engine.music.layout import BEAT
+
+
+def offline_beats(audio: np.ndarray, sample_rate: int, fps: float) -> np.ndarray:
+    """Beat frame indices (at fps) of a recording by librosa's offline tracker."""
+    _, beats = librosa.beat.beat_track(y=np.asarray(audio, np.float32), sr=sample_rate, units="time")
+    return np.round(np.asarray(beats, np.float64) * fps).astype(int)
+
+
+def recording_features(audio: np.ndarray, config: MusicConfig, n_frames: int) -> np.ndarray:
+    """(n_frames, 419) features of a whole recording, its beat column from the offline tracker."""
+    feats = music_features(audio, config, n_frames=n_frames)
+    beats = offline_beats(audio, config.sample_rate, config.fps)
+    feats[:, BEAT] = 0.0
+    feats[beats[(beats >= 0) & (beats < n_frames)], BEAT] = 1.0
+    return feats
 
 
 def percussion_for(take: Take) -> np.ndarray:
@@ -23,7 +46,7 @@ def features_for(take: Take, audio_file: str | Path | None = None) -> np.ndarray
     """(T, 419) features at the take's frame rate, from audio_file or the derived percussion."""
     cfg = MusicConfig(fps=int(round(take.fps)))
     audio = load_audio(audio_file, cfg.sample_rate) if audio_file else percussion_for(take)
-    return music_features(audio, cfg, n_frames=len(take))
+    return recording_features(audio, cfg, len(take))
 
 
 def attach_music(takes: Sequence[Take]) -> list[Take]:

@@ -73,6 +73,15 @@ KNOBS: tuple[Knob, ...] = (
     Knob("steps", "steps", int, 4, 1, 50, "DMTD DDIM steps per unit: more is finer and slower", live=True),
     Knob("dpgd_steps", "dpgd-steps", int, 2, 1, 50, "DPGD DDIM steps per unit (the paper uses 10 offline)"),
     Knob(
+        "candidates",
+        "candidates",
+        int,
+        4,
+        1,
+        8,
+        "drafts of each unit made with music, the one stepping on its beats kept (1: off)",
+    ),
+    Knob(
         "strength",
         "strength",
         float,
@@ -97,6 +106,7 @@ class Controls:
     chi: float = KNOB["chi"].default
     steps: int = KNOB["steps"].default
     dpgd_steps: int = KNOB["dpgd_steps"].default
+    candidates: int = KNOB["candidates"].default
     strength: float = KNOB["strength"].default
     guidance: bool = True  # False: one joint-condition pass per step instead of four
     pin_aligned: bool = True  # aligned units keep the lead's codes exactly (False: as the paper, guided only)
@@ -104,10 +114,10 @@ class Controls:
     def __post_init__(self) -> None:
         for knob in KNOBS:
             knob.check(getattr(self, knob.field))
-        for f in ("steps", "dpgd_steps"):
+        for f in ("steps", "dpgd_steps", "candidates"):
             object.__setattr__(self, f, int(getattr(self, f)))
 
 
 PAPER_CONTROLS = Controls(
-    steps=50, dpgd_steps=10, strength=1.0, pin_aligned=False
-)  # aligned units guided, not pinned
+    steps=50, dpgd_steps=10, strength=1.0, pin_aligned=False, candidates=1
+)  # aligned units guided, not pinned; one draft per unit

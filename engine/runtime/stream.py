@@ -29,8 +29,10 @@ from dany.engine.motion.blend import ENGINE_JOIN, SeamBlender
 from dany.engine.motion.placement import Floor
 from dany.engine.motion.pose import MODEL_ROWS, ROOT_MOTION, body
 from dany.engine.motion.skeleton import PELVIS
+from dany.engine.music.layout import BEAT
 from dany.engine.runtime.controls import KNOB, MAX_PARTNERS, Controls
 from dany.engine.runtime.kernels import Kernels
+from dany.engine.runtime.rhythm import BeatClock, on_beat
 from dany.engine.runtime.unit import Member, UnitResult
 
 FORECASTERS = ("repeat", "dpgd")  # how a forecasting engine guesses the lead's next unit
@@ -92,7 +94,8 @@ class StreamEngine:
 
     A troupe (partners > 1) shares the lead's encoding and the music, and every model
     pass runs all partners as one batch; each partner keeps its own seed (seed + i, or
-    `seeds`), lambda and history, so partner i of a troupe dances what it would dance alone.
+    `seeds`), lambda and history, so partner i of a troupe dances what it would dance alone
+    (with one draft per unit: of several, the one kept depends on where the partner stands).
     Together, the partners are placed in slots around the lead and kept apart; with
     `together=False` each is placed as if it danced alone (batched solos, for evaluation).
     """
@@ -170,6 +173,8 @@ class StreamEngine:
         self._recorded: deque[tuple[np.ndarray, torch.Tensor, np.ndarray]] = deque()  # `encode_ahead`
         self.lead_codes: deque[torch.Tensor] = deque(maxlen=w)  # (2,) code indices per unit
         self.music: deque[np.ndarray | None] = deque(maxlen=w)
+        self.clock = BeatClock()  # the beats heard so far (docs/design.md, Steps on the beat)
+        self._stepped = 0  # lead units stepped so far
         together = self.together and self.partners > 1
         self.floor = Floor(self.model.placement, self.cfg.fps, self.partners, together=together)
         self.fallback_steps: int | None = None
@@ -187,10 +192,13 @@ class StreamEngine:
         cfg, k = self.cfg, self.kernels
         w, c, d = cfg.window_units, cfg.vqvae.code_dim, cfg.denoiser.dim
         k.encode(torch.zeros(1, w * cfg.unit_frames, MODEL_ROWS, 3, device=self.device))
-        for p in {self.partners, 1} if self.forecast else {self.partners}:  # a forecast decodes the lead too
+        drafts = self.controls.candidates if music else 1
+        batches = {p * d for p in range(1, self.partners + 1) for d in {1, drafts}}  # partners needing the models
+        decodes = {self.partners} | ({p * drafts for p in range(1, self.partners + 1)} if drafts > 1 else set())
+        for p in decodes | ({1} if self.forecast else set()):  # a forecast decodes the lead too
             k.decode(torch.zeros(p, w, 2, c, device=self.device))
         variants = 1 if not self.controls.guidance else 3 if music else 2
-        for p in range(1, self.partners + 1):
+        for p in sorted(batches):
             x = torch.zeros(p, 2 * w, c, device=self.device)
             t = torch.zeros(p, dtype=torch.long, device=self.device)
             k.dpgd(x, t, x, torch.zeros(p, 2 * w, dtype=torch.bool, device=self.device))
@@ -223,6 +231,9 @@ class StreamEngine:
         if self.fallback_steps is not None and self.fallback_steps < steps:
             steps, mode = self.fallback_steps, "fewer-steps"
         music = None if music_unit is None else np.asarray(music_unit, dtype=np.float32)
+        if music is not None:
+            self.clock.hear(music[:, BEAT], start=self._stepped * f)
+        self._stepped += 1
 
         if self.forecast:
             self.settled = self.settle(lead_unit)
@@ -233,7 +244,7 @@ class StreamEngine:
             self.lead_codes[-1], self.music[-1] = lead_idx, music
             self._ahead = None
         else:
-            frames, idx = self._make_unit(lead_idx, music, ctl, steps)
+            frames, idx = self._make_unit(lead_idx, music, ctl, steps, lead_unit)
             result = self._result(ctl, steps, mode, self.floor(frames, lead_unit), idx, lead_idx, started)
             if not self.forecast:
                 return result
@@ -242,9 +253,10 @@ class StreamEngine:
 
         # Forecast: the lead's next codes, then the partner for them (see docs/design.md, Forecast).
         # The music of the unit to come is not here yet: it gets the last unit's.
-        frames, idx = self._make_unit(self._forecast_lead(ctl), music, ctl, steps)
+        guess = self.extrapolate(lead_unit)
+        frames, idx = self._make_unit(self._forecast_lead(ctl), music, ctl, steps, guess)
         self._ahead = self._decode_lead_newest()
-        guessed = copy.deepcopy(self.floor)(frames, self.extrapolate(lead_unit))  # the real one stays put
+        guessed = copy.deepcopy(self.floor)(frames, guess)  # the real one stays put
         result = self._result(ctl, steps, mode, guessed, idx, lead_idx, started)
         result = replace(result, forecast=True, forecast_error_mm=error_mm)
         self._coming = Coming(result, frames)
@@ -290,29 +302,57 @@ class StreamEngine:
         return replace(result, partner=placed[0], troupe=troupe)
 
     def _make_unit(
-        self, lead_idx: torch.Tensor, music: np.ndarray | None, ctl: Controls, steps: int
+        self, lead_idx: torch.Tensor, music: np.ndarray | None, ctl: Controls, steps: int, lead: np.ndarray
     ) -> tuple[np.ndarray, torch.Tensor]:
         """The window's next unit: the lead's codes for it (as danced or as forecast) and its music
-        join the window, each partner takes its lambda decision, and every partner's unit is made."""
+        join the window, each partner takes its lambda decision, and every partner's unit is made
+        (its drafts placed beside `lead`, the lead's world frames of the unit or the guess of them)."""
         self.lead_codes.append(lead_idx)
         self.music.append(music)
         for dancer in self.dancers:
             dancer.next_aligned(ctl)
-        return self._partner_frames(ctl, steps)
+        return self._partner_frames(ctl, steps, lead)
 
-    def _partner_frames(self, ctl: Controls, steps: int) -> tuple[np.ndarray, torch.Tensor]:
+    def _partner_frames(self, ctl: Controls, steps: int, lead: np.ndarray) -> tuple[np.ndarray, torch.Tensor]:
         """Generate and snap the window's newest unit for every partner: its model frames
-        (P, f, 25, 3) and code indices (P, 2)."""
-        tokens, pinned = self._generate(ctl, steps)  # (P, 2, C) normalised tokens of the new unit
-        vectors = self.model.vectors(tokens)  # (P, 1, 2, C): a one-unit window each
-        idx = self.model.vqvae.quantize(vectors)[:, 0]  # (P, 2) nearest codes
-        idx[pinned] = self.lead_codes[-1]  # residual snapping need not give the lead's codes back
-        snapped = self.model.vqvae.codes(idx[:, None])[:, 0]  # (P, 2, C)
-        normalised = self.model.tokens(snapped[:, None])
+        (P, f, 25, 3) and code indices (P, 2). With music whose beats are known, each partner
+        not copying the lead makes `candidates` drafts and keeps the one on the beat (rhythm.py)."""
+        k = self._drafts(ctl)
+        tokens, pinned = self._generate(ctl, steps, k)  # (P k, 2, C) normalised tokens of the new unit
+        vectors = self.model.vectors(tokens)  # (P k, 1, 2, C): a one-unit window each
+        idx = self.model.vqvae.quantize(vectors)[:, 0]  # (P k, 2) nearest codes
+        idx[pinned.repeat_interleave(k)] = self.lead_codes[-1]  # residual snapping need not give them back
+        snapped = self.model.vqvae.codes(idx[:, None])[:, 0]  # (P k, 2, C)
+        rows = torch.arange(self.partners) * k
+        free = [p for p in range(self.partners) if not bool(pinned[p])] if k > 1 else []
+        if free:
+            drafts = self._decode_drafts(snapped, free, k)  # (len(free) k, f, 25, 3)
+            start = self.index * self.cfg.unit_frames
+            for i, p in enumerate(free):
+                placer = self.floor.placers[p]
+                placed = np.stack([self._try(self.dancers[p], placer, d, lead) for d in drafts[i * k : (i + 1) * k]])
+                rows[p] += int(np.argmax(on_beat(np.array(placer.recent), placed, start, self.clock, self.cfg.fps)))
+        normalised = self.model.tokens(snapped[rows][:, None])
         for p, dancer in enumerate(self.dancers):
-            dancer.vectors.append(snapped[p])
+            dancer.vectors.append(snapped[rows[p]])
             dancer.tokens.append(normalised[p])
-        return self._decode(), idx
+        return self._decode(), idx[rows]
+
+    @staticmethod
+    def _try(dancer: Dancer, placer, frames: np.ndarray, lead: np.ndarray) -> np.ndarray:
+        """World joints (f, 24, 3) of a draft's model frames (f, 25, 3) joined and placed as they would
+        be, on copies of the dancer's join and placement (which stay as they are)."""
+        frames = np.array(frames)
+        frames[:, :ROOT_MOTION] = copy.deepcopy(dancer.join)(frames[:, :ROOT_MOTION])
+        return copy.deepcopy(placer)(frames, lead)
+
+    def _drafts(self, ctl: Controls) -> int:
+        """Drafts per partner for the newest unit: `candidates` while the music's beats are known,
+        else one. The same for every partner, and drawn (its noise) whether or not the partner's unit
+        needs them, so a partner's stream does not depend on the others' (batched solos)."""
+        if ctl.candidates == 1 or self.clock.period is None or any(m is None for m in self.music):
+            return 1
+        return ctl.candidates
 
     def _result(self, ctl, steps, mode, placed, idx, lead_idx, started) -> UnitResult:
         """The unit's record: every partner's placed frames (P, f, 24, 3) and codes (P, 2), the timing."""
@@ -426,38 +466,43 @@ class StreamEngine:
         units = np.asarray(lead, dtype=np.float32).reshape(-1, f, 24, 3)
         self._recorded = deque((u, c, w[-f:]) for u, c, w in zip(units, codes, windows, strict=True))
 
-    def _window(self, dancers: list[Dancer]) -> Window:
-        """The sliding window's inputs for these partners' newest unit, and their noise for it.
+    def _window(self, dancers: list[Dancer], drafts: int = 1) -> Window:
+        """The sliding window's inputs for these partners' newest unit, and their noise for it,
+        `drafts` rows per partner (partner-major).
 
         Every partner draws the unit's noise from its own generator, whether or not its
         unit needs the models (see `_generate`): its stream does not depend on the others'.
         """
         n = len(self.lead_codes)
         lead = self._lead_window()  # (1, 2n, C)
-        aligned = torch.tensor([list(d.aligned) for d in dancers], device=self.device)
+        aligned = torch.tensor([list(d.aligned) for d in dancers], device=self.device).repeat_interleave(drafts, 0)
         music = None
         if all(m is not None for m in self.music):
             frames = torch.from_numpy(np.concatenate(list(self.music)))[None].to(self.device)
             music = self.model.music_units(frames)
         zeros = lead.new_zeros(2, lead.shape[-1])
         held = [list(d.tokens)[-(n - 1) :] if n > 1 else [] for d in dancers]  # (2, C) per held unit
-        past = to_tokens(torch.stack([torch.stack([*h, zeros]) for h in held]))
+        past = to_tokens(torch.stack([torch.stack([*h, zeros]) for h in held])).repeat_interleave(drafts, 0)
         noise = torch.stack(
-            [torch.cat([torch.randn(lead.shape, generator=d.gen) for d in dancers]) for _ in range(2)]
+            [
+                torch.cat([torch.randn(lead.shape, generator=d.gen) for d in dancers for _ in range(drafts)])
+                for _ in range(2)
+            ]
         ).to(self.device)
         return Window(n, lead, aligned, music, past, history_mask(n, self.device), noise)
 
-    def _generate(self, ctl: Controls, steps: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """The newest unit's tokens (P, 2, C) for every partner, and which are pinned (P,) bool.
+    def _generate(self, ctl: Controls, steps: int, drafts: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+        """The newest unit's tokens (P drafts, 2, C), `drafts` rows per partner, and which partners
+        are pinned (P,) bool.
 
         An aligned unit with `pin_aligned` is the lead's codes, exactly, whatever the
         models say: it skips them (after drawing its noise, so its stream stays the same).
         """
-        w = self._window(self.dancers)
-        out = newest(w.lead).expand(self.partners, -1, -1).clone()
-        pinned = w.aligned[:, -1] if ctl.pin_aligned else torch.zeros(self.partners, dtype=torch.bool)
+        w = self._window(self.dancers, drafts)
+        out = newest(w.lead).expand(self.partners * drafts, -1, -1).clone()
+        pinned = w.aligned[::drafts, -1] if ctl.pin_aligned else torch.zeros(self.partners, dtype=torch.bool)
         if not bool(pinned.all()):
-            keep = (~pinned).nonzero().squeeze(1)
+            keep = (~pinned.repeat_interleave(drafts)).nonzero().squeeze(1)
             w = replace(w, aligned=w.aligned[keep], past=w.past[keep], noise=w.noise[:, keep])
             out[keep] = newest(self._refine(w, self._prefill(w, ctl), ctl, steps))
         return out, pinned
@@ -553,6 +598,19 @@ class StreamEngine:
         for p, dancer in enumerate(self.dancers):
             poses[p, :, :ROOT_MOTION] = dancer.join(poses[p, :, :ROOT_MOTION])
         return poses
+
+    def _decode_drafts(self, snapped: torch.Tensor, free: list[int], k: int) -> np.ndarray:
+        """Model frames (len(free) k, f, 25, 3) of the k drafts of each partner in `free` (rows of
+        snapped (P k, 2, C)) of the newest unit, each decoded after that partner's history, before the join."""
+        w = self.cfg.window_units
+        vectors = torch.stack(
+            [
+                torch.stack([*list(self.dancers[p].vectors)[-(w - 1) :], snapped[p * k + j]])
+                for p in free
+                for j in range(k)
+            ]
+        )  # (len(free) k, n, 2, C)
+        return self.kernels.decode(vectors)[:, -self.cfg.unit_frames :].cpu().numpy()
 
     def _adapt(self, compute_ms: float, wanted: int, ran: int) -> None:
         """After a unit over the deadline, run fewer steps; earn them back when there is room."""

@@ -177,8 +177,9 @@ def _music_study(
 
     from dany.engine.evaluation.evaluate import music_study
     from dany.engine.evaluation.metrics import beat_frames
-    from dany.engine.evaluation.musicality import beat_f1, offline_beats
-    from dany.engine.music.features import load_audio
+    from dany.engine.evaluation.musicality import beat_f1
+    from dany.engine.music.features import MusicConfig, load_audio, music_features
+    from dany.engine.music.takemusic import offline_beats, recording_features
     from dany.engine.music.layout import BEAT, SAMPLE_RATE
 
     fps = model.cfg.fps
@@ -188,7 +189,8 @@ def _music_study(
         reference = offline_beats(audio, SAMPLE_RATE, fps)
         beats = [reference for _ in takes]
         longest = max(len(t) for t in takes)
-        stream = np.flatnonzero(takes[int(np.argmax([len(t) for t in takes]))].music[:, BEAT] > 0.5)
+        heard = music_features(audio, MusicConfig(fps=int(round(fps))), n_frames=longest)  # as a sound card
+        stream = np.flatnonzero(heard[:, BEAT] > 0.5)
         ref = reference[reference < longest]
         p, r, f1 = beat_f1(stream / fps, ref / fps)
         tracker = {"precision": p, "recall": r, "f1": f1, "seconds": longest / fps, "reference": "librosa"}
@@ -200,12 +202,11 @@ def _music_study(
     if args.music is not None and args.tempo_step != 1.0:
         from dany.engine.evaluation.evaluate import tempo_study
         from dany.engine.evaluation.musicality import tempo_stepped
-        from dany.engine.music.features import MusicConfig, music_features
 
         take = max(takes, key=len)
         change = len(take) / fps / 2
         stepped = tempo_stepped(audio, SAMPLE_RATE, change, args.tempo_step)
-        feats = music_features(stepped, MusicConfig(fps=int(round(fps))), n_frames=len(take))
+        feats = recording_features(stepped, MusicConfig(fps=int(round(fps))), len(take))
         tempo = tempo_study(model, take.lead, feats, change, cfg, device=args.device)
         tempo.update(take=take.name, rate=args.tempo_step)
         study["tempo"] = tempo

@@ -1,0 +1,114 @@
+"""Steps on the beat: of several drafts of a unit, the engine keeps the one whose steps land on the music's beats.
+
+The models hear the music, but what sets a generated partner's rhythm is mostly its
+own past units (held in the window) and the lead; left alone its motion beats land on
+the music's beats no more often than on beats shifted by a fraction of one. So a
+partner's non-aligned unit is drafted `candidates` times (each with its own noise,
+one batched pass) and each draft is scored against the beats around it:
+
+- Its motion beats: the strict local minima of the smoothed mean joint speed, as the
+  Beat Align Score defines them (`evaluation.metrics.beats`), over the partner's last
+  placed frames followed by the draft placed as it would be (on a copy of the partner's
+  placement, against the lead unit it answers, or the guess of it when forecasting):
+  where the feet are locked and how the body turns change the speed's dips.
+- Its score: for each music beat from 3 frames before the unit to its end,
+  exp(-d^2 / 2 sigma^2) with d the frames to the nearest motion beat, summed; minus the
+  same for the beats shifted by a quarter, a half and three quarters of a beat. A draft
+  that steps on the beats scores high, one that steps anywhere scores nothing.
+
+The beats are those of the music heard so far (`BeatClock`): the music features' beat
+column, which holds a file's beats as librosa tracks them offline and a live input's as
+the streaming tracker marks them; past the last frame heard (a forecast unit) they are
+extrapolated at the median spacing of the last ones. Causal: nothing of the future is used.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d
+
+from dany.engine.evaluation.metrics.beats import BAILANDO_FPS, BAILANDO_SIGMA, BAILANDO_SMOOTH
+
+NULL_SHIFTS = (0.25, 0.5, 0.75)  # fractions of a beat: the null the score is taken against
+LOOK_BEFORE = 3  # frames before a unit whose beats its draft can still move a motion beat onto
+MIN_BEATS = 3  # beats heard before the spacing (and so the null) is known
+
+
+class BeatClock:
+    """The beats of the music heard so far, in absolute frames, and their spacing."""
+
+    def __init__(self, keep: int = 16) -> None:
+        self.beats: deque[int] = deque(maxlen=keep)
+        self.heard = 0  # frames of music heard
+
+    def hear(self, beat_column: np.ndarray, start: int) -> None:
+        """A unit's beat column (f,) (> 0.5: a beat) whose first frame is absolute frame `start`."""
+        for j in np.flatnonzero(np.asarray(beat_column) > 0.5):
+            self.beats.append(start + int(j))
+        self.heard = start + len(beat_column)
+
+    @property
+    def period(self) -> float | None:
+        """Median frames between the last beats; None under MIN_BEATS beats."""
+        if len(self.beats) < MIN_BEATS:
+            return None
+        return float(np.median(np.diff(np.asarray(self.beats))))
+
+    def between(self, start: int, stop: int) -> np.ndarray:
+        """Beat frames in [start, stop): heard ones, then ones extrapolated past the last frame heard."""
+        heard = np.asarray(self.beats, dtype=np.float64)
+        out = [heard[(heard >= start) & (heard < stop)]]
+        period = self.period
+        if period and stop > self.heard and len(heard):
+            ahead = heard[-1] + period * np.arange(1, 2 + int((stop - heard[-1]) / period))
+            out.append(ahead[(ahead >= max(start, self.heard)) & (ahead < stop)])
+        return np.concatenate(out)
+
+
+def _motion_beats(joints: np.ndarray, fps: float) -> np.ndarray:
+    """Motion beats (K, T-1) bool of (K, T, 24, 3): strict minima of the smoothed mean joint speed."""
+    speed = np.linalg.norm(np.diff(joints, axis=-3), axis=-1).mean(axis=-1)  # (K, T-1)
+    speed = gaussian_filter1d(speed, BAILANDO_SMOOTH * fps / BAILANDO_FPS, axis=-1)
+    low = np.zeros(speed.shape, dtype=bool)
+    low[:, 1:-1] = (speed[:, 1:-1] < speed[:, :-2]) & (speed[:, 1:-1] < speed[:, 2:])
+    return low
+
+
+def _alignment(beats_at: np.ndarray, moves: np.ndarray, sigma: float) -> np.ndarray:
+    """Sum over beats (frames, window-relative) of exp(-d^2 / 2 sigma^2) to each row's nearest motion beat (K,)."""
+    out = np.zeros(len(moves))
+    if len(beats_at) == 0:
+        return out
+    for k, row in enumerate(moves):
+        m = np.flatnonzero(row).astype(np.float64)
+        if len(m):
+            d2 = np.min((m[None, :] - beats_at[:, None]) ** 2, axis=1)
+            out[k] = np.exp(-d2 / (2.0 * sigma**2)).sum()
+    return out
+
+
+def on_beat(history: np.ndarray, drafts: np.ndarray, start: int, clock: BeatClock, fps: float) -> np.ndarray:
+    """Scores (K,) of placed drafts (K, f, 24, 3) (world joints) of the unit starting at absolute
+    frame `start`, after the partner's last placed frames `history` (H, 24, 3): how much more their
+    motion beats fall on the beats than on shifted beats. All zeros while the beats' spacing is not known."""
+    period = clock.period
+    k, f = drafts.shape[:2]
+    if period is None:
+        return np.zeros(k)
+    history = np.asarray(history, dtype=np.float64).reshape(-1, *drafts.shape[2:])
+    frames = np.concatenate([np.broadcast_to(history, (k, *history.shape)), drafts], axis=1)
+    moves = _motion_beats(frames, fps)
+    origin = start - len(history)  # absolute frame of the window's first frame
+    sigma = BAILANDO_SIGMA * fps / BAILANDO_FPS
+    lo, hi = start - LOOK_BEFORE, start + f
+
+    def score(shift: float) -> np.ndarray:
+        base = clock.between(int(np.floor(lo - shift * period)) - 1, hi)
+        at = np.round(base + shift * period)
+        at = at[(at >= lo) & (at < hi)]
+        return _alignment(at - origin, moves, sigma)
+
+    return score(0.0) - np.mean([score(s) for s in NULL_SHIFTS], axis=0)
+
