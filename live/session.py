@@ -16,7 +16,9 @@ the unit gets the newest 8 feature frames, i.e. the last 8/fps s of audio, the s
 unit was danced in (give or take the capture latencies). When n units complete at once,
 they get the newest n*8 frames, in order. A unit for which no new audio arrived at all
 (the music file ended, the device stalled) gets the features of silence rather than a
-repeat of stale ones.
+repeat of stale ones. A music file's beats are known before the dance: its beat column
+is librosa's offline beats of the file (as `dany generate --music` has them), by the
+frame's place in the file; a sound card's is the streaming tracker's.
 
 Falling behind. The engine's `deadline_ms` is one unit, so after a unit computed too
 slowly it runs fewer steps. If units still pile up (more than one complete unit waiting),
@@ -57,7 +59,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from dany.engine.music.features import MusicConfig, StreamingMusicFeatures
-from dany.engine.music.layout import SAMPLE_RATE
+from dany.engine.music.layout import BEAT, SAMPLE_RATE
 from dany.engine.runtime.controls import LIVE_KNOBS
 from dany.engine.runtime.stream import StreamEngine
 from dany.engine.runtime.unit import Member, UnitResult
@@ -92,6 +94,24 @@ class MusicAligner:
         self._capacity = history_units * unit_frames
         self._history = np.repeat(self.silence[None], self._capacity, axis=0)
         self.silent_units = 0  # units that got silence because no audio had arrived
+        self._known = self._file_beats(source)
+
+    def _file_beats(self, source) -> tuple[np.ndarray, bool] | None:
+        """A music file's beats (frame -> beat? over one play of the file, and whether it loops):
+        known before the dance, as offline (takemusic.recording_features); None for a live input."""
+        samples = getattr(source, "samples", None)
+        if samples is None or not len(samples):
+            return None
+        import soxr
+
+        from dany.engine.music.takemusic import offline_beats
+
+        if int(source.sample_rate) != SAMPLE_RATE:  # the rate offline generation tracks them at
+            samples = soxr.resample(samples, int(source.sample_rate), SAMPLE_RATE, quality="HQ")
+        beats = offline_beats(samples, SAMPLE_RATE, self.config.fps)
+        known = np.zeros(max(1, int(round(len(samples) / self.config.hop))), dtype=bool)
+        known[beats[(beats >= 0) & (beats < len(known))]] = True
+        return known, bool(getattr(source, "loop", False))
 
     def _pull(self) -> int:
         """Analyse all audio captured since the last call; the number of new feature frames."""
@@ -101,6 +121,11 @@ class MusicAligner:
         rows = (
             self.features.push(samples) if len(samples) else np.zeros((0, self.silence.shape[0]), np.float32)
         )
+        if self._known is not None and len(rows):
+            known, loop = self._known
+            at = np.arange(self.features.frames_out - len(rows), self.features.frames_out)
+            at = at % len(known) if loop else at
+            rows[:, BEAT] = np.where(at < len(known), known[np.minimum(at, len(known) - 1)], False)
         self._append(rows)
         return len(rows)
 

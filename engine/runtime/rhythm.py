@@ -111,4 +111,3 @@ def on_beat(history: np.ndarray, drafts: np.ndarray, start: int, clock: BeatCloc
         return _alignment(at - origin, moves, sigma)
 
     return score(0.0) - np.mean([score(s) for s in NULL_SHIFTS], axis=0)
-

@@ -193,8 +193,12 @@ class StreamEngine:
         w, c, d = cfg.window_units, cfg.vqvae.code_dim, cfg.denoiser.dim
         k.encode(torch.zeros(1, w * cfg.unit_frames, MODEL_ROWS, 3, device=self.device))
         drafts = self.controls.candidates if music else 1
-        batches = {p * d for p in range(1, self.partners + 1) for d in {1, drafts}}  # partners needing the models
-        decodes = {self.partners} | ({p * drafts for p in range(1, self.partners + 1)} if drafts > 1 else set())
+        batches = {
+            p * d for p in range(1, self.partners + 1) for d in {1, drafts}
+        }  # partners needing the models
+        decodes = {self.partners} | (
+            {p * drafts for p in range(1, self.partners + 1)} if drafts > 1 else set()
+        )
         for p in decodes | ({1} if self.forecast else set()):  # a forecast decodes the lead too
             k.decode(torch.zeros(p, w, 2, c, device=self.device))
         variants = 1 if not self.controls.guidance else 3 if music else 2
@@ -330,8 +334,12 @@ class StreamEngine:
             start = self.index * self.cfg.unit_frames
             for i, p in enumerate(free):
                 placer = self.floor.placers[p]
-                placed = np.stack([self._try(self.dancers[p], placer, d, lead) for d in drafts[i * k : (i + 1) * k]])
-                rows[p] += int(np.argmax(on_beat(np.array(placer.recent), placed, start, self.clock, self.cfg.fps)))
+                placed = np.stack(
+                    [self._try(self.dancers[p], placer, d, lead) for d in drafts[i * k : (i + 1) * k]]
+                )
+                rows[p] += int(
+                    np.argmax(on_beat(np.array(placer.recent), placed, start, self.clock, self.cfg.fps))
+                )
         normalised = self.model.tokens(snapped[rows][:, None])
         for p, dancer in enumerate(self.dancers):
             dancer.vectors.append(snapped[rows[p]])
@@ -475,7 +483,9 @@ class StreamEngine:
         """
         n = len(self.lead_codes)
         lead = self._lead_window()  # (1, 2n, C)
-        aligned = torch.tensor([list(d.aligned) for d in dancers], device=self.device).repeat_interleave(drafts, 0)
+        aligned = torch.tensor([list(d.aligned) for d in dancers], device=self.device).repeat_interleave(
+            drafts, 0
+        )
         music = None
         if all(m is not None for m in self.music):
             frames = torch.from_numpy(np.concatenate(list(self.music)))[None].to(self.device)

@@ -179,8 +179,8 @@ def _music_study(
     from dany.engine.evaluation.metrics import beat_frames
     from dany.engine.evaluation.musicality import beat_f1
     from dany.engine.music.features import MusicConfig, load_audio, music_features
-    from dany.engine.music.takemusic import offline_beats, recording_features
     from dany.engine.music.layout import BEAT, SAMPLE_RATE
+    from dany.engine.music.takemusic import offline_beats, recording_features
 
     fps = model.cfg.fps
     tracker = None

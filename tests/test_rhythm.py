@@ -1,0 +1,142 @@
+"""Steps on the beat: the beat clock, the draft score, the engine keeping the draft on the beat,
+and a recording's known beats (offline, live from a file)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import cmu_take
+
+from dany.engine.evaluation.metrics.beats import beat_align_score
+from dany.engine.evaluation.musicality import null_alignment
+from dany.engine.model.danymodel import DanyModel
+from dany.engine.music.features import MusicConfig
+from dany.engine.music.layout import BEAT
+from dany.engine.music.takemusic import offline_beats, recording_features
+from dany.engine.runtime.controls import Controls
+from dany.engine.runtime.offline import generate
+from dany.engine.runtime.rhythm import BeatClock, on_beat
+from dany.live.session import MusicAligner
+
+FPS = 30
+SR = 24000
+
+
+def clicks(bpm: float, seconds: float, start: float = 0.25) -> np.ndarray:
+    """A click track: short decaying 1 kHz bursts every beat."""
+    audio = np.zeros(int(seconds * SR), np.float32)
+    t = np.arange(int(0.05 * SR)) / SR
+    click = (np.sin(2 * np.pi * 1000 * t) * np.exp(-t / 0.01)).astype(np.float32)
+    for b in np.arange(start, seconds - 0.05, 60.0 / bpm):
+        i = int(b * SR)
+        audio[i : i + len(click)] += click
+    return audio
+
+
+def bob(beat_frames: np.ndarray, n: int, phase: int = 0) -> np.ndarray:
+    """A dancer (n, 24, 3) whose body bobs and comes to rest `phase` frames after each beat frame."""
+    y = np.zeros(n)
+    for b in beat_frames:
+        t = np.arange(n) - (b + phase)
+        y += np.exp(-0.5 * ((t - 5) / 3.0) ** 2) * 0.1  # moves between the beats, rests on them
+    joints = np.zeros((n, 24, 3))
+    joints[:, :, 1] = y[:, None] + np.linspace(0, 1.6, 24)[None]
+    return joints
+
+
+def test_the_clock_keeps_the_beats_heard_and_extrapolates_past_them():
+    clock = BeatClock()
+    assert clock.period is None and len(clock.between(0, 100)) == 0
+    column = np.zeros(8)
+    for u in range(6):  # a beat every 12 frames: 0, 12, 24, 36
+        column[:] = 0
+        column[[b - 8 * u for b in range(0, 48, 12) if 8 * u <= b < 8 * u + 8]] = 1
+        clock.hear(column, start=8 * u)
+    assert clock.period == 12 and clock.heard == 48
+    np.testing.assert_array_equal(clock.between(10, 40), [12, 24, 36])
+    np.testing.assert_array_equal(clock.between(44, 64), [48, 60])  # not heard yet: extrapolated
+
+
+def test_a_draft_resting_on_the_beat_scores_above_one_resting_off_it():
+    beats = np.arange(4, 200, 12)
+    clock = BeatClock()
+    column = np.zeros(96)
+    column[beats[beats < 96]] = 1
+    clock.hear(column, start=0)
+    start, f = 88, 8
+    on, off = bob(beats, 120), bob(beats, 120, phase=6)
+    history = on[start - 16 : start]
+    drafts = np.stack([off[start : start + f], on[start : start + f]])
+    scores = on_beat(history, drafts, start, clock, FPS)
+    assert scores[1] > scores[0] + 0.5  # one beat in the unit, the on-beat draft hits it
+    assert on_beat(history, drafts, start, BeatClock(), FPS).tolist() == [0.0, 0.0]  # no beats: no choice
+
+
+def test_a_recordings_beat_column_is_librosas_offline_beats():
+    audio = clicks(120, 8.0)
+    feats = recording_features(audio, MusicConfig(fps=FPS), 240)
+    beats = np.flatnonzero(feats[:, BEAT] > 0.5)
+    np.testing.assert_array_equal(beats, offline_beats(audio, SR, FPS))
+    assert np.median(np.diff(beats)) == 15  # 120 BPM at 30 fps
+
+
+class _File:
+    """A file-like source for the aligner: decoded samples, handed out as the test says."""
+
+    def __init__(self, samples: np.ndarray, rate: int) -> None:
+        self.samples, self.sample_rate, self.loop = samples, rate, False
+        self.pending: list[np.ndarray] = []
+
+    def read_available(self) -> np.ndarray:
+        out = np.concatenate(self.pending) if self.pending else np.zeros(0, np.float32)
+        self.pending = []
+        return out
+
+
+def test_live_music_from_a_file_carries_the_files_offline_beats():
+    audio = clicks(100, 6.0)
+    source = _File(audio, SR)
+    aligner = MusicAligner(source, FPS, 8)
+    hop = SR // FPS
+    offline = recording_features(audio, MusicConfig(fps=FPS), 160)
+    for u in (8, 16):  # 64 frames at a time, what the aligner holds
+        source.pending = [audio[(u - 8) * 8 * hop : u * 8 * hop]]
+        units = aligner.units(8).reshape(-1, 419)
+        np.testing.assert_array_equal(units[:, BEAT], offline[(u - 8) * 8 : u * 8, BEAT])
+    assert offline[:128, BEAT].sum() >= 6  # 100 BPM: a beat every 18 frames
+
+
+@pytest.fixture(scope="module")
+def danced():
+    """A held-out CMU lead danced by the shipped model to a 100 BPM click track (beats known) with 1 and
+    4 drafts per unit, 2 seeds (the few-step tiny model's drafts snap to the same codes whatever the noise)."""
+    model = DanyModel.load()
+    take = cmu_take("take_03", 320)
+    music = recording_features(clicks(100, 11.0), MusicConfig(fps=FPS), len(take))
+    beats = np.flatnonzero(music[:, BEAT] > 0.5)
+    out = {}
+    for k in (1, 4):
+        out[k] = [
+            generate(model, take.lead, music, Controls(lam=0.0, candidates=k), seed=s)[0] for s in (0, 1)
+        ]
+    return out, beats
+
+
+def test_drafts_put_the_partners_motion_beats_on_the_musics_beats(danced):
+    out, beats = danced
+    lift = {
+        k: np.mean([beat_align_score(p, beats, FPS) - null_alignment(p, beats, FPS) for p in ps])
+        for k, ps in out.items()
+    }
+    assert lift[4] > lift[1] + 0.1
+    assert lift[4] > 0.1
+
+
+def test_one_draft_is_the_partner_without_drafting(tiny_model):
+    take = cmu_take("take_10", 160)
+    music = recording_features(clicks(100, 5.5), MusicConfig(fps=FPS), len(take))
+    a = generate(tiny_model, take.lead, music, Controls(candidates=1), seed=2)[0]
+    b = generate(tiny_model, take.lead, None, Controls(candidates=4), seed=2)[0]  # no music: no drafts
+    c = generate(tiny_model, take.lead, None, Controls(candidates=1), seed=2)[0]
+    np.testing.assert_array_equal(b, c)
+    assert a.shape == b.shape
