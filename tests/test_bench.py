@@ -33,11 +33,15 @@ def test_quick_json_is_well_formed(tmp_path, tiny_model_path, capsys):
     assert [r["partners"] for r in data["troupe"]] == [1, 4]
     for row in data["troupe"]:
         assert row["units"] == 2 and 0 < row["median_ms"] <= row["p99_ms"]
+    # one partner with music, 1 and 4 drafts of each own unit
+    assert [r["candidates"] for r in data["drafts"]] == [1, 4]
+    assert all(0 < r["median_ms"] <= r["p99_ms"] for r in data["drafts"])
     assert data["end_to_end"] is None
     assert plot.stat().st_size > 1000
     assert main(["bench", "--tables", str(out)]) == 0  # the README's tables, from the file alone
     tables = capsys.readouterr().out
     assert "| 4 (live default) |" in tables and "| partners | units |" in tables
+    assert "| drafts per own unit |" in tables
     assert f"{data['offline']['batch_realtime_factor']:.1f}x" in tables
 
 

@@ -83,10 +83,11 @@ class UnitTimer:
         device: str = "cpu",
         partners: int = 1,
         traced: bool = True,
+        controls: Controls | None = None,
     ):
-        self.engine = StreamEngine(
-            model, Controls(steps=1, dpgd_steps=1), seed=0, device=device, partners=partners, traced=traced
-        )
+        """`controls`: what the engine is warmed up for (the draft count sets the batch shapes)."""
+        fill = replace(controls or Controls(), steps=1, dpgd_steps=1)
+        self.engine = StreamEngine(model, fill, seed=0, device=device, partners=partners, traced=traced)
         self.engine.warm_up(music is not None)  # as `dany live` does
         self.lead, self.music, self.device = lead, music, device
         self.f = model.cfg.unit_frames
@@ -194,6 +195,46 @@ def troupe_rows(
         times = timer.measure(Controls(), units=units, warmup=warmup, max_seconds=max_seconds)
         p50, p99 = np.percentile(times, [50, 99])
         rows.append(TroupeRow(n, len(times), float(p50), float(p99), unit_ms))
+    return rows
+
+
+@dataclass(frozen=True)
+class DraftRow:
+    """One partner with `candidates` drafts of each own unit (the live default otherwise), with music."""
+
+    candidates: int
+    units: int
+    median_ms: float
+    p99_ms: float
+    unit_ms: float
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def draft_rows(
+    model: DanyModel,
+    counts: Sequence[int],
+    lead: np.ndarray,
+    music: np.ndarray,
+    *,
+    units: int,
+    warmup: int,
+    max_seconds: float,
+    device: str = "cpu",
+    progress: Callable[[str], None] | None = None,
+) -> list[DraftRow]:
+    """One row per draft count, each on its own traced engine warmed for it: what stepping on the beat costs."""
+    unit_ms = 1000.0 * model.cfg.unit_frames / model.cfg.fps
+    rows = []
+    for k in counts:
+        if progress:
+            progress(f"{k} drafts")
+        ctl = Controls(candidates=k)
+        timer = UnitTimer(model, lead, music, device=device, controls=ctl)
+        times = timer.measure(ctl, units=units, warmup=warmup, max_seconds=max_seconds)
+        p50, p99 = np.percentile(times, [50, 99])
+        rows.append(DraftRow(k, len(times), float(p50), float(p99), unit_ms))
     return rows
 
 

@@ -57,6 +57,19 @@ def _troupe_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _draft_table(rows: list[dict]) -> str:
+    lines = [
+        "| drafts per own unit | units | median ms | p99 ms | share of unit (p99) |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        share = r["p99_ms"] / r["unit_ms"]
+        lines.append(
+            f"| {r['candidates']} | {r['units']} | {r['median_ms']:.1f} | {r['p99_ms']:.1f} | {share:.0%} |"
+        )
+    return "\n".join(lines)
+
+
 def readme_tables(result: dict) -> str:
     """The README's latency tables from a `dany bench --json` result."""
     env = result["environment"]
@@ -79,6 +92,8 @@ def readme_tables(result: dict) -> str:
         )
     if result.get("troupe"):
         lines += ["", _troupe_table(result["troupe"])]
+    if result.get("drafts"):
+        lines += ["", _draft_table(result["drafts"])]
     off = result["offline"]
     lines += [
         "",
@@ -118,7 +133,14 @@ def run(args: argparse.Namespace) -> int:
     from dany.engine.model.danymodel import DEFAULT_MODEL, PAPER_CONFIG, DanyModel
     from dany.engine.motion.files import read_npz
     from dany.engine.music.takemusic import features_for
-    from dany.engine.runtime.bench import UnitTimer, compute_rows, environment, realtime_factor, troupe_rows
+    from dany.engine.runtime.bench import (
+        UnitTimer,
+        compute_rows,
+        draft_rows,
+        environment,
+        realtime_factor,
+        troupe_rows,
+    )
     from dany.engine.runtime.controls import PAPER_CONTROLS, Controls
     from dany.engine.runtime.device import resolve_device
     from dany.live.e2e import end_to_end
@@ -144,7 +166,12 @@ def run(args: argparse.Namespace) -> int:
         paper_size.music_std.copy_(model.music_std)
         models["paper-size"] = (paper_size, Controls())
     sizes = (1, 4) if quick else (1, 2, 4, 8)
-    bar = tqdm(desc="timing", total=len(models) * len(steps) * len(guidance) + len(sizes) + 1, leave=False)
+    drafts = (1, 4) if quick else (1, 2, 4, 8)
+    bar = tqdm(
+        desc="timing",
+        total=len(models) * len(steps) * len(guidance) + len(sizes) + len(drafts) + 1,
+        leave=False,
+    )
 
     def tick(label: str) -> None:
         bar.set_postfix_str(label)
@@ -159,6 +186,7 @@ def run(args: argparse.Namespace) -> int:
     }
     rows = compute_rows(models, steps, guidance, take.lead, music, **timing)
     troupe = troupe_rows(model, sizes, take.lead, music, **timing)
+    draft = draft_rows(model, drafts, take.lead, music, **timing)
     # The paper's own configuration, streamed the same way: DPGD 10 + DMTD 50 steps, four
     # passes per step, 256-frame (32-unit) windows, paper-size networks.
     paper_model = models.get("paper-size", (None,))[0] or DanyModel(PAPER_CONFIG, model.placement)
@@ -179,6 +207,7 @@ def run(args: argparse.Namespace) -> int:
 
     print(_table(rows))
     print("\n" + _troupe_table([r.as_dict() for r in troupe]))
+    print("\n" + _draft_table([r.as_dict() for r in draft]))
     print(
         f"\npaper configuration (DPGD 10 + DMTD 50 steps, 4 passes, {paper['window_frames']}-frame window, "
         f"paper-size networks): median {paper['median_ms']:.0f} ms per unit over {paper['units']} units; "
@@ -228,6 +257,7 @@ def run(args: argparse.Namespace) -> int:
         "quick": quick,
         "compute": [r.as_dict() for r in rows],
         "troupe": [r.as_dict() for r in troupe],
+        "drafts": [r.as_dict() for r in draft],
         "paper_configuration": paper,
         "offline": rtf,
         "end_to_end": e2e,
