@@ -35,6 +35,7 @@ from dany.engine.runtime.kernels import Kernels
 from dany.engine.runtime.rhythm import BeatClock, on_beat
 from dany.engine.runtime.unit import Member, UnitResult
 
+TROUPE_DRAFT_ROWS = 8  # a troupe's drafts per own unit, all partners together (see `draft_count`)
 FORECASTERS = ("repeat", "dpgd")  # how a forecasting engine guesses the lead's next unit
 
 # The guidance variants: which conditions each keeps (lead, music). Named as in guidance.compose.
@@ -192,7 +193,7 @@ class StreamEngine:
         cfg, k = self.cfg, self.kernels
         w, c, d = cfg.window_units, cfg.vqvae.code_dim, cfg.denoiser.dim
         k.encode(torch.zeros(1, w * cfg.unit_frames, MODEL_ROWS, 3, device=self.device))
-        drafts = self.controls.candidates if music else 1
+        drafts = self.draft_count(self.controls.candidates) if music else 1
         batches = {
             p * d for p in range(1, self.partners + 1) for d in {1, drafts}
         }  # partners needing the models
@@ -355,12 +356,20 @@ class StreamEngine:
         return copy.deepcopy(placer)(frames, lead)
 
     def _drafts(self, ctl: Controls) -> int:
-        """Drafts per partner for the newest unit: `candidates` while the music's beats are known,
+        """Drafts per partner for the newest unit: `draft_count` while the music's beats are known,
         else one. The same for every partner, and drawn (its noise) whether or not the partner's unit
         needs them, so a partner's stream does not depend on the others' (batched solos)."""
         if ctl.candidates == 1 or self.clock.period is None or any(m is None for m in self.music):
             return 1
-        return ctl.candidates
+        return self.draft_count(ctl.candidates)
+
+    def draft_count(self, candidates: int) -> int:
+        """Drafts per partner of each own unit: `candidates`, but a troupe dancing together shares
+        TROUPE_DRAFT_ROWS rows among its partners (at least one each), so its cost grows with its
+        size no faster than a solo's drafts. Batched solos keep theirs: each equals its single run."""
+        if self.together and self.partners > 1:
+            return max(1, min(candidates, TROUPE_DRAFT_ROWS // self.partners))
+        return candidates
 
     def _result(self, ctl, steps, mode, placed, idx, lead_idx, started) -> UnitResult:
         """The unit's record: every partner's placed frames (P, f, 24, 3) and codes (P, 2), the timing."""
