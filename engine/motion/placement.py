@@ -64,6 +64,11 @@ TROUPE_GAP = 0.5  # m: the closest two partners' torsos come (horizontal), side 
 # the lead within 39 / 80 degrees at 0.6 s, 32 / 69 at 0.4, 27 / 60 at 0.25 (the real follower:
 # 22), but at 0.25 the couple stood closer (0.39 statures at lambda 0 against 0.46 at 0.4; real 0.52)
 TURN_TIME_S = 0.4
+# The facing goal's weight on facing the lead, against the lead's smoothed heading plus the learnt
+# relative heading (1 - FACE_LEAD). Chosen on training takes (05, 11, 02; 2 seeds; lambda 0.5, 4
+# drafts): 0.5 faced the lead within 30.9 degrees (FID_k 144.7, FID_g 53.6, FID_cd 4.81), 0.75
+# within 22.7 (144.4, 55.8, 4.68), 1 within 24.6 (154.9, 58.2, 3.99); the real follower 22.0
+FACE_LEAD = 0.75
 RECENT_FRAMES = 16  # world frames a Placer keeps of what it placed (the rhythm scoring's history)
 
 
@@ -196,8 +201,8 @@ class Placer:
     the real pairs' median distance from the lead, in a direction halfway between
     where the partner is and where the learnt offset would put it (so the partner
     may circle the lead, but drifts back in front of it), never closer than the
-    learnt torso gap. Facing: the partner's own turns, pulled halfway between facing
-    the lead and the lead's smoothed heading plus the learnt relative heading.
+    learnt torso gap. Facing: the partner's own turns, pulled towards facing the lead
+    (weight FACE_LEAD) and the lead's smoothed heading plus the learnt relative heading.
     `slot` turns the learnt offset about the lead (radians): a troupe's places.
     """
 
@@ -240,12 +245,12 @@ class Placer:
 
     def _facing(self, turned: float, lead_root: tuple[float, float], along: float, root) -> float:
         """The heading after a frame's own turn `turned`, pulled towards the lead (see the class)."""
-        goal = complex(math.cos(along), math.sin(along))
+        goal = complex(math.cos(along), math.sin(along)) * (1.0 - FACE_LEAD)
         if root is not None:
             tx, tz = lead_root[0] - root[0], lead_root[1] - root[1]
             n = math.hypot(tx, tz)
             if n > 1e-6:
-                goal += complex(tz / n, tx / n)  # (z, x) -> angle atan2(x, z)
+                goal += complex(tz / n, tx / n) * FACE_LEAD  # (z, x) -> angle atan2(x, z)
         g = math.atan2(goal.imag, goal.real)
         if self.facing is None:
             return g
