@@ -159,6 +159,16 @@ def compute_rows(
     return rows
 
 
+def _timed(
+    model: DanyModel, lead, music, controls: Controls, *, partners: int = 1, device: str, **timing
+) -> tuple[int, float, float]:
+    """(units timed, median ms, p99 ms) of `controls` on a traced engine warmed up for them."""
+    timer = UnitTimer(model, lead, music, device=device, partners=partners, controls=controls)
+    times = timer.measure(controls, **timing)
+    p50, p99 = np.percentile(times, [50, 99])
+    return len(times), float(p50), float(p99)
+
+
 @dataclass(frozen=True)
 class TroupeRow:
     """A troupe of `partners` around one lead, one batched pass per unit, the live default controls."""
@@ -191,10 +201,18 @@ def troupe_rows(
     for n in sizes:
         if progress:
             progress(f"troupe of {n}")
-        timer = UnitTimer(model, lead, music, device=device, partners=n)
-        times = timer.measure(Controls(), units=units, warmup=warmup, max_seconds=max_seconds)
-        p50, p99 = np.percentile(times, [50, 99])
-        rows.append(TroupeRow(n, len(times), float(p50), float(p99), unit_ms))
+        timed = _timed(
+            model,
+            lead,
+            music,
+            Controls(),
+            partners=n,
+            device=device,
+            units=units,
+            warmup=warmup,
+            max_seconds=max_seconds,
+        )
+        rows.append(TroupeRow(n, *timed, unit_ms))
     return rows
 
 
@@ -230,11 +248,17 @@ def draft_rows(
     for k in counts:
         if progress:
             progress(f"{k} drafts")
-        ctl = Controls(candidates=k)
-        timer = UnitTimer(model, lead, music, device=device, controls=ctl)
-        times = timer.measure(ctl, units=units, warmup=warmup, max_seconds=max_seconds)
-        p50, p99 = np.percentile(times, [50, 99])
-        rows.append(DraftRow(k, len(times), float(p50), float(p99), unit_ms))
+        timed = _timed(
+            model,
+            lead,
+            music,
+            Controls(candidates=k),
+            device=device,
+            units=units,
+            warmup=warmup,
+            max_seconds=max_seconds,
+        )
+        rows.append(DraftRow(k, *timed, unit_ms))
     return rows
 
 
