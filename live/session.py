@@ -104,14 +104,11 @@ class MusicAligner:
             return None
         import soxr
 
-        from dany.engine.music.takemusic import offline_beats
+        from dany.engine.music.takemusic import known_beats
 
         if int(source.sample_rate) != SAMPLE_RATE:  # the rate offline generation tracks them at
             samples = soxr.resample(samples, int(source.sample_rate), SAMPLE_RATE, quality="HQ")
-        beats = offline_beats(samples, SAMPLE_RATE, self.config.fps)
-        known = np.zeros(max(1, int(round(len(samples) / self.config.hop))), dtype=bool)
-        known[beats[(beats >= 0) & (beats < len(known))]] = True
-        return known, bool(getattr(source, "loop", False))
+        return known_beats(samples, self.config), bool(getattr(source, "loop", False))
 
     def _pull(self) -> int:
         """Analyse all audio captured since the last call; the number of new feature frames."""

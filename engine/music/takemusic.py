@@ -26,12 +26,21 @@ def offline_beats(audio: np.ndarray, sample_rate: int, fps: float) -> np.ndarray
     return np.round(np.asarray(beats, np.float64) * fps).astype(int)
 
 
+def known_beats(audio: np.ndarray, config: MusicConfig, n_frames: int | None = None) -> np.ndarray:
+    """A whole recording's beat column (n_frames,) bool at config.fps by the offline tracker, audio
+    at config.sample_rate; n_frames defaults to the recording's length in frames."""
+    if n_frames is None:
+        n_frames = max(1, int(round(len(audio) / config.hop)))
+    beats = offline_beats(audio, config.sample_rate, config.fps)
+    column = np.zeros(n_frames, dtype=bool)
+    column[beats[(beats >= 0) & (beats < n_frames)]] = True
+    return column
+
+
 def recording_features(audio: np.ndarray, config: MusicConfig, n_frames: int) -> np.ndarray:
     """(n_frames, 419) features of a whole recording, its beat column from the offline tracker."""
     feats = music_features(audio, config, n_frames=n_frames)
-    beats = offline_beats(audio, config.sample_rate, config.fps)
-    feats[:, BEAT] = 0.0
-    feats[beats[(beats >= 0) & (beats < n_frames)], BEAT] = 1.0
+    feats[:, BEAT] = known_beats(audio, config, n_frames)
     return feats
 
 

@@ -27,9 +27,8 @@ from __future__ import annotations
 from collections import deque
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
 
-from dany.engine.evaluation.metrics.beats import BAILANDO_FPS, BAILANDO_SIGMA, BAILANDO_SMOOTH
+from dany.engine.evaluation.metrics.beats import BAILANDO_FPS, BAILANDO_SIGMA, beat_hits, motion_beats
 
 NULL_SHIFTS = (0.25, 0.5, 0.75)  # fractions of a beat: the null the score is taken against
 LOOK_BEFORE = 3  # frames before a unit whose beats its draft can still move a motion beat onto
@@ -67,28 +66,6 @@ class BeatClock:
         return np.concatenate(out)
 
 
-def _motion_beats(joints: np.ndarray, fps: float) -> np.ndarray:
-    """Motion beats (K, T-1) bool of (K, T, 24, 3): strict minima of the smoothed mean joint speed."""
-    speed = np.linalg.norm(np.diff(joints, axis=-3), axis=-1).mean(axis=-1)  # (K, T-1)
-    speed = gaussian_filter1d(speed, BAILANDO_SMOOTH * fps / BAILANDO_FPS, axis=-1)
-    low = np.zeros(speed.shape, dtype=bool)
-    low[:, 1:-1] = (speed[:, 1:-1] < speed[:, :-2]) & (speed[:, 1:-1] < speed[:, 2:])
-    return low
-
-
-def _alignment(beats_at: np.ndarray, moves: np.ndarray, sigma: float) -> np.ndarray:
-    """Sum over beats (frames, window-relative) of exp(-d^2 / 2 sigma^2) to each row's nearest motion beat (K,)."""
-    out = np.zeros(len(moves))
-    if len(beats_at) == 0:
-        return out
-    for k, row in enumerate(moves):
-        m = np.flatnonzero(row).astype(np.float64)
-        if len(m):
-            d2 = np.min((m[None, :] - beats_at[:, None]) ** 2, axis=1)
-            out[k] = np.exp(-d2 / (2.0 * sigma**2)).sum()
-    return out
-
-
 def on_beat(history: np.ndarray, drafts: np.ndarray, start: int, clock: BeatClock, fps: float) -> np.ndarray:
     """Scores (K,) of placed drafts (K, f, 24, 3) (world joints) of the unit starting at absolute
     frame `start`, after the partner's last placed frames `history` (H, 24, 3): how much more their
@@ -98,8 +75,7 @@ def on_beat(history: np.ndarray, drafts: np.ndarray, start: int, clock: BeatCloc
     if period is None:
         return np.zeros(k)
     history = np.asarray(history, dtype=np.float64).reshape(-1, *drafts.shape[2:])
-    frames = np.concatenate([np.broadcast_to(history, (k, *history.shape)), drafts], axis=1)
-    moves = _motion_beats(frames, fps)
+    moves = [motion_beats(np.concatenate([history, draft]), fps) for draft in drafts]
     origin = start - len(history)  # absolute frame of the window's first frame
     sigma = BAILANDO_SIGMA * fps / BAILANDO_FPS
     lo, hi = start - LOOK_BEFORE, start + f
@@ -107,7 +83,7 @@ def on_beat(history: np.ndarray, drafts: np.ndarray, start: int, clock: BeatCloc
     def score(shift: float) -> np.ndarray:
         base = clock.between(int(np.floor(lo - shift * period)) - 1, hi)
         at = np.round(base + shift * period)
-        at = at[(at >= lo) & (at < hi)]
-        return _alignment(at - origin, moves, sigma)
+        at = at[(at >= lo) & (at < hi)] - origin
+        return np.array([beat_hits(m, at, sigma).sum() for m in moves])
 
     return score(0.0) - np.mean([score(s) for s in NULL_SHIFTS], axis=0)

@@ -194,12 +194,9 @@ class StreamEngine:
         w, c, d = cfg.window_units, cfg.vqvae.code_dim, cfg.denoiser.dim
         k.encode(torch.zeros(1, w * cfg.unit_frames, MODEL_ROWS, 3, device=self.device))
         drafts = self.draft_count(self.controls.candidates) if music else 1
-        batches = {
-            p * d for p in range(1, self.partners + 1) for d in {1, drafts}
-        }  # partners needing the models
-        decodes = {self.partners} | (
-            {p * drafts for p in range(1, self.partners + 1)} if drafts > 1 else set()
-        )
+        needing = range(1, self.partners + 1)  # how many partners may need the models in a unit
+        batches = {p * d for p in needing for d in {1, drafts}}
+        decodes = {self.partners} | {p * drafts for p in needing if drafts > 1}  # all, drafts of some
         for p in decodes | ({1} if self.forecast else set()):  # a forecast decodes the lead too
             k.decode(torch.zeros(p, w, 2, c, device=self.device))
         variants = 1 if not self.controls.guidance else 3 if music else 2
@@ -330,6 +327,7 @@ class StreamEngine:
         snapped = self.model.vqvae.codes(idx[:, None])[:, 0]  # (P k, 2, C)
         rows = torch.arange(self.partners) * k
         free = [p for p in range(self.partners) if not bool(pinned[p])] if k > 1 else []
+        drafts = None
         if free:
             drafts = self._decode_drafts(snapped, free, k)  # (len(free) k, f, 25, 3)
             start = self.index * self.cfg.unit_frames
@@ -345,7 +343,9 @@ class StreamEngine:
         for p, dancer in enumerate(self.dancers):
             dancer.vectors.append(snapped[rows[p]])
             dancer.tokens.append(normalised[p])
-        return self._decode(), idx[rows]
+        # every partner drafted: the kept drafts are decoded already (rows index `drafts` then)
+        kept = drafts[rows.numpy()] if len(free) == self.partners else None
+        return self._decode(kept), idx[rows]
 
     @staticmethod
     def _try(dancer: Dancer, placer, frames: np.ndarray, lead: np.ndarray) -> np.ndarray:
@@ -608,12 +608,14 @@ class StreamEngine:
 
         return denoise
 
-    def _decode(self) -> np.ndarray:
-        """Every partner's newest unit as model frames (P, f, 25, 3): decoded with its history and
-        joined to the frames before it (the body rows; see docs/design.md, Seams)."""
+    def _decode(self, decoded: np.ndarray | None = None) -> np.ndarray:
+        """Every partner's newest unit as model frames (P, f, 25, 3): decoded with its history (or
+        `decoded` so already) and joined to the frames before it (the body rows; docs/design.md, Seams)."""
         f = self.cfg.unit_frames
-        vectors = torch.stack([torch.stack(list(d.vectors)) for d in self.dancers])  # (P, n, 2, C)
-        poses = self.kernels.decode(vectors)[:, -f:].cpu().numpy()  # (P, 8, 25, 3) model frames
+        if decoded is None:
+            vectors = torch.stack([torch.stack(list(d.vectors)) for d in self.dancers])  # (P, n, 2, C)
+            decoded = self.kernels.decode(vectors)[:, -f:].cpu().numpy()  # (P, 8, 25, 3) model frames
+        poses = np.array(decoded)
         for p, dancer in enumerate(self.dancers):
             poses[p, :, :ROOT_MOTION] = dancer.join(poses[p, :, :ROOT_MOTION])
         return poses

@@ -59,12 +59,21 @@ def beat_align_score(
     beats = beats[beats < len(joints) - 1]
     if len(beats) == 0:
         return float("nan")
-    moves = motion_beats(joints, fps, smooth=smooth).astype(np.float64)
+    moves = motion_beats(joints, fps, smooth=smooth)
     if len(moves) == 0:
         return 0.0
-    s = _frames(sigma, BAILANDO_SIGMA, fps)
+    return float(np.mean(beat_hits(moves, beats, _frames(sigma, BAILANDO_SIGMA, fps))))
+
+
+def beat_hits(moves: np.ndarray, music_beats: np.ndarray, sigma: float) -> np.ndarray:
+    """Per music beat b, exp(-min_m (m - b)^2 / (2 sigma^2)) to the nearest motion beat m (frames);
+    zeros when there are no motion beats."""
+    beats = np.asarray(music_beats, dtype=np.float64)
+    moves = np.asarray(moves, dtype=np.float64)
+    if len(moves) == 0 or len(beats) == 0:
+        return np.zeros(len(beats))
     nearest = np.min((moves[None, :] - beats[:, None]) ** 2, axis=1)
-    return float(np.mean(np.exp(-nearest / (2.0 * s**2))))
+    return np.exp(-nearest / (2.0 * sigma**2))
 
 
 def beat_frames(beat_onehot: np.ndarray) -> np.ndarray:
