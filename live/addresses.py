@@ -14,6 +14,7 @@ DEFAULT_VMC_OUT_PORT = 39540  # dany's VMC partner, beside a VMC performer on th
 LEAD_ADDRESS = "/lead/joints"
 PARTNER_ADDRESS = "/partner/joints"
 STATUS_ADDRESS = "/engine/status"
+BEAT_ADDRESS = "/music/beat"  # a beat of the music, now: dany live's beats while they come
 
 
 def partner_address(i: int) -> str:

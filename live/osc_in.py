@@ -1,4 +1,5 @@
-"""OSC input: `/lead/joints` frames and `/ctl/*` controls, parsed strictly, counted, queued.
+"""OSC input: `/lead/joints` frames, `/ctl/*` controls and `/music/beat` beats, parsed strictly,
+counted, queued.
 
 The parser is a plain function from datagram bytes to typed events, so it is tested
 without sockets. The receiver is one thread reading a UDP socket whose only work is
@@ -43,7 +44,7 @@ from pythonosc.osc_server import BlockingOSCUDPServer
 from dany.engine.motion.skeleton import NUM_JOINTS
 from dany.engine.runtime.controls import LIVE_KNOBS
 from dany.engine.runtime.unit import UnitResult
-from dany.live.addresses import DEFAULT_HOST, DEFAULT_PORT, LEAD_ADDRESS
+from dany.live.addresses import BEAT_ADDRESS, DEFAULT_HOST, DEFAULT_PORT, LEAD_ADDRESS
 
 MAX_COORD_M = 20.0  # no performer stands 20 m from the capture origin; larger means garbage
 MAX_BUNDLE_DEPTH = 4  # nested bundles deeper than this are rejected, not recursed into
@@ -79,6 +80,13 @@ class Control:
 
 
 @dataclass(frozen=True)
+class Beat:
+    """A beat of the music, now (`/music/beat`): from a DJ program, a beat clock or a tap."""
+
+    arrival: float | None = None  # time.monotonic() here when the datagram was parsed
+
+
+@dataclass(frozen=True)
 class Rejected:
     """A message that was not turned into an event, and why."""
 
@@ -86,7 +94,7 @@ class Rejected:
     detail: str = ""
 
 
-Event = LeadFrame | Control
+Event = LeadFrame | Control | Beat
 
 
 def _read_string(dgram: bytes, start: int) -> tuple[str, int]:
@@ -253,7 +261,20 @@ def parse_message(dgram: bytes, arrival: float | None = None, source=None) -> Ev
         return parse_joints(dgram, tags, offset, arrival, source)
     if address.startswith("/ctl/") and (address[5:] in LIVE_KNOBS or address[5:] == "reset"):
         return _parse_control(address[5:], dgram, tags, offset)
+    if address == BEAT_ADDRESS:
+        return _parse_beat(dgram, tags, offset, arrival)
     return Rejected("unknown_address", address[:64])
+
+
+def _parse_beat(dgram: bytes, tags: str, offset: int, arrival: float | None) -> Beat | Rejected:
+    """`/music/beat` with no argument, or one number (a beat counter, as many programs send; unused)."""
+    if len(tags) > 1:
+        return Rejected("arity", f"{BEAT_ADDRESS} takes 0 or 1 arguments, got {len(tags)}")
+    if tags:
+        number = first_number(dgram, tags, offset, BEAT_ADDRESS)
+        if isinstance(number, Rejected):
+            return number
+    return Beat(arrival)
 
 
 def _bundle_elements(dgram: bytes, depth: int) -> list[bytes] | Rejected:
@@ -478,6 +499,28 @@ class EventQueue(Generic[T]):
             return len(self._items)
 
 
+class BeatBox:
+    """Beats heard (their arrival times, time.monotonic()) waiting for the engine thread, and when the
+    newest came. Bounded: a flood keeps only the newest `capacity`."""
+
+    def __init__(self, capacity: int = 64) -> None:
+        self._times: collections.deque[float] = collections.deque(maxlen=capacity)
+        self._lock = threading.Lock()
+        self.last: float = -math.inf  # arrival of the newest beat ever put
+
+    def put(self, arrival: float) -> None:
+        with self._lock:
+            self._times.append(arrival)
+            self.last = max(self.last, arrival)
+
+    def drain(self) -> list[float]:
+        """Take the beats heard since the last drain, oldest first."""
+        with self._lock:
+            out = list(self._times)
+            self._times.clear()
+        return out
+
+
 class ControlBox:
     """Controls waiting for the engine: the latest value per knob and whether a reset is pending.
 
@@ -537,6 +580,8 @@ class InputStats:
                 self.rejected[result.reason] += 1
             elif isinstance(result, LeadFrame):
                 self.accepted["lead"] += 1
+            elif isinstance(result, Beat):
+                self.accepted["beat"] += 1
             else:
                 self.accepted["control"] += 1
                 if result.clamped:
@@ -681,6 +726,7 @@ class InputHandler:
         self.allow = allow
         self.frames: EventQueue[LeadFrame] = EventQueue(frame_capacity)
         self.controls = ControlBox()
+        self.beats = BeatBox()
         self.stats = InputStats()
         self.stats.read_drops("queue_full", lambda: self.frames.dropped)
         self.lock = SenderLock(self.limits.takeover_s, self.limits.reset_takeover_s)
@@ -747,6 +793,8 @@ class InputHandler:
                 self.stats.count(result)
             elif isinstance(result, LeadFrame):
                 self._lead(result, src, peer, now)
+            elif isinstance(result, Beat):
+                self._beat(result, src, peer, now)
             else:
                 self._control(result, src, peer, now)
 
@@ -776,6 +824,18 @@ class InputHandler:
             return
         self.stats.count(frame)
         self.frames.put(frame)
+
+    def _beat(self, beat: Beat, src, peer: _Peer, now: float) -> None:
+        if not peer.controls.take(now):  # a beat spends the sender's control budget
+            self.stats.drop("rate_limited")
+            self._say(
+                ("flood", src),
+                now,
+                lambda: f"rate-limiting {source_text(src)}: too many {BEAT_ADDRESS} messages, dropped",
+            )
+            return
+        self.stats.count(beat)
+        self.beats.put(now if beat.arrival is None else beat.arrival)
 
     def _control(self, control: Control, src, peer: _Peer, now: float) -> None:
         if not peer.controls.take(now):

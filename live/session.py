@@ -18,7 +18,10 @@ they get the newest n*8 frames, in order. A unit for which no new audio arrived 
 (the music file ended, the device stalled) gets the features of silence rather than a
 repeat of stale ones. A music file's beats are known before the dance: its beat column
 is librosa's offline beats of the file (as `dany generate --music` has them), by the
-frame's place in the file; a sound card's is the streaming tracker's.
+frame's place in the file; a sound card's is the streaming tracker's. Beats sent over OSC
+(`/music/beat`, from a DJ program, a beat clock or a tap) replace either while they come
+(the newest within `HEARD_BEATS_HOLD_S`): each marks the feature frame it arrived in, the
+others none, and the status's tempo is theirs.
 
 Falling behind. The engine's `deadline_ms` is one unit, so after a unit computed too
 slowly it runs fewer steps. If units still pile up (more than one complete unit waiting),
@@ -65,7 +68,7 @@ from dany.engine.runtime.stream import StreamEngine
 from dany.engine.runtime.unit import Member, UnitResult
 from dany.live.idle import IdleFiller
 from dany.live.lead_stream import LeadStream, LeadUnit, ModelFrame, Notice, UnitAssembler
-from dany.live.osc_in import Control, InputHandler
+from dany.live.osc_in import BeatBox, Control, InputHandler
 from dany.live.osc_out import PartnerSender
 from dany.live.recorder import Recorder
 
@@ -76,11 +79,29 @@ LOGGED_ERRORS = 3  # unit errors logged with a traceback; later ones are only co
 REBASE_NOTICES = ("sender_restart", "sender_switch", "time_shift")  # the lead's time base changed
 
 
-class MusicAligner:
-    """Audio from a ring buffer -> 24 kHz -> streaming features -> per-unit blocks (see module doc)."""
+HEARD_BEATS_HOLD_S = 2.5  # OSC beats rule the beat column while the newest came this recently (24 BPM)
 
-    def __init__(self, source, fps: float, unit_frames: int, history_units: int = 8) -> None:
+
+class MusicAligner:
+    """Audio from a ring buffer -> 24 kHz -> streaming features -> per-unit blocks (see module doc).
+
+    `beats`: beats heard over OSC (`BeatBox`, arrival times on `clock`), which replace the
+    beat column while they come.
+    """
+
+    def __init__(
+        self,
+        source,
+        fps: float,
+        unit_frames: int,
+        history_units: int = 8,
+        *,
+        beats: BeatBox | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.source = source
+        self.beats, self.clock = beats, clock
+        self._heard: collections.deque[float] = collections.deque(maxlen=9)  # the newest OSC beats
         self.config = MusicConfig(sample_rate=SAMPLE_RATE, fps=int(round(fps)))
         self.unit_frames = unit_frames
         self.features = StreamingMusicFeatures(self.config)
@@ -123,8 +144,39 @@ class MusicAligner:
             at = np.arange(self.features.frames_out - len(rows), self.features.frames_out)
             at = at % len(known) if loop else at
             rows[:, BEAT] = np.where(at < len(known), known[np.minimum(at, len(known) - 1)], False)
+        if self.beats is not None:
+            self._stamp_heard(rows)
         self._append(rows)
         return len(rows)
+
+    def _stamp_heard(self, rows: np.ndarray) -> None:
+        """While OSC beats come, the new rows' beat column is theirs: each beat heard since the last
+        pull marks the row of the instant it arrived (the rows are the audio up to now)."""
+        heard = self.beats.drain()
+        self._heard.extend(heard)
+        now = self.clock()
+        if not len(rows) or now - self.beats.last > HEARD_BEATS_HOLD_S:
+            return
+        fps = self.config.fps
+        start = now - len(rows) / fps
+        rows[:, BEAT] = 0.0
+        for t in heard:  # all heard after the previous pull: a late one goes in the first row
+            rows[min(max(int((t - start) * fps + 1e-6), 0), len(rows) - 1), BEAT] = 1.0
+
+    @property
+    def beats_heard(self) -> bool:
+        """True while OSC beats come (they rule the beat column and the tempo)."""
+        return self.beats is not None and self.clock() - self.beats.last <= HEARD_BEATS_HOLD_S
+
+    @property
+    def tempo_bpm(self) -> float:
+        """The tempo the partner follows: of the OSC beats while they come, else the tracker's."""
+        if self.beats_heard:
+            gaps = np.diff(np.asarray(self._heard))
+            gaps = gaps[gaps > 0]
+            if len(gaps):
+                return float(60.0 / np.median(gaps))
+        return self.features.tempo_bpm
 
     def _append(self, rows: np.ndarray) -> None:
         self._history = np.concatenate([self._history, rows])[-self._capacity :]
@@ -191,7 +243,11 @@ class LiveSession:
         self.unit_frames = cfg.unit_frames
         self.stream = LeadStream(cfg.fps, cfg.unit_frames, max_gap=max_gap)
         self.assembler = UnitAssembler(cfg.unit_frames)
-        self.music = MusicAligner(audio, cfg.fps, cfg.unit_frames) if audio is not None else None
+        self.music = (
+            MusicAligner(audio, cfg.fps, cfg.unit_frames, beats=getattr(inputs, "beats", None), clock=clock)
+            if audio is not None
+            else None
+        )
         self.stats = SessionStats()
         self.last: UnitResult | None = None  # the newest unit, for whoever wants a look
         self._last_partners: list[np.ndarray] | None = None  # each partner's last (24, 3), held when skipped
@@ -435,7 +491,7 @@ class LiveSession:
 
     def tempo_bpm(self) -> float:
         """The music's tempo as the streaming beat tracker follows it; NaN without music."""
-        return self.music.features.tempo_bpm if self.music is not None else math.nan
+        return self.music.tempo_bpm if self.music is not None else math.nan
 
     def _held(self, unit: LeadUnit, music: np.ndarray | None, mode: str) -> UnitResult:
         """The partner holding its last pose for a unit that was not computed."""

@@ -26,7 +26,7 @@ from dany.engine.music.features import MusicConfig, music_features
 from dany.engine.runtime.controls import Controls
 from dany.engine.runtime.offline import generate
 from dany.engine.runtime.stream import StreamEngine
-from dany.live.addresses import LEAD_ADDRESS
+from dany.live.addresses import BEAT_ADDRESS, LEAD_ADDRESS
 from dany.live.cli import build_parser
 from dany.live.commands.generate import controls_from, lambdas_from
 from dany.live.commands.live import resolve_settings
@@ -198,6 +198,29 @@ def test_music_units_are_the_newest_feature_frames_and_silence_when_audio_stops(
     resampled = MusicAligner(_FakeAudio(48000), FPS, F)  # a device at 48 kHz is resampled to 24 kHz
     resampled.source.pending = [np.zeros(48000, np.float32)]
     assert resampled.units(2).shape == (2, 8, 419) and resampled.features.frames_out >= 20
+
+
+def test_beats_sent_over_osc_are_the_engines_beats_and_the_status_tempo(model, lead):
+    """A sound card hearing noise (no pulse of its own) and a DJ program sending /music/beat at 120 BPM:
+    the engine's beat clock holds those beats, 15 frames apart, and the session's tempo is theirs."""
+    now = [0.0]
+    engine = StreamEngine(model, Controls(), seed=0)
+    handler = InputHandler(clock=lambda: now[0])
+    audio = _FakeAudio(24000)
+    session = LiveSession(engine, handler, audio=audio, warmup=False, clock=lambda: now[0])
+    noise = np.random.default_rng(1).normal(0, 0.05, 24000 * 6).astype(np.float32)
+    hop, beat = 24000 // 30, OscMessageBuilder(BEAT_ADDRESS).build().dgram
+    for u in range(16):
+        for k in range(u * F, (u + 1) * F):  # a frame every 1/30 s, a beat every 15 frames
+            now[0] = k / FPS
+            if k % 15 == 3:
+                handler.handle(beat, ("127.0.0.1", 9100))
+            handler.frames.put(LeadFrame(k, k / FPS, lead[k], arrival=now[0]))
+        now[0] = (u + 1) * F / FPS
+        audio.pending = [noise[u * F * hop : (u + 1) * F * hop]]
+        session.tick(now[0])
+    assert list(engine.clock.beats)[-4:] == [78, 93, 108, 123] and engine.clock.period == 15.0
+    assert session.tempo_bpm() == pytest.approx(120.0) and session.music.beats_heard
 
 
 # ---- (c) offline and stream agree -----------------------------------------------------------

@@ -14,6 +14,7 @@ from pythonosc.osc_message_builder import OscMessageBuilder
 from dany.engine.runtime.unit import UnitResult
 from dany.live.addresses import parse_address, parse_destinations
 from dany.live.osc_in import (
+    Beat,
     InputHandler,
     InputLimits,
     LeadFrame,
@@ -171,6 +172,40 @@ def test_controls_are_clamped_counted_and_coalesced_per_knob():
     handler.handle(ctl_bytes("steps", 4))
     assert [(c.name, c.value) for c in handler.controls.drain()] == [("lambda", 0.375), ("steps", 4)]
     assert handler.controls.superseded == 2 and handler.stats.total_dropped == 2  # the two rejected
+
+
+def beat_bytes(*args) -> bytes:
+    b = B("/music/beat")
+    for a in args:
+        b.add_arg(a)
+    return b.build().dgram
+
+
+def test_beats_parse_strictly_and_reach_the_beat_box_in_arrival_order():
+    assert parse_datagram(beat_bytes(), arrival=3.0) == [Beat(3.0)]
+    assert parse_datagram(beat_bytes(4), arrival=3.5) == [Beat(3.5)]  # a beat counter, as programs send
+    assert parse_datagram(beat_bytes("one"))[0].reason == "types"
+    assert parse_datagram(beat_bytes(1, 2))[0].reason == "arity"
+    assert parse_datagram(beat_bytes(float("inf")))[0].reason == "non_finite"
+    now = [0.0]
+    handler = InputHandler(clock=lambda: now[0])
+    sent = (beat_bytes(), beat_bytes(2), beat_bytes("x"), beat_bytes())
+    for t, dgram in zip((1.0, 1.5, 2.0, 2.5), sent, strict=True):
+        now[0] = t
+        handler.handle(dgram, ("10.0.0.5", 9000))
+    assert handler.beats.drain() == [1.0, 1.5, 2.5] and handler.beats.last == 2.5
+    assert handler.beats.drain() == []  # taken once
+    snap = handler.stats.snapshot()
+    assert snap["accepted"] == {"beat": 3} and snap["rejected"] == {"types": 1}
+    assert handler.frames.drain() == [] and handler.controls.drain() == []
+
+
+def test_a_flood_of_beats_is_rate_limited_like_controls():
+    handler = InputHandler(limits=InputLimits(control_rate=10.0, control_burst=10.0), clock=lambda: 5.0)
+    for _ in range(50):
+        handler.handle(beat_bytes(), ("10.0.0.6", 9000))
+    assert len(handler.beats.drain()) == 10
+    assert handler.stats.snapshot()["dropped"] == {"rate_limited": 40}
 
 
 def _with_value(valid: bytes, index: int, value: float) -> bytes:

@@ -16,6 +16,7 @@ from dany.engine.music.takemusic import offline_beats, recording_features
 from dany.engine.runtime.controls import Controls
 from dany.engine.runtime.offline import generate
 from dany.engine.runtime.rhythm import BeatClock, on_beat
+from dany.live.osc_in import BeatBox
 from dany.live.session import MusicAligner
 
 FPS = 30
@@ -104,6 +105,40 @@ def test_live_music_from_a_file_carries_the_files_offline_beats():
         units = aligner.units(8).reshape(-1, 419)
         np.testing.assert_array_equal(units[:, BEAT], offline[(u - 8) * 8 : u * 8, BEAT])
     assert offline[:128, BEAT].sum() >= 6  # 100 BPM: a beat every 18 frames
+
+
+class _SoundCard(_File):
+    """A live input: no samples known before the dance (so no offline beats)."""
+
+    def __init__(self, rate: int) -> None:
+        super().__init__(np.zeros(0, np.float32), rate)
+        self.samples = None
+
+
+def test_beats_sent_over_osc_replace_the_beat_column_while_they_come():
+    audio = clicks(100, 12.0)  # what the sound card hears: 100 BPM
+    source, beats, now = _SoundCard(SR), BeatBox(), [0.0]
+    aligner = MusicAligner(source, FPS, 8, beats=beats, clock=lambda: now[0])
+    hop, f = SR // FPS, 8
+    sent = np.arange(0.1, 6.0, 0.5)  # a DJ program's beats: 120 BPM, until 6 s
+    columns = []
+    for u in range(len(audio) // (f * hop)):
+        start, now[0] = u * f / FPS, (u + 1) * f / FPS
+        for t in sent[(sent >= start) & (sent < now[0])]:
+            beats.put(t)
+        source.pending = [audio[u * f * hop : (u + 1) * f * hop]]
+        columns.append(aligner.units(1)[0, :, BEAT])
+        if u == 20:  # 5.6 s: the OSC beats' tempo is the status's
+            assert aligner.tempo_bpm == pytest.approx(120.0)
+    column = np.concatenate(columns)
+    heard = np.flatnonzero(column[: 6 * FPS] > 0.5)
+    np.testing.assert_array_equal(
+        heard, np.floor(sent * FPS + 1e-6).astype(int)
+    )  # each in the frame it came in
+    # 2.5 s after the last one the streaming tracker's beats are back: about 100 BPM from the clicks
+    tracker = np.flatnonzero(column[9 * FPS :] > 0.5)
+    assert len(tracker) >= 3 and np.median(np.diff(tracker)) == pytest.approx(18, abs=2)
+    assert aligner.tempo_bpm == pytest.approx(100.0, rel=0.1)
 
 
 @pytest.fixture(scope="module")

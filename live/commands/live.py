@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 from dany.engine.errors import UserError
 from dany.live.addresses import (
+    BEAT_ADDRESS,
     DEFAULT_HOST,
     DEFAULT_OUT_PORT,
     DEFAULT_PORT,
@@ -79,7 +80,7 @@ def configure(p: argparse.ArgumentParser) -> None:
         "--osc-in",
         default=DEFAULT_IN,
         metavar="HOST:PORT",
-        help=f"where to listen for /lead/joints and /ctl/* (default {DEFAULT_IN})",
+        help=f"where to listen for /lead/joints, /ctl/* and /music/beat (default {DEFAULT_IN})",
     )
     p.add_argument(
         "--allow",
@@ -353,6 +354,9 @@ class _Status:
         tempo = self.session.tempo_bpm()
         if self.session.music is not None:
             lead += f" | music {tempo:.0f} BPM" if math.isfinite(tempo) else " | music: no pulse yet"
+            lead += " (OSC beats)" if self.session.music.beats_heard else ""
+        elif self.session.inputs.stats.snapshot()["accepted"].get("beat"):
+            lead += f" | {BEAT_ADDRESS} ignored: no music input (--music FILE or a sound card)"
         return (
             f"live: {s.units} units ({share:.0%} aligned{extra}) | compute {s.median_compute_ms():.1f} ms"
             f" | dropped inputs {self.session.dropped_inputs()}{f', {clamped} controls clamped' if clamped else ''}"
