@@ -83,6 +83,20 @@ def test_frames_become_units_and_late_units_are_skipped_not_stalled(model, lead)
     assert session.stats.skipped == 2 and session.stats.units == 4
 
 
+def test_a_forecasting_session_fed_frame_by_frame_computes_every_unit(model, lead):
+    """Live, every frame of the unit made ahead is placed as its lead frame arrives, so by the next
+    step none is left for `settle`: no unit may fail for it (each once did, every other unit held)."""
+    engine = StreamEngine(model, Controls(), seed=0, forecast=True)
+    handler = InputHandler()
+    session = LiveSession(engine, handler, warmup=False)
+    for k in range(13 * F - 1):
+        feed(handler, lead, k, k + 1)
+        session.tick(now=(k + 1) / FPS)
+    # 12 lead units: the first made the lagged way, each step then the one after it (13 in all)
+    assert session.stats.errors == 0 and session.stats.skipped == 0 and session.stats.units == 13
+    assert engine.placed_frames == F - 1  # the unit made ahead: placed as far as its lead has come
+
+
 def test_controls_apply_at_the_next_unit_and_reset_starts_over(model, lead):
     session, handler = make_session(model)
     feed(handler, lead, 0, 8)

@@ -78,7 +78,8 @@ def test_forecasting_makes_each_units_partner_a_unit_early_in_order(model, take)
 
 
 def test_a_forecast_partner_is_placed_frame_by_frame_as_the_lead_comes(model, take):
-    """Frames placed one by one as the lead's arrive are the frames `settle` places at once."""
+    """Frames placed one by one as the lead's arrive are the frames `settle` places at once, whether
+    some or all of a unit's frames came before the step (live, all of them usually have)."""
     units = _units(take.lead)[:6]
     whole = StreamEngine(model, Controls(lam=0.5), seed=3, forecast=True)
     framewise = StreamEngine(model, Controls(lam=0.5), seed=3, forecast=True)
@@ -86,9 +87,10 @@ def test_a_forecast_partner_is_placed_frame_by_frame_as_the_lead_comes(model, ta
     for k, unit in enumerate(units):
         whole.step(unit)
         if k > 0:
-            frames = [framewise.place_frame(pose) for pose in unit[:5]]
-            framewise.step(unit)  # settles the last three
-            np.testing.assert_array_equal(np.stack(frames, axis=1), whole.settled.partner[None, :5])
+            n = 8 if k % 2 else 5
+            frames = [framewise.place_frame(pose) for pose in unit[:n]]
+            framewise.step(unit)  # settles the rest (none when all 8 came)
+            np.testing.assert_array_equal(np.stack(frames, axis=1), whole.settled.partner[None, :n])
             np.testing.assert_array_equal(framewise.settled.partner, whole.settled.partner)
         else:
             framewise.step(unit)

@@ -286,7 +286,7 @@ class Placer:
     def world(self, frames: np.ndarray, placed: list[tuple[tuple[float, float], float]]) -> np.ndarray:
         """World joints (T, 24, 3) of model frames (T, 25, 3) at their placed (root, facing)s, feet pinned."""
         world = _world(frames, placed)
-        if self.lock is not None:
+        if self.lock is not None and len(world):  # none when every frame was placed one by one (forecast)
             world = np.stack([self.lock(pose) for pose in world])
         self.recent.extend(world)
         return world
