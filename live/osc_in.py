@@ -252,7 +252,7 @@ def parse_status(dgram: bytes, tags: str, offset: int) -> UnitResult | Rejected:
 
 
 def parse_message(dgram: bytes, arrival: float | None = None, source=None) -> Event | Rejected | None:
-    """One OSC message as a LeadFrame, a Control, a Rejected, or None (a reset-button release)."""
+    """One OSC message as a LeadFrame, a Control, a Beat, a Rejected, or None (a button's release)."""
     header = read_header(dgram)
     if isinstance(header, Rejected):
         return header
@@ -266,14 +266,17 @@ def parse_message(dgram: bytes, arrival: float | None = None, source=None) -> Ev
     return Rejected("unknown_address", address[:64])
 
 
-def _parse_beat(dgram: bytes, tags: str, offset: int, arrival: float | None) -> Beat | Rejected:
-    """`/music/beat` with no argument, or one number (a beat counter, as many programs send; unused)."""
+def _parse_beat(dgram: bytes, tags: str, offset: int, arrival: float | None) -> Beat | Rejected | None:
+    """`/music/beat` with no argument, or one number: a beat counter (from 1, as programs count bars'
+    beats; unused), or a button's 1 on press and 0 on release, which is no beat (None)."""
     if len(tags) > 1:
         return Rejected("arity", f"{BEAT_ADDRESS} takes 0 or 1 arguments, got {len(tags)}")
     if tags:
         number = first_number(dgram, tags, offset, BEAT_ADDRESS)
         if isinstance(number, Rejected):
             return number
+        if number == 0:
+            return None
     return Beat(arrival)
 
 

@@ -184,6 +184,8 @@ def beat_bytes(*args) -> bytes:
 def test_beats_parse_strictly_and_reach_the_beat_box_in_arrival_order():
     assert parse_datagram(beat_bytes(), arrival=3.0) == [Beat(3.0)]
     assert parse_datagram(beat_bytes(4), arrival=3.5) == [Beat(3.5)]  # a beat counter, as programs send
+    assert parse_datagram(beat_bytes(1.0), arrival=3.6) == [Beat(3.6)]  # a button pressed ...
+    assert parse_datagram(beat_bytes(0.0), arrival=3.7) == []  # ... and released: one beat
     assert parse_datagram(beat_bytes("one"))[0].reason == "types"
     assert parse_datagram(beat_bytes(1, 2))[0].reason == "arity"
     assert parse_datagram(beat_bytes(float("inf")))[0].reason == "non_finite"
