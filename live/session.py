@@ -18,7 +18,8 @@ they get the newest n*8 frames, in order. A unit for which no new audio arrived 
 (the music file ended, the device stalled) gets the features of silence rather than a
 repeat of stale ones. A music file's beats are known before the dance: its beat column
 is librosa's offline beats of the file (as `dany generate --music` has them), by the
-frame's place in the file; a sound card's is the streaming tracker's. Beats sent over OSC
+frame's place in the file (and the status tempo is theirs); a sound card's is the streaming
+tracker's. Beats sent over OSC
 (`/music/beat`, from a DJ program, a beat clock or a tap) replace either while they come
 (the newest within `HEARD_BEATS_HOLD_S`): each marks the feature frame it arrived in, the
 others none, and the status's tempo is theirs.
@@ -80,6 +81,7 @@ REBASE_NOTICES = ("sender_restart", "sender_switch", "time_shift")  # the lead's
 
 
 HEARD_BEATS_HOLD_S = 2.5  # OSC beats rule the beat column while the newest came this recently (24 BPM)
+KNOWN_TEMPO_S = 8.0  # a file's tempo on the status line: of its beats over the last this long
 
 
 class MusicAligner:
@@ -170,12 +172,19 @@ class MusicAligner:
 
     @property
     def tempo_bpm(self) -> float:
-        """The tempo the partner follows: of the OSC beats while they come, else the tracker's."""
+        """The tempo the partner follows: of the OSC beats while they come, else of a file's beats
+        over the last KNOWN_TEMPO_S, else the streaming tracker's."""
         if self.beats_heard:
             gaps = np.diff(np.asarray(self._heard))
             gaps = gaps[gaps > 0]
             if len(gaps):
                 return float(60.0 / np.median(gaps))
+        if self._known is not None:
+            known, loop = self._known
+            at = self.features.frames_out % len(known) if loop else self.features.frames_out
+            recent = np.flatnonzero(known[max(0, at - int(KNOWN_TEMPO_S * self.config.fps)) : at])
+            if len(recent) >= 3:
+                return float(60.0 * self.config.fps / np.median(np.diff(recent)))
         return self.features.tempo_bpm
 
     def _append(self, rows: np.ndarray) -> None:

@@ -105,6 +105,7 @@ def test_live_music_from_a_file_carries_the_files_offline_beats():
         units = aligner.units(8).reshape(-1, 419)
         np.testing.assert_array_equal(units[:, BEAT], offline[(u - 8) * 8 : u * 8, BEAT])
     assert offline[:128, BEAT].sum() >= 6  # 100 BPM: a beat every 18 frames
+    assert aligner.tempo_bpm == pytest.approx(100.0, rel=0.05)  # the status shows the beats stepped on
 
 
 class _SoundCard(_File):
