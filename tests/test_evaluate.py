@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -18,13 +19,14 @@ from dany.engine.evaluation.baselines import (
     run_engine,
     used_codes,
 )
-from dany.engine.evaluation.evaluate import METHODS, METRICS, find_run
+from dany.engine.evaluation.evaluate import METHODS, METRICS, EvalConfig, Runner, find_run
 from dany.engine.evaluation.metrics import canonical_pose
 from dany.engine.model.danymodel import DanyModel
 from dany.engine.motion.files import save_take
 from dany.engine.motion.skeleton import mirror, torso_xz
 from dany.engine.motion.take import Take
 from dany.engine.runtime.controls import Controls
+from dany.engine.runtime.offline import generate
 from dany.live.cli import main
 
 
@@ -142,6 +144,17 @@ def test_known_answers(evaluated):
         assert 0.0 <= run["torso_overlap"] <= 1.0 and run["min_gap_m"] >= 0.0 and run["couple_distance"] > 0.0
         assert 0.0 <= run["facing_deg"] <= 180.0 and run["accel_p99"] > 0.0 and run["jump_p999_m"] > 0.0
         assert run["seam_ratio"] > 0.0 and run["last_frame_ratio"] >= 0.0
+
+
+def test_evaluate_scores_the_forecast_partner_that_generate_makes(model, tiny_data):
+    """With `forecast` the evaluated DanY partner is `dany generate --forecast`'s, not the lagged one."""
+    take = _piece(tiny_data.held_out[0], 0, 96, "a")
+    cfg = EvalConfig(methods=("dany",), lambdas=(0.5,), samples=1, controls=Controls(steps=2, dpgd_steps=1))
+    ahead = Runner(model, [take], [], replace(cfg, forecast=True)).run("dany", 0.5, 0)[0][0]
+    lagged = Runner(model, [take], [], cfg).run("dany", 0.5, 0)[0][0]
+    made = generate(model, take.lead, take.music, cfg.controls, seed=0, forecast=True)[0]
+    np.testing.assert_allclose(ahead, made, atol=1e-5)  # a batch of one solo: the same, to float rounding
+    assert np.abs(ahead - lagged).max() > 1e-3  # 100x the rounding: made from a guess of the lead
 
 
 def test_baseline_shapes(model, tiny_data):

@@ -144,6 +144,7 @@ class EvalConfig:
     segment_hop: int = 30
     walk_stay: float = 0.5  # random walk: chance a unit keeps the previous code
     seed: int = 0
+    forecast: bool = False  # DanY and its ablations make each unit a unit ahead, as `dany live --forecast`
 
     def __post_init__(self) -> None:
         unknown = sorted(set(self.methods) - set(METHODS))
@@ -221,6 +222,7 @@ class Runner:
             "seeds": [s for _, s in pairs],
             "together": False,
             "device": self.device,
+            "forecast": self.cfg.forecast,
         }
         outs: list[Partners] = [[] for _ in pairs]
         for take in self.takes:
@@ -512,6 +514,7 @@ def _settings(model: DanyModel, takes: Sequence[Take], cfg: EvalConfig) -> dict:
         "ablation_lambda": cfg.ablation_lambda,
         "controls": asdict(cfg.controls),
         "walk_stay": cfg.walk_stay,
+        "forecast": cfg.forecast,
         "mfid_feature": "canonical_pose",
         "metrics": list(METRICS),
     }
@@ -579,7 +582,9 @@ def tempo_study(
         for heard in (True, False):
             per_seed = []
             for seed in range(cfg.seed, cfg.seed + cfg.samples):
-                engine = StreamEngine(model, replace(cfg.controls, lam=lam), seed=seed, device=device)
+                engine = StreamEngine(
+                    model, replace(cfg.controls, lam=lam), seed=seed, device=device, forecast=cfg.forecast
+                )
                 partner, _ = run_engine(engine, lead, music if heard else None)
                 per_seed.append(follow_time(step_rate(partner, fps), fps, change_s))
             mean, _ = _summary(per_seed)

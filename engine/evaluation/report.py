@@ -159,7 +159,12 @@ def settings_text(results: dict) -> list[str]:
         + "zero-spread real dimensions are scaled by the median std.",
         f"{s['samples']} seeds per stochastic method; metrics are means over seeds, GenDiv compares seeds. "
         f"Sampler: alpha {c['alpha']:g}, chi {c['chi']:g}, {c['steps']} DMTD steps, {c['dpgd_steps']} DPGD "
-        f"steps, strength {c['strength']:g}.",
+        f"steps, strength {c['strength']:g}"
+        + (
+            "; each unit made a unit ahead from a guess of the lead (`--forecast`)."
+            if s.get("forecast")
+            else "."
+        ),
         f"MFID on {s['mfid_feature']} frames (heading-normalised), its lead half against the lead as an "
         "aligned partner copies it; aligned error on aligned frames (NaN at lambda 0).",
     ]

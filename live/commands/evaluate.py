@@ -70,6 +70,11 @@ def configure(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--segment-hop", type=int, default=30, help="frames between windows (default 30)")
     p.add_argument("--seed", type=int, default=0, help="first noise seed (default 0)")
+    p.add_argument(
+        "--forecast",
+        action="store_true",
+        help="DanY makes each unit a unit ahead from a guess of the lead, as `dany live --forecast`",
+    )
     p.add_argument("--out", type=Path, required=True, help="output folder: metrics.json, report.md, PNGs")
     add_model_options(p, lam=False)
 
@@ -113,6 +118,7 @@ def _config(args: argparse.Namespace) -> EvalConfig:
         segment_frames=args.segment_frames,
         segment_hop=args.segment_hop,
         seed=args.seed,
+        forecast=args.forecast,
     )
 
 
