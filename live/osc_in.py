@@ -817,37 +817,27 @@ class InputHandler:
             return
         if self.lock.changes != changes:
             log.warning("the lead is now %s (was %s)", source_text(src), source_text(previous))
-        if not peer.frames.take(now):
-            self.stats.drop("rate_limited")
-            self._say(
-                ("flood", src),
-                now,
-                lambda: f"rate-limiting {source_text(src)}: too many lead frames, dropped",
-            )
+        if not self._within(peer.frames, src, now, "lead frames"):
             return
         self.stats.count(frame)
         self.frames.put(frame)
 
+    def _within(self, bucket: TokenBucket, src, now: float, what: str) -> bool:
+        """Whether a message fits the source's budget `bucket`; if not it is counted and said."""
+        if bucket.take(now):
+            return True
+        self.stats.drop("rate_limited")
+        self._say(("flood", src), now, lambda: f"rate-limiting {source_text(src)}: too many {what}, dropped")
+        return False
+
     def _beat(self, beat: Beat, src, peer: _Peer, now: float) -> None:
-        if not peer.controls.take(now):  # a beat spends the sender's control budget
-            self.stats.drop("rate_limited")
-            self._say(
-                ("flood", src),
-                now,
-                lambda: f"rate-limiting {source_text(src)}: too many {BEAT_ADDRESS} messages, dropped",
-            )
+        if not self._within(peer.controls, src, now, f"{BEAT_ADDRESS} messages"):  # on the /ctl budget
             return
         self.stats.count(beat)
         self.beats.put(now if beat.arrival is None else beat.arrival)
 
     def _control(self, control: Control, src, peer: _Peer, now: float) -> None:
-        if not peer.controls.take(now):
-            self.stats.drop("rate_limited")
-            self._say(
-                ("flood", src),
-                now,
-                lambda: f"rate-limiting {source_text(src)}: too many /ctl messages, dropped",
-            )
+        if not self._within(peer.controls, src, now, "/ctl messages"):
             return
         if control.name == "reset":
             if now - self._last_reset < self.limits.reset_interval_s:
