@@ -19,10 +19,9 @@ they get the newest n*8 frames, in order. A unit for which no new audio arrived 
 repeat of stale ones. A music file's beats are known before the dance: its beat column
 is librosa's offline beats of the file (as `dany generate --music` has them), by the
 frame's place in the file (and the status tempo is theirs); a sound card's is the streaming
-tracker's. Beats sent over OSC
-(`/music/beat`, from a DJ program, a beat clock or a tap) replace either while they come
-(the newest within `HEARD_BEATS_HOLD_S`): each marks the feature frame it arrived in, the
-others none, and the status's tempo is theirs.
+tracker's. Beats sent over OSC (`/music/beat`, from a DJ program, a beat clock or a tap)
+replace either while they come (the newest within `HEARD_BEATS_HOLD_S`): each marks the
+feature frame it arrived in, the others none, and the status's tempo is theirs.
 
 Falling behind. The engine's `deadline_ms` is one unit, so after a unit computed too
 slowly it runs fewer steps. If units still pile up (more than one complete unit waiting),
@@ -155,6 +154,8 @@ class MusicAligner:
         """While OSC beats come, the new rows' beat column is theirs: each beat heard since the last
         pull marks the row of the instant it arrived (the rows are the audio up to now)."""
         heard = self.beats.drain()
+        if heard and self._heard and heard[0] - self._heard[-1] > HEARD_BEATS_HOLD_S:
+            self._heard.clear()  # they stopped and came back: the tempo is the new ones'
         self._heard.extend(heard)
         now = self.clock()
         if not len(rows) or now - self.beats.last > HEARD_BEATS_HOLD_S:
@@ -253,7 +254,7 @@ class LiveSession:
         self.stream = LeadStream(cfg.fps, cfg.unit_frames, max_gap=max_gap)
         self.assembler = UnitAssembler(cfg.unit_frames)
         self.music = (
-            MusicAligner(audio, cfg.fps, cfg.unit_frames, beats=getattr(inputs, "beats", None), clock=clock)
+            MusicAligner(audio, cfg.fps, cfg.unit_frames, beats=inputs.beats, clock=clock)
             if audio is not None
             else None
         )
@@ -499,7 +500,7 @@ class LiveSession:
         return ahead
 
     def tempo_bpm(self) -> float:
-        """The music's tempo as the streaming beat tracker follows it; NaN without music."""
+        """The tempo of the beats the partner steps on (`MusicAligner.tempo_bpm`); NaN without music."""
         return self.music.tempo_bpm if self.music is not None else math.nan
 
     def _held(self, unit: LeadUnit, music: np.ndarray | None, mode: str) -> UnitResult:

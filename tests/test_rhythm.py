@@ -117,29 +117,34 @@ class _SoundCard(_File):
 
 
 def test_beats_sent_over_osc_replace_the_beat_column_while_they_come():
-    audio = clicks(100, 12.0)  # what the sound card hears: 100 BPM
+    audio = clicks(100, 16.0)  # what the sound card hears: 100 BPM
     source, beats, now = _SoundCard(SR), BeatBox(), [0.0]
     aligner = MusicAligner(source, FPS, 8, beats=beats, clock=lambda: now[0])
     hop, f = SR // FPS, 8
     sent = np.arange(0.1, 6.0, 0.5)  # a DJ program's beats: 120 BPM, until 6 s
+    again = np.arange(12.5, 16.0, 2 / 3)  # and from 12.5 s at 90 BPM
     columns = []
     for u in range(len(audio) // (f * hop)):
         start, now[0] = u * f / FPS, (u + 1) * f / FPS
-        for t in sent[(sent >= start) & (sent < now[0])]:
-            beats.put(t)
+        for t in np.concatenate([sent, again]):
+            if start <= t < now[0]:
+                beats.put(t)
         source.pending = [audio[u * f * hop : (u + 1) * f * hop]]
         columns.append(aligner.units(1)[0, :, BEAT])
         if u == 20:  # 5.6 s: the OSC beats' tempo is the status's
             assert aligner.tempo_bpm == pytest.approx(120.0)
+        if u == 44:  # 11.9 s: the tracker's again, about 100 BPM from the clicks
+            assert not aligner.beats_heard and aligner.tempo_bpm == pytest.approx(100.0, rel=0.1)
+        if u == 52:  # 14.1 s: three beats back, followed at once, the old ones forgotten
+            assert aligner.beats_heard and aligner.tempo_bpm == pytest.approx(90.0)
     column = np.concatenate(columns)
     heard = np.flatnonzero(column[: 6 * FPS] > 0.5)
-    np.testing.assert_array_equal(
-        heard, np.floor(sent * FPS + 1e-6).astype(int)
-    )  # each in the frame it came in
-    # 2.5 s after the last one the streaming tracker's beats are back: about 100 BPM from the clicks
-    tracker = np.flatnonzero(column[9 * FPS :] > 0.5)
+    expected = np.floor(sent * FPS + 1e-6).astype(int)
+    np.testing.assert_array_equal(heard, expected)  # each in the frame it came in
+    # 2.5 s after the last one the streaming tracker's beats are back
+    tracker = np.flatnonzero(column[9 * FPS : 12 * FPS] > 0.5)
     assert len(tracker) >= 3 and np.median(np.diff(tracker)) == pytest.approx(18, abs=2)
-    assert aligner.tempo_bpm == pytest.approx(100.0, rel=0.1)
+    assert aligner.beats_heard and aligner.tempo_bpm == pytest.approx(90.0)
 
 
 @pytest.fixture(scope="module")
