@@ -159,14 +159,27 @@ def compute_rows(
     return rows
 
 
-def _timed(
-    model: DanyModel, lead, music, controls: Controls, *, partners: int = 1, device: str, **timing
-) -> tuple[int, float, float]:
-    """(units timed, median ms, p99 ms) of `controls` on a traced engine warmed up for them."""
-    timer = UnitTimer(model, lead, music, device=device, partners=partners, controls=controls)
-    times = timer.measure(controls, **timing)
-    p50, p99 = np.percentile(times, [50, 99])
-    return len(times), float(p50), float(p99)
+def _timed_rows(
+    model: DanyModel,
+    lead: np.ndarray,
+    music: np.ndarray | None,
+    variants: Sequence[tuple[str, Controls, int]],
+    *,
+    device: str,
+    progress: Callable[[str], None] | None,
+    **timing,
+) -> list[tuple[int, float, float, float]]:
+    """(units timed, median ms, p99 ms, unit ms) of each (label, controls, partners) variant, each on
+    its own traced engine warmed up for it."""
+    out = []
+    for label, controls, partners in variants:
+        if progress:
+            progress(label)
+        timer = UnitTimer(model, lead, music, device=device, partners=partners, controls=controls)
+        times = timer.measure(controls, **timing)
+        p50, p99 = np.percentile(times, [50, 99])
+        out.append((len(times), float(p50), float(p99), timer.engine.unit_ms))
+    return out
 
 
 @dataclass(frozen=True)
@@ -189,31 +202,14 @@ def troupe_rows(
     lead: np.ndarray,
     music: np.ndarray | None,
     *,
-    units: int,
-    warmup: int,
-    max_seconds: float,
     device: str = "cpu",
     progress: Callable[[str], None] | None = None,
+    **timing,
 ) -> list[TroupeRow]:
-    """One row per troupe size, each timed on its own traced, warmed engine."""
-    unit_ms = 1000.0 * model.cfg.unit_frames / model.cfg.fps
-    rows = []
-    for n in sizes:
-        if progress:
-            progress(f"troupe of {n}")
-        timed = _timed(
-            model,
-            lead,
-            music,
-            Controls(),
-            partners=n,
-            device=device,
-            units=units,
-            warmup=warmup,
-            max_seconds=max_seconds,
-        )
-        rows.append(TroupeRow(n, *timed, unit_ms))
-    return rows
+    """One row per troupe size (timing: units, warmup, max_seconds)."""
+    variants = [(f"troupe of {n}", Controls(), n) for n in sizes]
+    timed = _timed_rows(model, lead, music, variants, device=device, progress=progress, **timing)
+    return [TroupeRow(n, *t) for n, t in zip(sizes, timed, strict=True)]
 
 
 @dataclass(frozen=True)
@@ -236,30 +232,14 @@ def draft_rows(
     lead: np.ndarray,
     music: np.ndarray,
     *,
-    units: int,
-    warmup: int,
-    max_seconds: float,
     device: str = "cpu",
     progress: Callable[[str], None] | None = None,
+    **timing,
 ) -> list[DraftRow]:
-    """One row per draft count, each on its own traced engine warmed for it: what stepping on the beat costs."""
-    unit_ms = 1000.0 * model.cfg.unit_frames / model.cfg.fps
-    rows = []
-    for k in counts:
-        if progress:
-            progress(f"{k} drafts")
-        timed = _timed(
-            model,
-            lead,
-            music,
-            Controls(candidates=k),
-            device=device,
-            units=units,
-            warmup=warmup,
-            max_seconds=max_seconds,
-        )
-        rows.append(DraftRow(k, *timed, unit_ms))
-    return rows
+    """One row per draft count (timing: units, warmup, max_seconds): what stepping on the beat costs."""
+    variants = [(f"{k} drafts", Controls(candidates=k), 1) for k in counts]
+    timed = _timed_rows(model, lead, music, variants, device=device, progress=progress, **timing)
+    return [DraftRow(k, *t) for k, t in zip(counts, timed, strict=True)]
 
 
 def realtime_factor(

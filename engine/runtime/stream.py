@@ -355,11 +355,16 @@ class StreamEngine:
         frames[:, :ROOT_MOTION] = copy.deepcopy(dancer.join)(frames[:, :ROOT_MOTION])
         return copy.deepcopy(placer)(frames, lead)
 
+    @property
+    def _hearing(self) -> bool:
+        """Whether every unit in the window came with music (the models hear it, the drafts step on it)."""
+        return all(m is not None for m in self.music)
+
     def _drafts(self, ctl: Controls) -> int:
         """Drafts per partner for the newest unit: `draft_count` while the music's beats are known,
         else one. The same for every partner, and drawn (its noise) whether or not the partner's unit
         needs them, so a partner's stream does not depend on the others' (batched solos)."""
-        if ctl.candidates == 1 or self.clock.period is None or any(m is None for m in self.music):
+        if ctl.candidates == 1 or self.clock.period is None or not self._hearing:
             return 1
         return self.draft_count(ctl.candidates)
 
@@ -496,7 +501,7 @@ class StreamEngine:
             drafts, 0
         )
         music = None
-        if all(m is not None for m in self.music):
+        if self._hearing:
             frames = torch.from_numpy(np.concatenate(list(self.music)))[None].to(self.device)
             music = self.model.music_units(frames)
         zeros = lead.new_zeros(2, lead.shape[-1])

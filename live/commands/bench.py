@@ -47,27 +47,21 @@ def _table(rows) -> str:
     return "\n".join(lines)
 
 
-def _troupe_table(rows: list[dict]) -> str:
-    lines = ["| partners | units | median ms | p99 ms | share of unit (p99) |", "|---|---|---|---|---|"]
+def _rows_table(rows: list[dict], key: str, heading: str) -> str:
+    """Troupe or draft rows (`key`: the column that varies, headed `heading`) as a markdown table."""
+    lines = [f"| {heading} | units | median ms | p99 ms | share of unit (p99) |", "|---|---|---|---|---|"]
     for r in rows:
         share = r["p99_ms"] / r["unit_ms"]
-        lines.append(
-            f"| {r['partners']} | {r['units']} | {r['median_ms']:.1f} | {r['p99_ms']:.1f} | {share:.0%} |"
-        )
+        lines.append(f"| {r[key]} | {r['units']} | {r['median_ms']:.1f} | {r['p99_ms']:.1f} | {share:.0%} |")
     return "\n".join(lines)
+
+
+def _troupe_table(rows: list[dict]) -> str:
+    return _rows_table(rows, "partners", "partners")
 
 
 def _draft_table(rows: list[dict]) -> str:
-    lines = [
-        "| drafts per own unit | units | median ms | p99 ms | share of unit (p99) |",
-        "|---|---|---|---|---|",
-    ]
-    for r in rows:
-        share = r["p99_ms"] / r["unit_ms"]
-        lines.append(
-            f"| {r['candidates']} | {r['units']} | {r['median_ms']:.1f} | {r['p99_ms']:.1f} | {share:.0%} |"
-        )
-    return "\n".join(lines)
+    return _rows_table(rows, "candidates", "drafts per own unit")
 
 
 def readme_tables(result: dict) -> str:
