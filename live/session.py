@@ -116,6 +116,7 @@ class MusicAligner:
         self._capacity = history_units * unit_frames
         self._history = np.repeat(self.silence[None], self._capacity, axis=0)
         self.silent_units = 0  # units that got silence because no audio had arrived
+        self.silent_units_last = False  # the last units given were silence
         self._known = self._file_beats(source)
 
     def _file_beats(self, source) -> tuple[np.ndarray, bool] | None:
@@ -188,13 +189,31 @@ class MusicAligner:
                 return float(60.0 * self.config.fps / np.median(np.diff(recent)))
         return self.features.tempo_bpm
 
+    def beats_ahead(self, n: int) -> list[np.ndarray | None]:
+        """For each of the n units `units` just gave, oldest first, the beat column (8,) of the
+        unit after it where it is known already: a music file's beats (None for a live input,
+        while OSC beats rule, or when no audio came)."""
+        if self._known is None or self.beats_heard or self.silent_units_last:
+            return [None] * n
+        known, loop = self._known
+        f = self.unit_frames
+        out = []
+        for i in range(n):
+            at = self.features.frames_out - (n - 1 - i) * f + np.arange(f)
+            at = at % len(known) if loop else at
+            out.append(
+                np.where(at < len(known), known[np.minimum(at, len(known) - 1)], False).astype(np.float32)
+            )
+        return out
+
     def _append(self, rows: np.ndarray) -> None:
         self._history = np.concatenate([self._history, rows])[-self._capacity :]
 
     def units(self, n: int) -> np.ndarray:
         """Music (n, 8, 419) for the n units that just completed, oldest first."""
         f = self.unit_frames
-        if self._pull() == 0:
+        self.silent_units_last = self._pull() == 0
+        if self.silent_units_last:
             self.silent_units += n
             self._append(np.repeat(self.silence[None], n * f, axis=0))
         need = n * f
@@ -427,12 +446,13 @@ class LiveSession:
         if not units:
             return []
         music = self.music.units(len(units)) if self.music is not None else [None] * len(units)
+        ahead = self.music.beats_ahead(len(units)) if self.music is not None else [None] * len(units)
         out = []
-        for i, (u, m) in enumerate(zip(units, music, strict=True)):
+        for i, (u, m, b) in enumerate(zip(units, music, ahead, strict=True)):
             if self.skip_late and i < len(units) - 1 and self._behind(u, units[-1]):
                 out.append(self._held(u, m, "skipped"))
             else:
-                out.append(self._compute(u, m))
+                out.append(self._compute(u, m, b))
         return out
 
     def _behind(self, unit: LeadUnit, newest: LeadUnit) -> bool:
@@ -451,9 +471,11 @@ class LiveSession:
             self._shift = self._last_number + 1 - unit.index
         return unit.index + self._shift, unit.frames + self._shift * self.unit_frames
 
-    def _compute(self, unit: LeadUnit, music: np.ndarray | None) -> UnitResult:
+    def _compute(
+        self, unit: LeadUnit, music: np.ndarray | None, beats_ahead: np.ndarray | None = None
+    ) -> UnitResult:
         try:
-            result = self.engine.step(unit.joints, music)
+            result = self.engine.step(unit.joints, music, beats_ahead)
         except Exception:
             self.stats.errors += 1
             if self.stats.errors <= LOGGED_ERRORS:

@@ -350,7 +350,7 @@ def test_control_flood_is_coalesced_and_the_engine_applies_one_change_per_knob_p
         def reset(self) -> None:
             pass
 
-        def step(self, lead, music):
+        def step(self, lead, music, beats_ahead=None):
             from dany.engine.runtime.unit import UnitResult
 
             if self._pending is not None:

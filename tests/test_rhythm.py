@@ -16,6 +16,7 @@ from dany.engine.music.takemusic import offline_beats, recording_features
 from dany.engine.runtime.controls import Controls
 from dany.engine.runtime.offline import generate
 from dany.engine.runtime.rhythm import BeatClock, on_beat
+from dany.engine.runtime.stream import StreamEngine
 from dany.live.osc_in import BeatBox
 from dany.live.session import MusicAligner
 
@@ -56,6 +57,12 @@ def test_the_clock_keeps_the_beats_heard_and_extrapolates_past_them():
     assert clock.period == 12 and clock.heard == 48
     np.testing.assert_array_equal(clock.between(10, 40), [12, 24, 36])
     np.testing.assert_array_equal(clock.between(44, 64), [48, 60])  # not heard yet: extrapolated
+    ahead = np.zeros(8)
+    ahead[3] = 1  # a file's beat known a unit ahead, off the old spacing: it, not the guess
+    clock.hear(ahead, start=48)
+    np.testing.assert_array_equal(clock.between(44, 56), [51])
+    clock.hear(ahead, start=48)  # then heard with its unit: counted once
+    np.testing.assert_array_equal(list(clock.beats)[-2:], [36, 51])
 
 
 def test_a_draft_resting_on_the_beat_scores_above_one_resting_off_it():
@@ -104,6 +111,10 @@ def test_live_music_from_a_file_carries_the_files_offline_beats():
         source.pending = [audio[(u - 8) * 8 * hop : u * 8 * hop]]
         units = aligner.units(8).reshape(-1, 419)
         np.testing.assert_array_equal(units[:, BEAT], offline[(u - 8) * 8 : u * 8, BEAT])
+        # forecasting, the unit after these is made now: its beats are the file's, known already
+        np.testing.assert_array_equal(aligner.beats_ahead(1)[0], offline[u * 8 : u * 8 + 8, BEAT])
+        ahead = aligner.beats_ahead(8)
+        np.testing.assert_array_equal(ahead[3], offline[(u - 4) * 8 : (u - 3) * 8, BEAT])
     assert offline[:128, BEAT].sum() >= 6  # 100 BPM: a beat every 18 frames
     assert aligner.tempo_bpm == pytest.approx(100.0, rel=0.05)  # the status shows the beats stepped on
 
@@ -114,6 +125,28 @@ class _SoundCard(_File):
     def __init__(self, rate: int) -> None:
         super().__init__(np.zeros(0, np.float32), rate)
         self.samples = None
+
+
+def test_a_sound_card_knows_no_beats_ahead():
+    source = _SoundCard(SR)
+    aligner = MusicAligner(source, FPS, 8)
+    source.pending = [clicks(100, 3.0)]
+    aligner.units(2)
+    assert aligner.beats_ahead(2) == [None, None]
+
+
+def test_a_forecast_unit_steps_on_the_files_beats_for_it_not_on_a_guess(tiny_model):
+    take = cmu_take("take_10", 96)
+    music = recording_features(clicks(120, 3.5), MusicConfig(fps=FPS), len(take))
+    music[:, BEAT] = 0
+    music[np.arange(2, 64, 15), BEAT] = 1  # a beat every 15 frames for 8 units, then one at 68
+    music[68, BEAT] = 1
+    lead, units = take.lead.reshape(-1, 8, 24, 3), music.reshape(-1, 8, music.shape[-1])
+    for ahead, expected in ((None, [77]), (units[8][:, BEAT], [68])):  # extrapolated 62 + 15, or known
+        engine = StreamEngine(tiny_model, Controls(lam=0.0), forecast=True)
+        for k in range(8):
+            engine.step(lead[k], units[k], ahead if k == 7 else None)
+        np.testing.assert_array_equal(engine.clock.between(64, 80), expected)
 
 
 def test_beats_sent_over_osc_replace_the_beat_column_while_they_come():

@@ -7,6 +7,7 @@ from conftest import cmu_take
 from dany.engine.evaluation.metrics.smoothness import seam_ratios
 from dany.engine.model.danymodel import DanyModel
 from dany.engine.motion.blend import ENGINE_JOIN
+from dany.engine.music.layout import BEAT
 from dany.engine.runtime.controls import Controls
 from dany.engine.runtime.offline import generate
 from dany.engine.runtime.stream import StreamEngine
@@ -53,10 +54,11 @@ def test_causal_future_lead_changes_nothing_before(model, take):
 
 def test_forecasting_makes_each_units_partner_a_unit_early_in_order(model, take):
     engine = StreamEngine(model, Controls(lam=0.5), seed=3, forecast=True)
-    units = _units(take.lead)
+    units, music = _units(take.lead), _units(take.music)
     made, placed = [], []  # as made a unit early (placed against a guess), and against its lead
-    for k, (lu, mu) in enumerate(zip(units, _units(take.music), strict=True)):
-        result = engine.step(lu, mu)
+    for k, (lu, mu) in enumerate(zip(units, music, strict=True)):
+        ahead = music[k + 1][:, BEAT] if k + 1 < len(units) else None  # a recording's beats are known
+        result = engine.step(lu, mu, ahead)
         placed.append(engine.opening if k == 0 else engine.settled)
         made.append(result)
     assert [r.index for r in made] == list(range(1, len(units) + 1))  # every unit once, in order

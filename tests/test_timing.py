@@ -68,7 +68,7 @@ class StubEngine:
     def partner_lambdas(self) -> list[float]:
         return [self.controls.lam]
 
-    def step(self, lead, music=None) -> UnitResult:
+    def step(self, lead, music=None, beats_ahead=None) -> UnitResult:
         seconds = self.compute(self.k)
         self.clock.t += seconds
         self.k += 1
@@ -92,7 +92,7 @@ class ForecastStub(StubEngine):
         self._coming: UnitResult | None = None
         self._placed: list[np.ndarray] = []
 
-    def step(self, lead, music=None) -> UnitResult:
+    def step(self, lead, music=None, beats_ahead=None) -> UnitResult:
         self.settled = self.settle(lead)
         first = self.k == 0
         result = super().step(lead, music)

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dany.engine.model.danymodel import DanyModel
+from dany.engine.music.layout import BEAT
 from dany.engine.runtime.controls import Controls
 from dany.engine.runtime.stream import StreamEngine, UnitResult
 
@@ -86,8 +87,9 @@ def run_engine(
             results.append(engine.step(lead_p[sl], None if music_p is None else music_p[sl]))
         elif 0 < k == n_units - 1:  # made by the step before: nothing to forecast after it
             results.append(engine.settle(lead_p[sl]))
-        else:
-            engine.step(lead_p[sl], None if music_p is None else music_p[sl])
+        else:  # a recording's beats are known: the unit made ahead steps on its own (as live)
+            ahead = None if music_p is None or k + 1 == n_units else music_p[(k + 1) * f : (k + 2) * f, BEAT]
+            engine.step(lead_p[sl], None if music_p is None else music_p[sl], ahead)
             results.append(engine.opening if k == 0 else engine.settled)
         if progress is not None:
             progress(k + 1, n_units)

@@ -18,8 +18,10 @@ one batched pass) and each draft is scored against the beats around it:
 
 The beats are those of the music heard so far (`BeatClock`): the music features' beat
 column, which holds a file's beats as librosa tracks them offline and a live input's as
-the streaming tracker marks them; past the last frame heard (a forecast unit) they are
-extrapolated at the median spacing of the last ones. Causal: nothing of the future is used.
+the streaming tracker marks them. A forecast unit is made before its music is heard: a
+file's beats for it are known already and given (`StreamEngine.step`'s `beats_ahead`); a
+live input's are extrapolated past the last frame heard at the median spacing of the last
+ones. Nothing of the future is used that was not known before the dance.
 """
 
 from __future__ import annotations
@@ -43,10 +45,14 @@ class BeatClock:
         self.heard = 0  # frames of music heard
 
     def hear(self, beat_column: np.ndarray, start: int) -> None:
-        """A unit's beat column (f,) (> 0.5: a beat) whose first frame is absolute frame `start`."""
+        """A unit's beat column (f,) (> 0.5: a beat) whose first frame is absolute frame `start`.
+
+        Frames heard already (a file's beats known a unit ahead, then heard with their unit) are
+        not counted again."""
         for j in np.flatnonzero(np.asarray(beat_column) > 0.5):
-            self.beats.append(start + int(j))
-        self.heard = start + len(beat_column)
+            if start + int(j) >= self.heard:
+                self.beats.append(start + int(j))
+        self.heard = max(self.heard, start + len(beat_column))
 
     @property
     def period(self) -> float | None:

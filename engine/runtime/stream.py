@@ -208,12 +208,20 @@ class StreamEngine:
 
     # ---- one unit -------------------------------------------------------------------------
     @torch.inference_mode()  # no autograd bookkeeping at all: 8 % faster than no_grad offline
-    def step(self, lead_unit: np.ndarray, music_unit: np.ndarray | None = None) -> UnitResult:
+    def step(
+        self,
+        lead_unit: np.ndarray,
+        music_unit: np.ndarray | None = None,
+        beats_ahead: np.ndarray | None = None,
+    ) -> UnitResult:
         """Partner frames for one complete unit of lead frames (8, 24, 3) in world metres.
 
-        Lagged (the default): the partner of this same unit. Forecasting: the partner of
-        the next unit, for the lead's codes as forecast from its codes so far; the first
-        call also makes this unit's partner, the `opening`, so the history is whole.
+        Lagged: the partner of this same unit. Forecasting: the partner of the next unit,
+        for the lead's codes as forecast from its codes so far; the first call also makes
+        this unit's partner, the `opening`, so the history is whole. `beats_ahead`, when
+        forecasting with music: the beat column (8,) of the unit to come where it is known
+        before it is heard (a music file's beats), which its drafts step on; without it
+        they step on beats extrapolated from the last ones (docs/design.md, Steps on the beat).
         A troupe's partners after the first are the result's `troupe`.
         """
         f = self.cfg.unit_frames
@@ -222,6 +230,8 @@ class StreamEngine:
             raise ValueError(f"a lead unit is ({f}, 24, 3), got {lead_unit.shape}")
         if music_unit is not None and music_unit.shape != (f, self.cfg.music_dim):
             raise ValueError(f"a music unit is ({f}, {self.cfg.music_dim}), got {music_unit.shape}")
+        if beats_ahead is not None and np.shape(beats_ahead) != (f,):
+            raise ValueError(f"the beats ahead are a unit's beat column ({f},), got {np.shape(beats_ahead)}")
         started = time.perf_counter()
         if self._pending is not None:
             if self._pending.lam != self.controls.lam:
@@ -254,7 +264,10 @@ class StreamEngine:
             started = time.perf_counter()
 
         # Forecast: the lead's next codes, then the partner for them (see docs/design.md, Forecast).
-        # The music of the unit to come is not here yet: it gets the last unit's.
+        # The music of the unit to come is not here yet: it gets the last unit's (and its beats
+        # where they are known ahead).
+        if music is not None and beats_ahead is not None:
+            self.clock.hear(beats_ahead, start=self._stepped * f)
         guess = self.extrapolate(lead_unit)
         frames, idx = self._make_unit(self._forecast_lead(ctl), music, ctl, steps, guess)
         self._ahead = self._decode_lead_newest()
