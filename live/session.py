@@ -482,7 +482,7 @@ class LiveSession:
                 log.exception("unit %d failed; holding the partner's pose", unit.index)
             return self._held(unit, music, "error")
         if self.engine.forecast:
-            self._take_ahead(unit, self.engine.settled)
+            self._take_ahead(unit, self.engine.settled, overtaken=self.engine.opening is not None)
         self.stats.compute_ms.append(result.compute_ms)
         # the unit's number is the lead stream's: the engine counts only the units it computed
         index, frames = self._number(unit)
@@ -507,14 +507,21 @@ class LiveSession:
         )
         return self._emit(record, ahead=True)
 
-    def _take_ahead(self, unit: LeadUnit, settled: UnitResult | None = None) -> UnitResult | None:
+    def _take_ahead(
+        self, unit: LeadUnit, settled: UnitResult | None = None, overtaken: bool = False
+    ) -> UnitResult | None:
         """Record the unit sent ahead for this lead unit, now with its real lead and placed against
-        it (`settled`: by the step for this unit; else settled here); None when none was sent."""
+        it (`settled`: by the step for this unit; else settled here); None when none was sent.
+
+        `overtaken`: the engine made this unit afresh (after a reset), and that unit goes out in
+        its place and is recorded instead: the one sent ahead is not recorded as well."""
         ahead, self._ahead = self._ahead, None
         if ahead is None:
             return None
         if unit.index + self._shift != ahead.index:  # the lead went elsewhere (a rest): as carried on
             self._record_carried_on(ahead, stepped=settled is not None)
+            return None
+        if overtaken:
             return None
         if settled is None:
             settled = self.engine.settle(unit.joints)

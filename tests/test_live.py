@@ -97,6 +97,27 @@ def test_a_forecasting_session_fed_frame_by_frame_computes_every_unit(model, lea
     assert engine.placed_frames == F - 1  # the unit made ahead: placed as far as its lead has come
 
 
+def test_a_forecasting_session_reset_midway_records_each_lead_frame_once(model, lead, tmp_path):
+    """After a reset the engine makes the unit afresh, and that one goes out instead of the unit sent
+    ahead for it: the recording holds it once (it once held both, and the lead from there on twice)."""
+    rec = Recorder(tmp_path / "s.npz", FPS, interval_s=None)
+    engine = StreamEngine(model, Controls(), seed=0, forecast=True)
+    handler = InputHandler()
+    session = LiveSession(engine, handler, recorder=rec, warmup=False)
+    for k in range(6):
+        if k == 3:
+            handler.controls.put(Control("reset", None))
+        feed(handler, lead, k * F, (k + 1) * F)
+        session.tick(now=(k + 1) * F / FPS)
+    session.finish()
+    rec.close()
+    take = load_take(tmp_path / "s.npz")
+    with np.load(tmp_path / "s.npz") as f:
+        held = f["held"]
+    assert session.stats.resets == 1 and session.stats.errors == 0
+    np.testing.assert_allclose(take.lead[~held], lead[: 6 * F], atol=1e-6)
+
+
 def test_controls_apply_at_the_next_unit_and_reset_starts_over(model, lead):
     session, handler = make_session(model)
     feed(handler, lead, 0, 8)
@@ -423,7 +444,10 @@ def test_live_and_replay_processes_on_loopback(tiny_model_path, lead, tmp_path, 
     replay = subprocess.Popen(
         [sys.executable, "-c", go, *replay_args], cwd=ROOT, env=env, stdin=subprocess.PIPE, text=True
     )
-    live = LiveProcess(port_in, rx.port, "--checkpoint", str(tiny_model_path), "--record", str(record))
+    # lagged, so every unit's frames go out in their slots (forecasting, the opening unit's are late)
+    live = LiveProcess(
+        port_in, rx.port, "--checkpoint", str(tiny_model_path), "--record", str(record), "--no-forecast"
+    )
     try:
         live.wait_ready()
         replay.stdin.write("go\n")

@@ -251,17 +251,18 @@ def realtime_factor(
     runs: int,
     device: str,
     batch: int = 8,
+    forecast: bool = False,
 ) -> dict:
     """Offline generation speed: seconds of motion per second of compute (median of runs), for one
     partner (`dany generate`) and for a batch of `batch` solos (how `dany evaluate` runs seeds and
-    lambdas): partner seconds per second."""
+    lambdas): partner seconds per second. `forecast`: as the commands make it by default."""
     seconds = len(lead) / model.cfg.fps
 
     def median_s(**kw) -> float:
         took = []
         for _ in range(runs):
             t0 = time.perf_counter()
-            generate(model, lead, music, controls, device=device, **kw)
+            generate(model, lead, music, controls, device=device, forecast=forecast, **kw)
             took.append(time.perf_counter() - t0)
         return float(np.median(took))
 
@@ -276,4 +277,5 @@ def realtime_factor(
         "batch": batch,
         "batch_median_s": batch_s,
         "batch_realtime_factor": batch * seconds / batch_s,
+        "forecast": forecast,
     }

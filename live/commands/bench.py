@@ -101,7 +101,10 @@ def readme_tables(result: dict) -> str:
             f"The paper's configuration: {paper['median_ms'] / 1000:.1f} s per unit, "
             f"{paper['speedup_of_default_live']:.0f}x the live default."
         )
-    for key, name in (("end_to_end", "lagged"), ("end_to_end_forecast", "--forecast")):
+    for key, name in (
+        ("end_to_end", "lagged (`--no-forecast`)"),
+        ("end_to_end_forecast", "forecast (the default)"),
+    ):
         e2e = result.get(key)
         if e2e:
             lines.append(
@@ -137,6 +140,7 @@ def run(args: argparse.Namespace) -> int:
     )
     from dany.engine.runtime.controls import PAPER_CONTROLS, Controls
     from dany.engine.runtime.device import resolve_device
+    from dany.live.commands.generate import FORECAST
     from dany.live.e2e import end_to_end
 
     resolve_device(args.device)
@@ -197,7 +201,9 @@ def run(args: argparse.Namespace) -> int:
         "window_frames": PAPER_CONFIG.window_units * PAPER_CONFIG.unit_frames,
         "speedup_of_default_live": float(np.median(paper_times) / live_default.median_ms),
     }
-    rtf = realtime_factor(model, take.lead, music, Controls(), runs=1 if quick else 3, device=args.device)
+    rtf = realtime_factor(
+        model, take.lead, music, Controls(), runs=1 if quick else 3, device=args.device, forecast=FORECAST
+    )
 
     print(_table(rows))
     print("\n" + _troupe_table([r.as_dict() for r in troupe]))
@@ -216,10 +222,14 @@ def run(args: argparse.Namespace) -> int:
     if not args.no_e2e:
         live_args = ["--checkpoint", str(args.checkpoint or DEFAULT_MODEL), "--threads", str(args.threads)]
         e2e = end_to_end(
-            args.take, seconds=4 if quick else 20, rate=60.0, live_args=live_args, fps=model.cfg.fps
+            args.take,
+            seconds=4 if quick else 20,
+            rate=60.0,
+            live_args=[*live_args, "--no-forecast"],
+            fps=model.cfg.fps,
         )
         print(
-            f"end to end (replay -> live -> here, loopback, lead at 60 Hz): latency median "
+            f"end to end, lagged (replay -> live -> here, loopback, lead at 60 Hz): latency median "
             f"{e2e['latency_median_ms']:.0f} ms, p99 {e2e['latency_p99_ms']:.0f} ms "
             f"(floor: one unit, {1000 * model.cfg.unit_frames / model.cfg.fps:.0f} ms, minus a frame); "
             f"pacing jitter median {e2e['pacing_jitter_median_abs_ms']:.1f} ms, p99 "
@@ -234,7 +244,7 @@ def run(args: argparse.Namespace) -> int:
             fps=model.cfg.fps,
         )
         print(
-            f"end to end, --forecast: latency median {e2e_forecast['latency_median_ms']:.0f} ms "
+            f"end to end, forecast (the default): latency median {e2e_forecast['latency_median_ms']:.0f} ms "
             f"(either way: median {e2e_forecast['latency_abs_median_ms']:.0f} ms, p99 "
             f"{e2e_forecast['latency_abs_p99_ms']:.0f} ms); pacing jitter median "
             f"{e2e_forecast['pacing_jitter_median_abs_ms']:.1f} ms, p99 "

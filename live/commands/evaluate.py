@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 
 from dany.engine.errors import UserError
 from dany.live.commands.common import check_out_dir, check_seed
-from dany.live.commands.generate import add_model_options, controls_from, load_model
+from dany.live.commands.generate import add_forecast_option, add_model_options, controls_from, load_model
 
 if TYPE_CHECKING:
     from dany.engine.evaluation.evaluate import EvalConfig
@@ -70,11 +70,7 @@ def configure(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--segment-hop", type=int, default=30, help="frames between windows (default 30)")
     p.add_argument("--seed", type=int, default=0, help="first noise seed (default 0)")
-    p.add_argument(
-        "--forecast",
-        action="store_true",
-        help="DanY makes each unit a unit ahead from a guess of the lead, as `dany live --forecast`",
-    )
+    add_forecast_option(p, "DanY makes each unit a unit ahead from a guess of the lead, as `dany live`")
     p.add_argument("--out", type=Path, required=True, help="output folder: metrics.json, report.md, PNGs")
     add_model_options(p, lam=False)
 

@@ -45,6 +45,19 @@ def add_model_options(p: argparse.ArgumentParser, *, lam: bool = True) -> None:
     p.add_argument("--device", default="cpu", help="cpu or cuda")
 
 
+FORECAST = True  # the commands' default: each unit's partner made a unit ahead (docs/design.md, Forecast)
+
+
+def add_forecast_option(p: argparse.ArgumentParser, what: str) -> None:
+    """--forecast (the default) / --no-forecast, the lagged partner; `what` says what it does here."""
+    p.add_argument(
+        "--forecast",
+        action=argparse.BooleanOptionalAction,
+        default=FORECAST,
+        help=f"{what} (default); --no-forecast: the lagged partner, each unit made once the lead has danced it",
+    )
+
+
 def add_troupe_option(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--partners",
@@ -120,11 +133,7 @@ def configure(p: argparse.ArgumentParser) -> None:
         "--out", type=Path, required=True, help="output .npz (lead, partner, aligned, fps, joint_names)"
     )
     p.add_argument("--joint-map", type=Path, help="JSON joint map for a BVH skeleton dany does not know")
-    p.add_argument(
-        "--forecast",
-        action="store_true",
-        help="as `dany live --forecast` makes it: each unit's partner from the lead's forecast codes",
-    )
+    add_forecast_option(p, "as `dany live` makes it: each unit's partner from the lead's forecast codes")
     add_troupe_option(p)
     add_model_options(p)
 

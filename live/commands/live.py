@@ -37,6 +37,7 @@ from dany.live.addresses import (
 )
 from dany.live.commands.common import check_out_file, check_seed
 from dany.live.commands.generate import (
+    add_forecast_option,
     add_model_options,
     add_troupe_option,
     controls_from,
@@ -71,7 +72,7 @@ class _Option:
     dest: str
     default: Any
     type: Any
-    flag: bool  # store_true
+    flag: bool  # store_true, or --x / --no-x
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -133,11 +134,10 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--view", action="store_true", help="open a window with the couple dancing (in its own process)"
     )
-    p.add_argument(
-        "--forecast",
-        action="store_true",
-        help="send each unit's partner while the lead dances it, from the lead's forecast codes: a unit "
-        "(267 ms) less latency, the partner made from a guess of the lead (docs/design.md)",
+    add_forecast_option(
+        p,
+        "send each unit's partner while the lead dances it, made from a guess of the lead's next unit: "
+        "a unit (267 ms) less latency than lagged (docs/design.md, Forecast)",
     )
     p.add_argument("--duration", type=float, metavar="S", help="end the session after S seconds")
     p.add_argument("--quiet", action="store_true", help="no status line per second")
@@ -149,7 +149,9 @@ def configure(p: argparse.ArgumentParser) -> None:
         longs = [s for s in action.option_strings if s.startswith("--")]
         if not longs or action.dest == "help":
             continue
-        flag = action.nargs == 0 and action.const is True  # store_true
+        flag = action.nargs == 0 and (
+            action.const is True or isinstance(action, argparse.BooleanOptionalAction)
+        )
         options[longs[0][2:].replace("-", "_")] = _Option(action.dest, action.default, action.type, flag)
         action.default = UNSET
     p.add_argument("--config", type=Path, metavar="FILE.toml", help="settings file; flags override it")
