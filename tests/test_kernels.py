@@ -5,8 +5,9 @@ import pytest
 import torch
 from conftest import TINY_MODEL, cmu_take
 
+from dany.engine.model.tokens import newest_positions
 from dany.engine.runtime.controls import Controls
-from dany.engine.runtime.kernels import ShapeTraced
+from dany.engine.runtime.kernels import Kernels, ShapeTraced
 from dany.engine.runtime.offline import generate, run_engine
 from dany.engine.runtime.stream import StreamEngine
 
@@ -53,3 +54,26 @@ def test_warm_up_covers_a_forecasting_troupe_without_guidance(model, take):
     assert graphs["decode"] == 4  # the troupe's windows, 1 or 2 partners' 4 drafts, the forecast lead's
     run_engine(engine, take.lead, take.music)
     assert {name: len(fn.graphs) for name, fn in engine.kernels._graphs.items()} == graphs
+
+
+def test_the_kernels_predict_the_newest_unit_as_the_whole_window_would(model):
+    """DPGD and DMTD run their last block on the newest unit's two tokens only (the stream holds
+    the rest): the same predictions there as the full networks', zeros at the held tokens."""
+    kernels = Kernels(model, traced=False)
+    torch.manual_seed(0)
+    n, c = model.cfg.window_units, model.cfg.vqvae.code_dim
+    x, t = torch.randn(3, 2 * n, c), torch.tensor([10, 400, 900])
+    selected, known = torch.randn(3, 2 * n, c), torch.rand(3, 2 * n) < 0.5
+    newest = list(newest_positions(n))
+    held = [i for i in range(2 * n) if i not in newest]
+    full = model.dpgd(x, t, selected, known)
+    out = kernels.dpgd(x, t, selected, known)
+    torch.testing.assert_close(out[:, newest], full[:, newest], atol=1e-5, rtol=1e-5)
+    assert (out[:, held] == 0).all() and (full[:, held] != 0).any()
+    net = model.dmtd.net
+    memory = net.memory(torch.randn(6, 3 * n, model.cfg.denoiser.dim))  # 2 condition variants per x_t
+    full = net(x, t, memory=memory)
+    out = kernels.dmtd(x, t, memory)
+    assert out.shape == full.shape == (6, 2 * n, c)
+    torch.testing.assert_close(out[:, newest], full[:, newest], atol=1e-5, rtol=1e-5)
+    assert (out[:, held] == 0).all()

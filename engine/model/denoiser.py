@@ -90,12 +90,19 @@ class Attention(nn.Module):
         return self._split(k), self._split(v)
 
     def forward(
-        self, x: torch.Tensor, memory: tuple[torch.Tensor, torch.Tensor] | None = None
+        self,
+        x: torch.Tensor,
+        memory: tuple[torch.Tensor, torch.Tensor] | None = None,
+        source: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """Self-attention over x (B, L, d), or x attending to a `memory` of keys and values."""
+        """Self-attention over x (B, L, d), or x attending to a `memory` of keys and values, or to
+        the tokens `source` (B, M, d) (x a subset of them: queries for those tokens only)."""
         d = x.shape[-1]
-        if memory is None:
+        if memory is None and source is None:
             q, k, v = map(self._split, F.linear(x, self.in_proj_weight, self.in_proj_bias).chunk(3, dim=-1))
+        elif memory is None:
+            q = self._split(F.linear(x, self.in_proj_weight[:d], self.in_proj_bias[:d]))
+            k, v = self.memory(source)
         else:
             q = self._split(F.linear(x, self.in_proj_weight[:d], self.in_proj_bias[:d]))
             k, v = memory
@@ -118,14 +125,23 @@ class Block(nn.Module):
         self.ff = nn.Sequential(nn.Linear(d, cfg.ff_mult * d), nn.GELU(), nn.Linear(cfg.ff_mult * d, d))
 
     def forward(
-        self, h: torch.Tensor, temb: torch.Tensor, memory: tuple[torch.Tensor, torch.Tensor] | None
+        self,
+        h: torch.Tensor,
+        temb: torch.Tensor,
+        memory: tuple[torch.Tensor, torch.Tensor] | None,
+        only: list[int] | None = None,
     ) -> torch.Tensor:
         # h (B, L, d), temb (B, d); memory: the condition tokens' keys and values (B', H, M, d/H).
         # B' = B V: each row of h (one x_t shared by V guidance variants) widens to V rows at the
-        # cross-attention, so what comes before it runs once per x_t.
+        # cross-attention, so what comes before it runs once per x_t. `only`: the tokens whose
+        # output is wanted (B, len(only), d); every token is still attended to.
         scale, shift = self.film(temb)[:, None].chunk(2, dim=-1)
         h = h + self.conv(F.silu(self.norm_conv(h) * (1 + scale) + shift))
-        h = h + self.attn(self.norm_self(h))
+        if only is None:
+            h = h + self.attn(self.norm_self(h))
+        else:
+            normed = self.norm_self(h)
+            h = h[:, only] + self.attn(normed[:, only], source=normed)
         if self.cross is not None and memory is not None:
             h = widen(h, len(memory[0]))
             h = h + self.cross(self.norm_cross(h), memory)
@@ -164,14 +180,20 @@ class Denoiser(nn.Module):
         extra: torch.Tensor | None = None,
         cond: torch.Tensor | None = None,
         memory: list[tuple[torch.Tensor, torch.Tensor]] | None = None,
+        only: list[int] | None = None,
     ) -> torch.Tensor:
         # x_t (B, 2N, C), t (B,), extra (B, 2N, E); cond (B, M, d) tokens, or their `memory`.
         # A memory of batch B V gives B V predictions: each x_t under V conditions (see Block).
+        # `only`: predictions (B, len(only), C) of these tokens alone (the stream keeps the newest
+        # unit's): the last block runs its queries, cross-attention and feed-forward on them only.
         if memory is None and cond is not None:
             memory = self.memory(cond)
         inp = x_t if extra is None else torch.cat([x_t, extra], dim=-1)
         h = self.inp(inp) + self.token_position(unit_count(x_t))
         temb = self.temb(timestep_embedding(t, self.cfg.dim))
+        last = len(self.blocks) - 1
         for i, block in enumerate(self.blocks):
-            h = block(h, widen(temb, len(h)), None if memory is None else memory[i])
+            h = block(
+                h, widen(temb, len(h)), None if memory is None else memory[i], only if i == last else None
+            )
         return self.out(self.out_norm(h))

@@ -17,10 +17,17 @@ class DPGD(nn.Module):
             cfg, code_dim=code_dim, window_units=window_units, extra_dim=code_dim + 1, cross=False
         )
 
-    def forward(self, x_t: torch.Tensor, t: torch.Tensor, selected: torch.Tensor, mask: torch.Tensor):
-        # x_t, selected (B, 2N, C); mask (B, 2N) bool
+    def forward(
+        self,
+        x_t: torch.Tensor,
+        t: torch.Tensor,
+        selected: torch.Tensor,
+        mask: torch.Tensor,
+        only: list[int] | None = None,
+    ):
+        # x_t, selected (B, 2N, C); mask (B, 2N) bool; only: the tokens to predict (all: None)
         m = mask[..., None].to(x_t.dtype)
-        return self.net(x_t, t, extra=torch.cat([selected * m, m], dim=-1))
+        return self.net(x_t, t, extra=torch.cat([selected * m, m], dim=-1), only=only)
 
 
 def dpgd_loss(

@@ -26,6 +26,7 @@ import torch
 from torch import nn
 
 from dany.engine.model.danymodel import DanyModel
+from dany.engine.model.tokens import newest_positions, unit_count
 
 log = logging.getLogger(__name__)
 PROFILED_RUNS = 3  # a new graph's first runs profile and optimise it (measured: 340, 20, 1.7 ms, then 1.3)
@@ -74,8 +75,25 @@ class ShapeTraced:
                 return self.fn
 
 
+def _newest(tokens: torch.Tensor) -> list[int]:
+    return list(newest_positions(unit_count(tokens)))
+
+
+def at_newest(pred: torch.Tensor, tokens: int) -> torch.Tensor:
+    """The newest unit's predictions (B, 2, C) in a window of `tokens` tokens, zeros elsewhere."""
+    out = pred.new_zeros(pred.shape[0], tokens, pred.shape[-1])
+    out[:, list(newest_positions(tokens // 2))] = pred
+    return out
+
+
 class Kernels:
-    """DPGD, DMTD's denoiser, the VQ-VAE encoder and decoder of a model: eager, or traced on full windows."""
+    """DPGD, DMTD's denoiser, the VQ-VAE encoder and decoder of a model: eager, or traced on full windows.
+
+    The stream keeps only the newest unit's prediction (every older token is held, and inpainting
+    puts it back), so DPGD and DMTD predict that unit's two tokens alone, every token still
+    attended to, and give zeros at the held ones: the last block's queries, cross-attention and
+    feed-forward run on 2 tokens of the window's 16 (the same predictions to float rounding).
+    """
 
     def __init__(self, model: DanyModel, *, traced: bool) -> None:
         self.model, self.traced = model, traced
@@ -84,10 +102,15 @@ class Kernels:
 
         def dmtd(x_t: torch.Tensor, t: torch.Tensor, *keys_values: torch.Tensor) -> torch.Tensor:
             pairs = list(zip(keys_values[::2], keys_values[1::2], strict=True))
-            return net(x_t, t, memory=pairs)
+            return at_newest(net(x_t, t, memory=pairs, only=_newest(x_t)), x_t.shape[1])
+
+        def dpgd(
+            x_t: torch.Tensor, t: torch.Tensor, selected: torch.Tensor, known: torch.Tensor
+        ) -> torch.Tensor:
+            return at_newest(model.dpgd(x_t, t, selected, known, only=_newest(x_t)), x_t.shape[1])
 
         self._eager = {
-            "dpgd": model.dpgd,
+            "dpgd": dpgd,
             "dmtd": dmtd,
             "encode": model.vqvae.encode,
             "decode": model.vqvae.decode,
@@ -101,10 +124,12 @@ class Kernels:
     def dpgd(
         self, x_t: torch.Tensor, t: torch.Tensor, selected: torch.Tensor, known: torch.Tensor
     ) -> torch.Tensor:
+        """DPGD's x0 prediction of the newest unit of x_t (B, 2N, C), zeros at the held tokens."""
         return self._run("dpgd", x_t.shape[1] // 2, x_t, t, selected, known)
 
     def dmtd(self, x_t: torch.Tensor, t: torch.Tensor, memory: Memory) -> torch.Tensor:
-        """DMTD's x0 prediction for x_t (P, 2N, C) under each row of `memory` (P V rows)."""
+        """DMTD's x0 prediction of the newest unit of x_t (P, 2N, C) under each row of `memory`
+        (P V rows), zeros at the held tokens."""
         return self._run("dmtd", x_t.shape[1] // 2, x_t, t, *(a for pair in memory for a in pair))
 
     def encode(self, poses: torch.Tensor) -> torch.Tensor:
