@@ -84,10 +84,14 @@ class UnitTimer:
         partners: int = 1,
         traced: bool = True,
         controls: Controls | None = None,
+        forecast: bool = False,
     ):
-        """`controls`: what the engine is warmed up for (the draft count sets the batch shapes)."""
+        """`controls`: what the engine is warmed up for (the draft count sets the batch shapes);
+        `forecast`: each step makes the unit after (docs/design.md, Forecast), as `dany live` does."""
         fill = replace(controls or Controls(), steps=1, dpgd_steps=1)
-        self.engine = StreamEngine(model, fill, seed=0, device=device, partners=partners, traced=traced)
+        self.engine = StreamEngine(
+            model, fill, seed=0, device=device, partners=partners, traced=traced, forecast=forecast
+        )
         self.engine.warm_up(music is not None)  # as `dany live` does
         self.lead, self.music, self.device = lead, music, device
         self.f = model.cfg.unit_frames
@@ -133,13 +137,14 @@ def compute_rows(
     warmup: int,
     max_seconds: float,
     device: str = "cpu",
+    forecast: bool = False,
     progress: Callable[[str], None] | None = None,
 ) -> list[ComputeRow]:
     """One row per (model, steps, guidance mode)."""
     rows = []
     for name, (model, base) in models.items():
         unit_ms = 1000.0 * model.cfg.unit_frames / model.cfg.fps
-        timer = UnitTimer(model, lead, music, device=device)
+        timer = UnitTimer(model, lead, music, device=device, forecast=forecast)
         for s in steps:
             for mode in guidance:
                 ctl = replace(base, steps=s, guidance=mode != "none")
@@ -167,6 +172,7 @@ def _timed_rows(
     *,
     device: str,
     progress: Callable[[str], None] | None,
+    forecast: bool = False,
     **timing,
 ) -> list[tuple[int, float, float, float]]:
     """(units timed, median ms, p99 ms, unit ms) of each (label, controls, partners) variant, each on
@@ -175,7 +181,9 @@ def _timed_rows(
     for label, controls, partners in variants:
         if progress:
             progress(label)
-        timer = UnitTimer(model, lead, music, device=device, partners=partners, controls=controls)
+        timer = UnitTimer(
+            model, lead, music, device=device, partners=partners, controls=controls, forecast=forecast
+        )
         times = timer.measure(controls, **timing)
         p50, p99 = np.percentile(times, [50, 99])
         out.append((len(times), float(p50), float(p99), timer.engine.unit_ms))

@@ -70,7 +70,8 @@ def readme_tables(result: dict) -> str:
     compute = {(r["config"], r["steps"], r["guidance"]): r for r in result["compute"]}
     lines = [
         f"`dany bench{' --quick' if result['quick'] else ''} --threads {env['threads']}`, {env['date']}, "
-        f"{env['cpu']}, {env['device']}, torch {env['torch']}",
+        f"{env['cpu']}, {env['device']}, torch {env['torch']}; units made "
+        f"{'a unit ahead (forecast)' if result.get('forecast') else 'lagged'}",
         "",
         "| default model, DMTD steps (+2 DPGD) | guidance batched: median, p99 (share of unit) | no guidance |",
         "|---|---|---|",
@@ -180,6 +181,7 @@ def run(args: argparse.Namespace) -> int:
         "warmup": 3,
         "max_seconds": 8 if quick else 30,
         "device": args.device,
+        "forecast": FORECAST,  # as `dany live` runs by default
         "progress": tick,
     }
     rows = compute_rows(models, steps, guidance, take.lead, music, **timing)
@@ -189,7 +191,7 @@ def run(args: argparse.Namespace) -> int:
     # passes per step, 256-frame (32-unit) windows, paper-size networks.
     paper_model = models.get("paper-size", (None,))[0] or DanyModel(PAPER_CONFIG, model.placement)
     tick("paper configuration")
-    paper_times = UnitTimer(paper_model, take.lead, music, device=args.device).measure(
+    paper_times = UnitTimer(paper_model, take.lead, music, device=args.device, forecast=FORECAST).measure(
         PAPER_CONTROLS, units=min(units, 1 if quick else 20), warmup=0 if quick else 1, max_seconds=120
     )
     bar.close()
@@ -259,6 +261,7 @@ def run(args: argparse.Namespace) -> int:
     result = {
         "environment": env,
         "quick": quick,
+        "forecast": FORECAST,  # every unit timed as `dany live` makes it: a unit ahead
         "compute": [r.as_dict() for r in rows],
         "troupe": [r.as_dict() for r in troupe],
         "drafts": [r.as_dict() for r in draft],
