@@ -512,7 +512,8 @@ def run(args: argparse.Namespace) -> int:
         troupe = f"{args.partners} partners, " if args.partners > 1 else ""
         print(
             f"live: listening on {bound}, partner to {args.osc_out}{rigs.describe()}, {music}, "
-            f"{troupe}lambda {','.join(f'{x:g}' for x in lambdas)}, {controls.steps} steps",
+            f"{troupe}lambda {','.join(f'{x:g}' for x in lambdas)}, {controls.steps} steps, "
+            f"{'each unit made a unit ahead (forecast)' if args.forecast else 'lagged (--no-forecast)'}",
             file=sys.stderr,
             flush=True,
         )
