@@ -73,8 +73,8 @@ class LeadFrame:
 class Control:
     """A runtime control change; `value` is already clamped into its range."""
 
-    name: str  # lambda | alpha | chi | steps | reset
-    value: float | int | None  # None for reset
+    name: str  # lambda | alpha | chi | steps | reset | forecast
+    value: float | int | bool | None  # None for reset; on or off for forecast
     requested: float | None = None  # the value as sent, before clamping
     clamped: bool = False
 
@@ -159,6 +159,9 @@ def parse_joints(
     return LeadFrame(int(frame), float(t), joints.astype(np.float32).reshape(NUM_JOINTS, 3), arrival, source)
 
 
+SWITCHES = ("reset", "forecast")  # /ctl/<name> besides the knobs: start over; make units ahead or not
+
+
 def _parse_control(name: str, dgram: bytes, tags: str, offset: int) -> Control | Rejected | None:
     if any(t not in _NUMERIC for t in tags):
         return Rejected("types", f"/ctl/{name} takes numbers, got type tags ',{tags}'")
@@ -177,6 +180,8 @@ def _parse_control(name: str, dgram: bytes, tags: str, offset: int) -> Control |
     requested = first_number(dgram, tags, offset, f"/ctl/{name}")
     if isinstance(requested, Rejected):
         return requested
+    if name == "forecast":  # 1: each unit made a unit ahead; 0: lagged
+        return Control("forecast", requested != 0, requested)
     value = LIVE_KNOBS[name].clamp(requested)
     return Control(name, value, requested, value != requested)
 
@@ -259,7 +264,7 @@ def parse_message(dgram: bytes, arrival: float | None = None, source=None) -> Ev
     address, tags, offset = header
     if address == LEAD_ADDRESS:
         return parse_joints(dgram, tags, offset, arrival, source)
-    if address.startswith("/ctl/") and (address[5:] in LIVE_KNOBS or address[5:] == "reset"):
+    if address.startswith("/ctl/") and (address[5:] in LIVE_KNOBS or address[5:] in SWITCHES):
         return _parse_control(address[5:], dgram, tags, offset)
     if address == BEAT_ADDRESS:
         return _parse_beat(dgram, tags, offset, arrival)

@@ -392,6 +392,10 @@ class LiveSession:
                     self.engine.reset()
                     self.stats.resets += 1
                     self._note("reset", "controls")
+                elif ctl.name == "forecast":
+                    if ctl.value != self.engine.forecast:
+                        self.engine.set_forecast(ctl.value)
+                        self._note("forecast", "on: units made ahead" if ctl.value else "off: lagged")
                 else:
                     field = LIVE_KNOBS[ctl.name].field
                     before = getattr(self.engine.set_controls(), field)  # what the next unit would use
@@ -481,8 +485,11 @@ class LiveSession:
             if self.stats.errors <= LOGGED_ERRORS:
                 log.exception("unit %d failed; holding the partner's pose", unit.index)
             return self._held(unit, music, "error")
-        if self.engine.forecast:
-            self._take_ahead(unit, self.engine.settled, overtaken=self.engine.opening is not None)
+        if self.engine.forecast or self._ahead is not None:  # forecasting, or it has just stopped:
+            # then the engine's result is the unit sent ahead, placed against its lead, and goes out
+            # and is recorded in its place
+            overtaken = self.engine.opening is not None or not self.engine.forecast
+            self._take_ahead(unit, self.engine.settled, overtaken=overtaken)
         self.stats.compute_ms.append(result.compute_ms)
         # the unit's number is the lead stream's: the engine counts only the units it computed
         index, frames = self._number(unit)

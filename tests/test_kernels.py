@@ -33,8 +33,9 @@ def test_warm_up_makes_every_graph_a_performance_needs(model, take):
     engine = StreamEngine(model, Controls(lam=0.5), seed=0, traced=True, partners=2)
     engine.warm_up(music=True)
     graphs = {name: len(fn.graphs) for name, fn in engine.kernels._graphs.items()}
-    # 1 or 2 partners needing the models, with 1 or 4 drafts each; the troupe, and 1 or 2 partners' drafts
-    assert graphs == {"dpgd": 4, "dmtd": 4, "encode": 1, "decode": 3}
+    # 1 or 2 partners needing the models, with 1 or 4 drafts each; the troupe, 1 or 2 partners' drafts,
+    # and the lead's guess (forecasting may be switched on: /ctl/forecast)
+    assert graphs == {"dpgd": 4, "dmtd": 4, "encode": 1, "decode": 4}
     run_engine(engine, take.lead, take.music)  # past a full window (4 units), both own and aligned
     assert {name: len(fn.graphs) for name, fn in engine.kernels._graphs.items()} == graphs
 

@@ -118,6 +118,32 @@ def test_a_forecasting_session_reset_midway_records_each_lead_frame_once(model, 
     np.testing.assert_allclose(take.lead[~held], lead[: 6 * F], atol=1e-6)
 
 
+def test_forecasting_switched_off_and_on_over_osc_keeps_the_dance_going(model, lead, tmp_path):
+    """/ctl/forecast 0: the next unit's partner is the one already made ahead for it, then units are
+    made lagged; /ctl/forecast 1: units are made ahead again. No unit fails, none is recorded twice."""
+    rec = Recorder(tmp_path / "s.npz", FPS, interval_s=None)
+    engine = StreamEngine(model, Controls(), seed=0, forecast=True)
+    handler = InputHandler()
+    session = LiveSession(engine, handler, recorder=rec, warmup=False)
+    out = []
+    for k in range(9):
+        if k in (3, 6):
+            handler.controls.put(Control("forecast", k == 6))
+        feed(handler, lead, k * F, (k + 1) * F)
+        out += session.tick(now=(k + 1) * F / FPS)
+    session.finish()
+    rec.close()
+    # each step's unit: made ahead 1-3 (0, the opening, went out first); switched off, unit 3 again,
+    # placed against its lead; lagged 4 and 5; switched on, 7-9 ahead (6, an opening, went out first)
+    assert [r.index for r in out] == [1, 2, 3, 3, 4, 5, 7, 8, 9]
+    assert [r.forecast for r in out] == [True] * 4 + [False] * 2 + [True] * 3
+    assert session.stats.errors == 0 and session.stats.notices["forecast"] == 2
+    take = load_take(tmp_path / "s.npz")
+    with np.load(tmp_path / "s.npz") as f:
+        held = f["held"]
+    np.testing.assert_allclose(take.lead[~held], lead[: 9 * F], atol=1e-6)
+
+
 def test_controls_apply_at_the_next_unit_and_reset_starts_over(model, lead):
     session, handler = make_session(model)
     feed(handler, lead, 0, 8)

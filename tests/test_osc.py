@@ -202,6 +202,17 @@ def test_beats_parse_strictly_and_reach_the_beat_box_in_arrival_order():
     assert handler.frames.drain() == [] and handler.controls.drain() == []
 
 
+def test_forecast_is_switched_on_and_off_over_osc():
+    handler = InputHandler()
+    for dgram in [ctl_bytes("forecast", 0), ctl_bytes("forecast"), ctl_bytes("forecast", "on")]:
+        handler.handle(dgram)
+    assert [(c.name, c.value) for c in handler.controls.drain()] == [("forecast", False)]
+    assert handler.stats.snapshot()["rejected"] == {"arity": 1, "types": 1}
+    handler.handle(ctl_bytes("forecast", 1.0))
+    handler.handle(ctl_bytes("lambda", 0.25))
+    assert [(c.name, c.value) for c in handler.controls.drain()] == [("forecast", True), ("lambda", 0.25)]
+
+
 def test_a_flood_of_beats_is_rate_limited_like_controls():
     handler = InputHandler(limits=InputLimits(control_rate=10.0, control_burst=10.0), clock=lambda: 5.0)
     for _ in range(50):

@@ -162,6 +162,13 @@ class StreamEngine:
         self._pending = replace(base, **changes)
         return self._pending
 
+    def set_forecast(self, on: bool) -> None:
+        """Make each unit a unit ahead (on) or once its lead is in (off), from the next step; the
+        dance goes on. Switched on, the next step makes its own unit too (as the first does, the
+        `opening`); switched off, the next step's partner is the unit already made ahead for it,
+        placed against its lead (docs/design.md, Forecast)."""
+        self.forecast = bool(on)
+
     def reset(self) -> None:
         """Forget the dance so far (a new piece): history, lambda phase, noise seed."""
         w = self.cfg.window_units
@@ -197,7 +204,7 @@ class StreamEngine:
         needing = range(1, self.partners + 1)  # how many partners may need the models in a unit
         batches = {p * d for p in needing for d in {1, drafts}}
         decodes = {self.partners} | {p * drafts for p in needing if drafts > 1}  # all, drafts of some
-        for p in decodes | ({1} if self.forecast else set()):  # a forecast decodes the lead too
+        for p in decodes | {1}:  # a forecast decodes the lead too (forecasting may be switched on)
             k.decode(torch.zeros(p, w, 2, c, device=self.device))
         variants = 1 if not self.controls.guidance else 3 if music else 2
         for p in sorted(batches):
@@ -247,14 +254,17 @@ class StreamEngine:
             self.clock.hear(music[:, BEAT], start=self._stepped * f)
         self._stepped += 1
 
-        if self.forecast:
-            self.settled = self.settle(lead_unit)
+        made_ahead = self._coming is not None  # this unit's partner was made by the step before
+        self.settled = self.settle(lead_unit) if self.forecast or made_ahead else None
         lead_idx, lead_frames = self._encode_lead(lead_unit)
         error_mm = math.nan
         if self._ahead is not None:  # this unit was forecast and its partner already made
             error_mm = float(1000.0 * np.linalg.norm(self._ahead - body(lead_frames), axis=-1).mean())
             self.lead_codes[-1], self.music[-1] = lead_idx, music
             self._ahead = None
+            if not self.forecast and self.settled is not None:  # forecasting has stopped: it is this
+                compute_ms = 1000.0 * (time.perf_counter() - started)  # unit's partner, as it went out
+                return replace(self.settled, compute_ms=compute_ms, forecast_error_mm=error_mm)
         else:
             frames, idx = self._make_unit(lead_idx, music, ctl, steps, lead_unit)
             result = self._result(ctl, steps, mode, self.floor(frames, lead_unit), idx, lead_idx, started)
