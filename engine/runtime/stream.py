@@ -262,8 +262,9 @@ class StreamEngine:
             error_mm = float(1000.0 * np.linalg.norm(self._ahead - body(lead_frames), axis=-1).mean())
             self.lead_codes[-1], self.music[-1] = lead_idx, music
             self._ahead = None
-            if not self.forecast and self.settled is not None:  # forecasting has stopped: it is this
-                compute_ms = 1000.0 * (time.perf_counter() - started)  # unit's partner, as it went out
+            if not self.forecast and self.settled is not None:
+                # Forecasting has stopped: the unit made ahead is this unit's partner, as it went out.
+                compute_ms = 1000.0 * (time.perf_counter() - started)
                 return replace(self.settled, compute_ms=compute_ms, forecast_error_mm=error_mm)
         else:
             frames, idx = self._make_unit(lead_idx, music, ctl, steps, lead_unit)
