@@ -321,6 +321,8 @@ class PartnerSender:
         self.bridge_frames_max = max(1, int(round(bridge_s * self.fps)))
         self.seam_frames = int(seam_frames)
         self._lateness: collections.deque[float] = collections.deque(maxlen=64)
+        # forecasting: how long after its lead frame's local time each frame made ahead was placed
+        self._placing: collections.deque[float] = collections.deque(maxlen=64)
         self.margin = self.start_margin  # seconds after the envelope a frame is due
         self._queue: collections.deque[_Queued] = collections.deque()
         self._capacity = capacity_units
@@ -400,6 +402,12 @@ class PartnerSender:
         with self._cond:
             for q in self._queue:
                 if q.unit.index == index and q.unit.mode != WAITING:
+                    if self.lead_clock.ready and q.unit.times is not None and j < len(q.unit.times):
+                        # the margin covers placing too: a frame goes out once its lead frame is in
+                        late = self._clock() - self.lead_clock.local(float(q.unit.times[j]))
+                        self._placing.append(max(late, 0.0))
+                        target = min(_robust_high(self._placing), len(q.unit.frames) * self.period)
+                        self.margin = max(self.margin, target)  # raised at once; eased by the pushes
                     if q.next <= j < q.end and q.poses.shape[1:] == np.shape(poses):
                         q.poses[j] = poses
                         self.revised_frames += 1
@@ -424,9 +432,12 @@ class PartnerSender:
         return f" ({text})" if text else ""
 
     def _update_margin(self, unit_s: float) -> None:
-        """The margin: the robust top of the lateness spread; generous until 8 units are seen,
-        then eased down (5 ms a unit: pacing never bunches), raised at once."""
+        """The margin: the robust top of the lateness spread (of the pushes, and of the placing of
+        frames made ahead, whichever is later); generous until 8 units are seen, then eased down
+        (5 ms a unit: pacing never bunches), raised at once."""
         target = max(_robust_high(self._lateness), self.min_margin)
+        if self._placing:
+            target = max(target, _robust_high(self._placing))
         if len(self._lateness) < 8:
             target = max(target, self.start_margin)
         target = min(target, unit_s)

@@ -397,6 +397,18 @@ def test_a_forecast_partner_stands_against_the_lead_frame_of_its_instant():
         np.testing.assert_allclose(unit.partner, unit.lead + SIDE, atol=1e-6)
 
 
+def test_units_made_ahead_quickly_are_still_placed_against_the_lead_before_they_go_out():
+    """Every unit copied from the lead (lambda 1) takes a few steady milliseconds: the pushes say
+    nothing of when a frame can be placed, so the margin must also cover the placements, or every
+    frame would go out before its lead frame came (it once did: 121 of 1048 placed in time)."""
+    sim = Sim(duration=12.0, forecast=True, compute=lambda k: 0.008).stream(0.0, 12.0).run()
+    check_order(sim)
+    sent = [f for f in sim.frames() if f[0] > 2.0]
+    assert sim.sender.revised_frames > 0.9 * len(sent) and sim.sender.late_revisions <= 2 * F
+    lat = window(sim, SETTLED, 12.0)
+    assert 0.0 < np.median(lat) < 0.040, np.median(lat)  # out just after the lead frame of its instant
+
+
 class ListRecorder:
     """The recorder's interface, keeping the units it is given in order."""
 
