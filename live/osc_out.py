@@ -402,12 +402,11 @@ class PartnerSender:
         with self._cond:
             for q in self._queue:
                 if q.unit.index == index and q.unit.mode != WAITING:
-                    if self.lead_clock.ready and q.unit.times is not None and j < len(q.unit.times):
+                    if self.lead_clock.ready and j < len(q.unit.times):
                         # the margin covers placing too: a frame goes out once its lead frame is in
                         late = self._clock() - self.lead_clock.local(float(q.unit.times[j]))
                         self._placing.append(max(late, 0.0))
-                        target = min(_robust_high(self._placing), len(q.unit.frames) * self.period)
-                        self.margin = max(self.margin, target)  # raised at once; eased by the pushes
+                        self._update_margin(len(q.unit.frames) * self.period, ease=False)
                     if q.next <= j < q.end and q.poses.shape[1:] == np.shape(poses):
                         q.poses[j] = poses
                         self.revised_frames += 1
@@ -431,17 +430,21 @@ class PartnerSender:
         text = "; ".join(p for p in parts if p)
         return f" ({text})" if text else ""
 
-    def _update_margin(self, unit_s: float) -> None:
+    def _update_margin(self, unit_s: float, ease: bool = True) -> None:
         """The margin: the robust top of the lateness spread (of the pushes, and of the placing of
         frames made ahead, whichever is later); generous until 8 units are seen, then eased down
-        (5 ms a unit: pacing never bunches), raised at once."""
-        target = max(_robust_high(self._lateness), self.min_margin)
-        if self._placing:
-            target = max(target, _robust_high(self._placing))
+        (5 ms a unit, `ease`: once per push, so pacing never bunches), raised at once."""
+        target = self.min_margin
+        for spread in (self._lateness, self._placing):
+            if spread:
+                target = max(target, _robust_high(spread))
         if len(self._lateness) < 8:
             target = max(target, self.start_margin)
         target = min(target, unit_s)
-        self.margin = target if target > self.margin else max(target, self.margin - 0.005)
+        if target > self.margin or not ease:
+            self.margin = max(self.margin, target)
+        else:
+            self.margin = max(target, self.margin - 0.005)
 
     def rebase(self) -> None:
         """The lead's time base changed on the input side: the schedule starts over at the next unit."""

@@ -142,10 +142,9 @@ class MusicAligner:
             self.features.push(samples) if len(samples) else np.zeros((0, self.silence.shape[0]), np.float32)
         )
         if self._known is not None and len(rows):
-            known, loop = self._known
-            at = np.arange(self.features.frames_out - len(rows), self.features.frames_out)
-            at = at % len(known) if loop else at
-            rows[:, BEAT] = np.where(at < len(known), known[np.minimum(at, len(known) - 1)], False)
+            rows[:, BEAT] = self._known_at(
+                np.arange(self.features.frames_out - len(rows), self.features.frames_out)
+            )
         if self.beats is not None:
             self._stamp_heard(rows)
         self._append(rows)
@@ -195,16 +194,15 @@ class MusicAligner:
         while OSC beats rule, or when no audio came)."""
         if self._known is None or self.beats_heard or self.silent_units_last:
             return [None] * n
-        known, loop = self._known
         f = self.unit_frames
-        out = []
-        for i in range(n):
-            at = self.features.frames_out - (n - 1 - i) * f + np.arange(f)
-            at = at % len(known) if loop else at
-            out.append(
-                np.where(at < len(known), known[np.minimum(at, len(known) - 1)], False).astype(np.float32)
-            )
-        return out
+        return [self._known_at(self.features.frames_out - (n - 1 - i) * f + np.arange(f)) for i in range(n)]
+
+    def _known_at(self, at: np.ndarray) -> np.ndarray:
+        """A music file's beat column (float32, 1: a beat) at feature frames `at` of the play (its
+        loops, if it loops; no beat past its end)."""
+        known, loop = self._known
+        at = at % len(known) if loop else at
+        return np.where(at < len(known), known[np.minimum(at, len(known) - 1)], False).astype(np.float32)
 
     def _append(self, rows: np.ndarray) -> None:
         self._history = np.concatenate([self._history, rows])[-self._capacity :]
@@ -485,11 +483,10 @@ class LiveSession:
             if self.stats.errors <= LOGGED_ERRORS:
                 log.exception("unit %d failed; holding the partner's pose", unit.index)
             return self._held(unit, music, "error")
-        if self.engine.forecast or self._ahead is not None:  # forecasting, or it has just stopped:
-            # then the engine's result is the unit sent ahead, placed against its lead, and goes out
-            # and is recorded in its place
-            overtaken = self.engine.opening is not None or not self.engine.forecast
-            self._take_ahead(unit, self.engine.settled, overtaken=overtaken)
+        # A unit made afresh (after a reset), or the unit made ahead given back as this unit's partner
+        # (forecasting has stopped), goes out and is recorded in place of the one sent ahead.
+        overtaken = self.engine.opening is not None or not self.engine.forecast
+        self._take_ahead(unit, self.engine.settled, overtaken=overtaken)
         self.stats.compute_ms.append(result.compute_ms)
         # the unit's number is the lead stream's: the engine counts only the units it computed
         index, frames = self._number(unit)

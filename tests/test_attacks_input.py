@@ -328,6 +328,7 @@ def test_control_flood_is_coalesced_and_the_engine_applies_one_change_per_knob_p
 
     class Engine:
         forecast = False  # the lagged engine's interface
+        opening = settled = None
 
         def __init__(self) -> None:
             from dany.engine.model.danymodel import ModelConfig

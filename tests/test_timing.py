@@ -47,6 +47,7 @@ class StubEngine:
 
     forecast = False
     opening = None
+    settled = None
 
     def __init__(self, clock: FakeClock, compute, dead_after: float | None = None) -> None:
         self.cfg = SimpleNamespace(fps=FPS, unit_frames=F)

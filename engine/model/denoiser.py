@@ -100,12 +100,9 @@ class Attention(nn.Module):
         d = x.shape[-1]
         if memory is None and source is None:
             q, k, v = map(self._split, F.linear(x, self.in_proj_weight, self.in_proj_bias).chunk(3, dim=-1))
-        elif memory is None:
-            q = self._split(F.linear(x, self.in_proj_weight[:d], self.in_proj_bias[:d]))
-            k, v = self.memory(source)
         else:
             q = self._split(F.linear(x, self.in_proj_weight[:d], self.in_proj_bias[:d]))
-            k, v = memory
+            k, v = memory if memory is not None else self.memory(source)
         out = F.scaled_dot_product_attention(q, k, v, dropout_p=self.dropout if self.training else 0.0)
         return self.out_proj(out.transpose(1, 2).flatten(2))
 

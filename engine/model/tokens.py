@@ -43,6 +43,14 @@ def newest(tokens: torch.Tensor) -> torch.Tensor:
     return tokens[:, list(newest_positions(unit_count(tokens)))]
 
 
+def at_newest(pred: torch.Tensor, n_units: int) -> torch.Tensor:
+    """The newest unit's two tokens (B, 2, ...) in a window of n_units units (B, 2N, ...), zeros
+    elsewhere: `newest`'s inverse."""
+    out = pred.new_zeros(pred.shape[0], 2 * n_units, *pred.shape[2:])
+    out[:, list(newest_positions(n_units))] = pred
+    return out
+
+
 def token_mask(units: torch.Tensor) -> torch.Tensor:
     """A per-unit mask (B, N) as the per-token mask (B, 2N): both halves of each unit."""
     return torch.cat([units, units], dim=1)

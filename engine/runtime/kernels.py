@@ -26,7 +26,7 @@ import torch
 from torch import nn
 
 from dany.engine.model.danymodel import DanyModel
-from dany.engine.model.tokens import newest_positions, unit_count
+from dany.engine.model.tokens import at_newest, newest_positions, unit_count
 
 log = logging.getLogger(__name__)
 PROFILED_RUNS = 3  # a new graph's first runs profile and optimise it (measured: 340, 20, 1.7 ms, then 1.3)
@@ -76,14 +76,8 @@ class ShapeTraced:
 
 
 def _newest(tokens: torch.Tensor) -> list[int]:
+    """Positions of the newest unit's two tokens in a window (B, 2N, C)."""
     return list(newest_positions(unit_count(tokens)))
-
-
-def at_newest(pred: torch.Tensor, tokens: int) -> torch.Tensor:
-    """The newest unit's predictions (B, 2, C) in a window of `tokens` tokens, zeros elsewhere."""
-    out = pred.new_zeros(pred.shape[0], tokens, pred.shape[-1])
-    out[:, list(newest_positions(tokens // 2))] = pred
-    return out
 
 
 class Kernels:
@@ -102,12 +96,12 @@ class Kernels:
 
         def dmtd(x_t: torch.Tensor, t: torch.Tensor, *keys_values: torch.Tensor) -> torch.Tensor:
             pairs = list(zip(keys_values[::2], keys_values[1::2], strict=True))
-            return at_newest(net(x_t, t, memory=pairs, only=_newest(x_t)), x_t.shape[1])
+            return at_newest(net(x_t, t, memory=pairs, only=_newest(x_t)), unit_count(x_t))
 
         def dpgd(
             x_t: torch.Tensor, t: torch.Tensor, selected: torch.Tensor, known: torch.Tensor
         ) -> torch.Tensor:
-            return at_newest(model.dpgd(x_t, t, selected, known, only=_newest(x_t)), x_t.shape[1])
+            return at_newest(model.dpgd(x_t, t, selected, known, only=_newest(x_t)), unit_count(x_t))
 
         self._eager = {
             "dpgd": dpgd,

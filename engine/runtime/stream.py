@@ -254,15 +254,14 @@ class StreamEngine:
             self.clock.hear(music[:, BEAT], start=self._stepped * f)
         self._stepped += 1
 
-        made_ahead = self._coming is not None  # this unit's partner was made by the step before
-        self.settled = self.settle(lead_unit) if self.forecast or made_ahead else None
+        self.settled = self.settle(lead_unit)  # the unit made ahead for this lead unit, if one was
         lead_idx, lead_frames = self._encode_lead(lead_unit)
         error_mm = math.nan
         if self._ahead is not None:  # this unit was forecast and its partner already made
             error_mm = float(1000.0 * np.linalg.norm(self._ahead - body(lead_frames), axis=-1).mean())
             self.lead_codes[-1], self.music[-1] = lead_idx, music
             self._ahead = None
-            if not self.forecast and self.settled is not None:
+            if not self.forecast:
                 # Forecasting has stopped: the unit made ahead is this unit's partner, as it went out.
                 compute_ms = 1000.0 * (time.perf_counter() - started)
                 return replace(self.settled, compute_ms=compute_ms, forecast_error_mm=error_mm)
