@@ -131,3 +131,40 @@ def test_unreadable_or_missing_file_raises_audio_error(tmp_path) -> None:
 def test_load_audio_resamples_to_mono_float32(kick: np.ndarray) -> None:
     assert kick.dtype == np.float32 and kick.ndim == 1
     assert len(kick) == pytest.approx(10.0 * CONFIG.sample_rate, abs=2)
+
+
+def swing_track(bpm: float, seconds: float, rests: tuple[int, ...] = ()) -> tuple[np.ndarray, np.ndarray]:
+    """A loud click on every beat and two softer ones a third and two thirds of a beat after it
+    (swing music's subdivisions), silent from `seconds` on; beats numbered in `rests` are left out.
+    Returns the audio (seconds + 6 s long) and the beat times."""
+    sr = CONFIG.sample_rate
+    audio = np.zeros(int((seconds + 6.0) * sr), dtype=np.float32)
+    n = np.arange(480)
+    click = np.sin(2 * np.pi * 1000 * n / sr) * np.exp(-n / 100)
+    period = 60.0 / bpm
+    beats = np.arange(0.25, seconds - period, period)
+    for k, t0 in enumerate(beats):
+        for share, gain in ((0.0, 1.0), (1 / 3, 0.3), (2 / 3, 0.3)):
+            if share == 0.0 and k in rests:
+                continue
+            i = int(round((t0 + share * period) * sr))
+            audio[i : i + len(click)] += (gain * click).astype(np.float32)
+    return audio, beats
+
+
+def test_beats_stay_on_the_beat_through_swing_and_a_rest() -> None:
+    # Subdivisions a third of a beat from it must not take the beat over, and a beat
+    # whose click is missing (a rest) is still marked on the grid (the clock runs on).
+    audio, clicks = swing_track(100.0, 24.0, rests=(30, 31))
+    beats = np.flatnonzero(music_features(audio, CONFIG)[:, BEAT]) / CONFIG.fps
+    settled = beats[(beats > 10.0) & (beats < 23.0)]  # the tempo settles (100 BPM, not 150) by ~9 s
+    expected = clicks[(clicks > 10.0) & (clicks < 23.0)]
+    assert len(settled) == len(expected)  # one beat per beat, the rests' included
+    assert np.abs(settled - expected).max() <= 1.5 / CONFIG.fps
+
+
+def test_beats_stop_when_the_music_does() -> None:
+    audio, _ = swing_track(100.0, 10.0)
+    beats = np.flatnonzero(music_features(audio, CONFIG)[:, BEAT]) / CONFIG.fps
+    assert (beats > 9.0).sum() >= 1
+    assert (beats > 16.0).sum() == 0  # 6 s of silence: the comb's 8 beats are empty after ~5 s

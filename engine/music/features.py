@@ -20,19 +20,9 @@ run see the same numbers:
   in the tempogram window, and no onset was marked in the last `peak_wait_s`.
   There is no look-ahead, so the mark lands on the frame where the flux first
   peaks, not later.
-- Beat: a comb over the trailing onset strengths. The period is the peak of a
-  moving average of the tempogram rows (`tempo_smoothing` per frame) over
-  [min_bpm, max_bpm] under librosa's log-normal tempo prior, refined to a
-  fraction of a frame. Each frame, a comb of `comb_beats` teeth one period apart
-  (older teeth weighted down by `comb_decay`) is laid back from every phase of the
-  last period; frame t is a beat when the best-scoring comb has its newest tooth
-  on t itself and the last beat is at least `beat_refractory` periods back. So
-  beats come from the pulse of the last few seconds, not from single onsets, and
-  stay on the grid through a bar without onsets. There are no beats until the
-  tempogram has a period. On the two CC BY recordings in data/music its beats
-  meet librosa's offline tracker's within +-70 ms at F1 0.30 (Vibe Ace, where the
-  two disagree on the tempo: 129 against 100 BPM) and 0.40 (Let's Go Fishin'), and
-  0.90 on the 808 kick loop (the flywheel it replaced: 0.21, 0.40, 0.84).
+- Beat: `beattracker.BeatTracker`, a beat clock locked to a comb over the trailing
+  onset strengths at the tempogram's tempo (its docstring says how, and how it meets
+  librosa's offline tracker). There are no beats until the tempogram has a period.
 
 The offline function runs the streaming extractor over the whole signal, so the
 two agree to float rounding from frame 0, whatever the chunk sizes.
@@ -53,6 +43,7 @@ import soundfile as sf
 import soxr
 
 from dany.engine.errors import AudioError
+from dany.engine.music.beattracker import BeatTracker
 from dany.engine.music.layout import MUSIC_DIM, N_MFCC, SAMPLE_RATE, TEMPOGRAM_FRAMES
 
 AUDIO_SUFFIXES = (".wav", ".ogg", ".flac", ".mp3", ".m4a", ".aiff", ".aif")  # what load_audio reads
@@ -80,9 +71,12 @@ class MusicConfig:
     max_bpm: float = 240.0
     start_bpm: float = 120.0
     tempo_smoothing: float = 0.9  # per-frame weight of the old tempogram in the tempo estimate
-    comb_beats: int = 6  # teeth of the beat comb
-    comb_decay: float = 0.85  # weight of each older tooth
-    beat_refractory: float = 0.6  # the least spacing of two beats, in periods
+    comb_beats: int = 8  # teeth of the beat comb
+    comb_decay: float = 0.9  # weight of each older tooth
+    phase_gain: float = 0.4  # share of the comb's offset the beat clock takes at each beat
+    lock_window: float = 0.2  # how far (periods) either way the clock looks for its beat
+    relock_ratio: float = 1.5  # a comb elsewhere this much stronger than the clock's ...
+    relock_beats: int = 4  # ... on this many beats in a row moves the clock there
 
     def __post_init__(self) -> None:
         if self.fps <= 0 or self.sample_rate <= 0 or self.sample_rate % self.fps:
@@ -178,11 +172,7 @@ class StreamingMusicFeatures:
         self._fft_window, self._mel_basis, self._chroma_basis, self._tg_window = _bases(
             c.sample_rate, c.n_fft, c.n_mels, c.tempogram_window
         )
-        lags = np.arange(TEMPOGRAM_FRAMES)
-        bpm = np.divide(60.0 * c.fps, lags, out=np.full(TEMPOGRAM_FRAMES, np.inf), where=lags > 0)
-        in_range = (bpm >= c.min_bpm) & (bpm <= c.max_bpm)
-        # librosa.feature.tempo's prior: log-normal around start_bpm, one octave wide.
-        self._tempo_prior = np.where(in_range, np.exp(-0.5 * np.log2(bpm / c.start_bpm) ** 2), 0.0)
+        self._beats = BeatTracker(c)
         self._peak_frames = max(1, round(c.peak_window_s * c.fps))
         self._wait_frames = round(c.peak_wait_s * c.fps)
         self.reset()
@@ -195,14 +185,12 @@ class StreamingMusicFeatures:
         self._onsets = np.zeros(TEMPOGRAM_FRAMES - 1)  # trailing onset strengths
         self._frame = 0  # index of the next frame to emit
         self._last_peak = -(10**9)
-        self._last_beat: float | None = None
-        self._tempo_rows: np.ndarray | None = None  # moving average of the tempogram rows
-        self._tempo_bpm = math.nan
+        self._beats.reset()
 
     @property
     def tempo_bpm(self) -> float:
         """The tempo the beat tracker follows now (BPM); NaN before the tempogram shows a pulse."""
-        return self._tempo_bpm
+        return self._beats.tempo_bpm
 
     @property
     def frames_out(self) -> int:
@@ -240,7 +228,7 @@ class StreamingMusicFeatures:
         beats = np.zeros(k)
         for i in range(k):
             peaks[i] = self._is_onset(windows[i])
-            beats[i] = self._beat(tempogram[i], windows[i])
+            beats[i] = self._beats.step(tempogram[i], windows[i])
             self._frame += 1
 
         out = np.concatenate(
@@ -259,43 +247,3 @@ class StreamingMusicFeatures:
             return False
         self._last_peak = self._frame
         return True
-
-    def _period(self, tempogram_row: np.ndarray) -> float | None:
-        """Beat period in frames from one tempogram row, or None when it shows no pulse."""
-        score = tempogram_row * self._tempo_prior
-        lag = int(np.argmax(score))
-        if score[lag] <= 0:
-            return None
-        if 0 < lag < TEMPOGRAM_FRAMES - 1:
-            # A parabola through the lag's neighbours places the peak between frames.
-            a, b, d = tempogram_row[lag - 1 : lag + 2]
-            denom = a - 2 * b + d
-            if denom < 0:
-                return lag + 0.5 * (a - d) / denom
-        return float(lag)
-
-    def _beat(self, tempogram_row: np.ndarray, onsets: np.ndarray) -> bool:
-        """Advance the beat tracker by one frame (trailing onset strengths `onsets`, newest last)."""
-        c = self.config
-        rows = self._tempo_rows
-        self._tempo_rows = (
-            tempogram_row
-            if rows is None
-            else c.tempo_smoothing * rows + (1 - c.tempo_smoothing) * tempogram_row
-        )
-        period = self._period(self._tempo_rows)
-        self._tempo_bpm = 60.0 * c.fps / period if period else math.nan
-        if not period or period < 1.0:
-            return False
-        t = float(self._frame)
-        phases = np.arange(int(math.ceil(period)))
-        teeth = np.arange(c.comb_beats)
-        at = len(onsets) - 1 - np.round(phases[:, None] + period * teeth[None, :]).astype(int)
-        strength = np.where(at >= 0, onsets[np.clip(at, 0, None)], 0.0) @ (c.comb_decay**teeth)
-        if int(np.argmax(strength)) != 0 or strength[0] <= 0:
-            return False
-        if self._last_beat is not None and t - self._last_beat < c.beat_refractory * period:
-            return False
-        self._last_beat = t
-        return True
-        return False
