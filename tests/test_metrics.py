@@ -12,6 +12,7 @@ from dany.engine.evaluation.metrics import (
     aligned_position_error,
     beat_align_score,
     beat_echo_distance,
+    bearing,
     couple_distance,
     div_cd,
     duet_frame_features,
@@ -384,3 +385,14 @@ def test_couple_distance_in_statures_and_facing():
     beside = rotate_y(lead, np.pi) + np.array([1.0, 0.0, 0.0])  # to the lead's left, facing -z
     assert facing(lead, beside) == pytest.approx(90.0)
     assert np.isnan(facing(lead, lead))
+
+
+def test_bearing_says_where_the_partner_stands_around_the_lead():
+    lead = np.repeat(REST[None], 30, axis=0)  # faces +z
+    partner = rotate_y(lead, np.pi)
+    assert bearing(lead, partner + np.array([0.0, 0.0, 1.0])) == pytest.approx(0.0, abs=1e-6)  # in front
+    assert bearing(lead, partner + np.array([-0.5, 0.0, 0.0])) == pytest.approx(90.0)  # at its side
+    assert bearing(lead, partner + np.array([0.0, 0.0, -1.0])) == pytest.approx(180.0)  # behind
+    turned = rotate_y(lead, np.pi / 2)  # the lead turned to face +x: +z is now at its side
+    assert bearing(turned, partner + np.array([0.0, 0.0, 1.0])) == pytest.approx(90.0)
+    assert np.isnan(bearing(lead, lead))

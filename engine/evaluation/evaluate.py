@@ -32,7 +32,9 @@ Definitions (all at the model frame rate, on whole takes cut to `max_frames`):
   horizontally; mean over takes), minimum gap (m, minimum over takes), couple
   distance (median horizontal pelvis distance in the lead's statures: median head
   height minus lowest foot height), facing (median angle, degrees, between the
-  partner's heading and the direction to the lead). Means over takes.
+  partner's heading and the direction to the lead), bearing (median angle, degrees,
+  between the lead's heading and its direction to the partner: 0 in front of the
+  lead, 90 at its side). Means over takes.
 """
 
 from __future__ import annotations
@@ -61,6 +63,7 @@ from dany.engine.evaluation.metrics import (
     beat_align_score,
     beat_echo_distance,
     beat_frames,
+    bearing,
     couple_distance,
     div_cd,
     duet_unit_features,
@@ -124,6 +127,7 @@ METRICS = (
     "min_gap_m",
     "couple_distance",
     "facing_deg",
+    "bearing_deg",
 )
 DETERMINISTIC = ("copy_lead", "mirror_lead", "nn_retrieval", "real_partner")
 LAMBDA_FREE = (*BASELINES, "real_partner")  # their output does not depend on lambda, only the mask does
@@ -364,6 +368,7 @@ class Scorer:
                 [couple_distance(l, g) for l, g in zip(self.leads, gens, strict=True)]
             ),
             "facing_deg": _nanmean([facing(l, g) for l, g in zip(self.leads, gens, strict=True)]),
+            "bearing_deg": _nanmean([bearing(l, g) for l, g in zip(self.leads, gens, strict=True)]),
         }
 
     def profiles(self, samples: Sequence[Partners]) -> dict[str, list[float]]:

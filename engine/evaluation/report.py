@@ -36,6 +36,7 @@ PARTNER_COLUMNS = (
     ("min_gap_m", "Min gap (m)"),
     ("couple_distance", "Distance (statures)"),
     ("facing_deg", "Facing (°)"),
+    ("bearing_deg", "Bearing (°)"),
 )
 LAMBDA_COLUMNS = (("mfid_lead", "FID lead half"), ("mfid_partner", "FID partner half"))
 PLOTTED = ("mfid", "gen_div", "bas", "fid_k", "fid_g", "fid_cd", "bed_s", "foot_sliding", "aligned_error_mm")
@@ -99,7 +100,9 @@ def partner_table(results: dict) -> list[str]:
         "Seam ratio: acceleration on a code unit's first frame over its median phase (real dancers ~1.1); "
         "last-frame ratio: its last frame over the median (~0: a frozen last frame). Torso overlap: share "
         "of frames with torsos under 0.15 m apart; distance in the lead's statures; facing: median angle "
-        "between the partner's heading and the direction to the lead. Closest to the real partner is best.",
+        "between the partner's heading and the direction to the lead; bearing: median angle between the lead's "
+        "heading and the direction to the partner (0: in front of the lead, 90: at its side). Closest to the "
+        "real partner is best.",
         "",
         *_table(["Method", *(h for _, h in PARTNER_COLUMNS)], rows),
     ]

@@ -6,6 +6,8 @@ and states its exact definition and parameters in its docstring.
 
 from dany.engine.evaluation.metrics.beats import beat_align_score, beat_frames, motion_beats, motion_speed
 from dany.engine.evaluation.metrics.couple import (
+    bearing,
+    bearing_error,
     couple_distance,
     facing,
     facing_error,
@@ -58,6 +60,8 @@ __all__ = [
     "div_cd",
     "duet_frame_features",
     "duet_unit_features",
+    "bearing",
+    "bearing_error",
     "facing",
     "facing_error",
     "FeatureStats",
