@@ -15,12 +15,15 @@ from dany.engine.evaluation.musicality import (
     null_alignment,
     shifted,
     step_rate,
+    stepped_beats,
+    tempo_stepped,
 )
 from dany.engine.motion.take import Take
 from dany.engine.motion.timewarp import time_warp, warp_take
 from dany.engine.music.beatgrid import BeatGrid, render_percussion
-from dany.engine.music.features import load_audio
+from dany.engine.music.features import MusicConfig, load_audio, music_features
 from dany.engine.music.fitting import TrackBeats, fit_to_grid, stretch_rate
+from dany.engine.music.layout import ONSET_PEAK
 
 FPS = 30.0
 SR = 24000
@@ -141,3 +144,16 @@ def test_a_recording_without_beats_is_a_one_line_error_naming_it(tmp_path):
     lead = np.zeros((200, 24, 3), np.float32)
     with pytest.raises(AudioError, match=f"^{silent}: "):
         training_variants([Take("t", lead, FPS, lead)], [silent], None)
+
+
+def test_stepped_beats_are_where_the_stepped_music_puts_its_clicks():
+    config = MusicConfig()
+    beats = np.arange(0.25, 11.5, 0.5)  # 120 BPM
+    audio = render_percussion(beats, 12.0, config.sample_rate)
+    stepped = tempo_stepped(audio, config.sample_rate, 6.0, 1.25)
+    moved = stepped_beats(beats, 6.0, 1.25)
+    assert np.allclose(np.diff(moved[moved > 6.5]), 0.4)  # 150 BPM after the step
+    onsets = np.flatnonzero(music_features(stepped, config)[:, ONSET_PEAK]) / config.fps
+    heard = moved[(moved > 1.0) & (moved < len(stepped) / config.sample_rate - 0.2)]
+    nearest = np.abs(onsets[None, :] - heard[:, None]).min(axis=1)
+    assert nearest.max() <= 2.5 / config.fps  # each moved beat is a kick of the stepped audio

@@ -14,7 +14,7 @@
 - The streaming tracker: beat F1 (mir_eval's F-measure: one-to-one matches within
   +-70 ms) of the causal features' beat column against the offline beats.
 - Tempo following: the recording played as is, then faster from a point on
-  (`tempo_stepped`); the partner's step rate (motion beats per second over a
+  (`tempo_stepped`), its beats those of the recording moved with the music (`stepped_beats`); the partner's step rate (motion beats per second over a
   trailing window, `step_rate`) before and after, and how long after the change it
   takes to pass half-way (`follow_time`).
 """
@@ -100,6 +100,15 @@ def tempo_stepped(audio: np.ndarray, sample_rate: int, change_s: float, rate: fl
     cut = int(round(change_s * sample_rate))
     rest = librosa.effects.time_stretch(np.asarray(audio[cut:], np.float32), rate=rate)
     return np.concatenate([audio[:cut], rest]).astype(np.float32)
+
+
+def stepped_beats(beats: np.ndarray, change: float, rate: float) -> np.ndarray:
+    """A recording's beats (frames, or seconds with change in seconds) where `tempo_stepped` puts them:
+    as they were before `change`, `rate` times closer after it. librosa's offline tracker assumes one
+    tempo per recording, so on the stepped audio itself it misses the step (Vibe Ace, a 15 s take
+    stepped 1.25x at 7.6 s: its beats 0.467 s apart before, 0.433 after, not 0.373)."""
+    b = np.asarray(beats, np.float64)
+    return np.where(b < change, b, change + (b - change) / rate)
 
 
 def follow_time(rate: np.ndarray, fps: float, change_s: float, *, settle_s: float = 4.0) -> dict:

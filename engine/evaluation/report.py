@@ -216,7 +216,7 @@ def music_table(results: dict) -> list[str]:
         lines += [
             "",
             f"Tempo following on {tempo['take']}: the music {tempo['rate']:g}x faster from "
-            f"{tempo['change_s']:.1f} s on. Step rate: motion beats per second over the trailing 2 s; "
+            f"{tempo['change_s']:.1f} s on, its beats moved with it. Step rate: motion beats per second over the trailing 2 s; "
             "before: median over the 4 s before the change, after: from 4 s after it; follow: seconds "
             "until the rate stays past half-way (seeds that got there).",
             "",

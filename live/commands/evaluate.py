@@ -203,12 +203,15 @@ def _music_study(
     study["music"] = str(args.music) if args.music else "the takes' own"
     if args.music is not None and args.tempo_step != 1.0:
         from dany.engine.evaluation.evaluate import tempo_study
-        from dany.engine.evaluation.musicality import tempo_stepped
+        from dany.engine.evaluation.musicality import stepped_beats, tempo_stepped
 
         take = max(takes, key=len)
         change = len(take) / fps / 2
         stepped = tempo_stepped(audio, SAMPLE_RATE, change, args.tempo_step)
         feats = recording_features(stepped, MusicConfig(fps=int(round(fps))), len(take))
+        moved = np.round(stepped_beats(reference, change * fps, args.tempo_step)).astype(int)
+        feats[:, BEAT] = 0.0  # the beats moved with the music, not the offline tracker's on the stepped audio
+        feats[moved[(moved >= 0) & (moved < len(take))], BEAT] = 1.0
         tempo = tempo_study(model, take.lead, feats, change, cfg, device=args.device)
         tempo.update(take=take.name, rate=args.tempo_step)
         study["tempo"] = tempo
