@@ -220,40 +220,34 @@ def run(args: argparse.Namespace) -> int:
         f"({rtf['seconds_per_minute']:.1f} s per minute of motion, median of {rtf['runs']}); "
         f"{rtf['batch']} solos batched: {rtf['batch_realtime_factor']:.1f}x (partner seconds per second)"
     )
-    e2e = e2e_forecast = None
+    runs = {}
     if not args.no_e2e:
         live_args = ["--checkpoint", str(args.checkpoint or DEFAULT_MODEL), "--threads", str(args.threads)]
-        e2e = end_to_end(
-            args.take,
-            seconds=4 if quick else 20,
-            rate=60.0,
-            live_args=[*live_args, "--no-forecast"],
-            fps=model.cfg.fps,
-        )
-        print(
-            f"end to end, lagged (replay -> live -> here, loopback, lead at 60 Hz): latency median "
-            f"{e2e['latency_median_ms']:.0f} ms, p99 {e2e['latency_p99_ms']:.0f} ms "
-            f"(floor: one unit, {1000 * model.cfg.unit_frames / model.cfg.fps:.0f} ms, minus a frame); "
-            f"pacing jitter median {e2e['pacing_jitter_median_abs_ms']:.1f} ms, p99 "
-            f"{e2e['pacing_jitter_p99_abs_ms']:.1f} ms; {e2e['partner_frames']} frames in order: "
-            f"{e2e['in_order']}; dany live peak memory {e2e['live_peak_rss_mb'] or float('nan'):.0f} MB"
-        )
-        e2e_forecast = end_to_end(
-            args.take,
-            seconds=4 if quick else 20,
-            rate=60.0,
-            live_args=[*live_args, "--forecast"],
-            fps=model.cfg.fps,
-        )
-        print(
-            f"end to end, forecast (the default): latency median {e2e_forecast['latency_median_ms']:.0f} ms "
-            f"(either way: median {e2e_forecast['latency_abs_median_ms']:.0f} ms, p99 "
-            f"{e2e_forecast['latency_abs_p99_ms']:.0f} ms); pacing jitter median "
-            f"{e2e_forecast['pacing_jitter_median_abs_ms']:.1f} ms, p99 "
-            f"{e2e_forecast['pacing_jitter_p99_abs_ms']:.1f} ms; {e2e_forecast['partner_frames']} frames "
-            f"in order: {e2e_forecast['in_order']}; placed against the lead frame of their instant: "
-            f"{100 * (e2e_forecast['forecast_placed_in_time'] or 0):.0f} %"
-        )
+        for key, mode, flag in (
+            ("end_to_end", "lagged", "--no-forecast"),
+            ("end_to_end_forecast", "forecast (the default)", "--forecast"),
+        ):
+            e2e = runs[key] = end_to_end(
+                args.take,
+                seconds=4 if quick else 20,
+                rate=60.0,
+                live_args=[*live_args, flag],
+                fps=model.cfg.fps,
+            )
+            placed = e2e.get("forecast_placed_in_time")
+            print(
+                f"end to end, {mode} (replay -> live -> here, loopback, lead at 60 Hz): latency median "
+                f"{e2e['latency_median_ms']:.0f} ms (either way: median {e2e['latency_abs_median_ms']:.0f} ms, "
+                f"p99 {e2e['latency_abs_p99_ms']:.0f} ms); pacing jitter median "
+                f"{e2e['pacing_jitter_median_abs_ms']:.1f} ms, p99 {e2e['pacing_jitter_p99_abs_ms']:.1f} ms; "
+                f"{e2e['partner_frames']} frames in order: {e2e['in_order']}; dany live peak memory "
+                f"{e2e['live_peak_rss_mb'] or float('nan'):.0f} MB"
+                + (
+                    f"; placed against the lead frame of their instant: {100 * placed:.0f} %"
+                    if placed
+                    else ""
+                )
+            )
     print(
         "warm-up excluded: the window filled first, then 3 untimed units per configuration (for the "
         "paper configuration 1, none with --quick); 16 frames end to end"
@@ -267,18 +261,19 @@ def run(args: argparse.Namespace) -> int:
         "drafts": [r.as_dict() for r in draft],
         "paper_configuration": paper,
         "offline": rtf,
-        "end_to_end": e2e,
-        "end_to_end_forecast": e2e_forecast,
+        "end_to_end": runs.get("end_to_end"),
+        "end_to_end_forecast": runs.get("end_to_end_forecast"),
     }
     if args.json:
         args.json.write_text(json.dumps(result, indent=2))
     if args.plot:
-        _plot(rows, paper_times, e2e, args.plot, 1000 * model.cfg.unit_frames / model.cfg.fps)
+        _plot(rows, paper_times, runs, args.plot, 1000 * model.cfg.unit_frames / model.cfg.fps)
     return 0
 
 
-def _plot(rows, paper_times, e2e, path: Path, unit_ms: float) -> None:
+def _plot(rows, paper_times, runs: dict, path: Path, unit_ms: float) -> None:
     import matplotlib
+    import numpy as np
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -286,14 +281,15 @@ def _plot(rows, paper_times, e2e, path: Path, unit_ms: float) -> None:
     shown = [r for r in rows if r.guidance == "batched"]
     data = [list(r.samples_ms) for r in shown] + [paper_times]
     labels = [f"{r.config}\n{r.steps} st" for r in shown] + ["paper\nconfig"]
-    if e2e:
-        data.append(e2e["latency_samples_ms"])
-        labels.append("end to\nend")
+    for key, label in (("end_to_end", "end to end\nlagged"), ("end_to_end_forecast", "end to end\nforecast")):
+        if runs.get(key):  # either way: a forecast frame may go out before its lead frame
+            data.append(np.abs(runs[key]["latency_samples_ms"]))
+            labels.append(label)
     fig, ax = plt.subplots(figsize=(0.9 * len(data) + 2, 4))
     ax.boxplot(data, showfliers=True)
     ax.set_xticks(range(1, len(labels) + 1), labels, fontsize=7)
     ax.set_yscale("log")
-    ax.set_ylabel("compute ms per unit (end to end: latency per frame)")
+    ax.set_ylabel("ms: compute per unit, end to end |latency|")
     ax.axhline(unit_ms, color="r", lw=0.8, ls="--", label="unit duration (real-time budget)")
     ax.legend(fontsize=8)
     fig.tight_layout()
