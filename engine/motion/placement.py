@@ -70,6 +70,14 @@ TURN_TIME_S = 0.4
 # within 22.7 (144.4, 55.8, 4.68), 1 within 24.6 (154.9, 58.2, 3.99); the real follower 22.0
 FACE_LEAD = 0.75
 RECENT_FRAMES = 16  # world frames a Placer keeps of what it placed (the rhythm scoring's history)
+# s: the pull towards where the partner should stand, while a foot is planted and between
+# supports. Chosen on training takes (05, 11, 02; 2 seeds; lambda 0.5, forecast, 4 drafts),
+# planted / swing: 3 / 1 s (until 2026-12-21) FID_k 133, FID_g 40.7, FID_cd 4.64, foot sliding
+# 0.315, distance 0.422 statures, bearing 42.7 deg; 2 / 0.25 s 110, 40.9, 3.98, 0.336, 0.441,
+# 37.7; 1.5 / 0.25 s 124, 35.9, 4.16, 0.359; 1 / 0.25 s 115, 36.7, 4.49, 0.403; 1.5 / 0.5 s 121,
+# 36.3, 4.53, 0.355 (the real follower: foot sliding 0.315, distance 0.523, bearing 13.8 deg)
+PLANTED_PULL_S = 2.0
+SWING_PULL_S = 0.25
 
 
 class HeadingFilter:
@@ -107,8 +115,8 @@ class FootPlanter:
         *,
         contact_height: float = CONTACT_HEIGHT_M,
         floor_window_s: float = FLOOR_WINDOW_S,
-        planted_time_s: float = 3.0,
-        swing_time_s: float = 1.0,
+        planted_time_s: float = PLANTED_PULL_S,
+        swing_time_s: float = SWING_PULL_S,
         feet: tuple[int, ...] = FEET,
     ) -> None:
         self.fps = fps
