@@ -25,7 +25,8 @@ Measured against librosa's offline tracker (beat F1 within +-70 ms, `dany evalua
 --music`), 30 fps: Let's Go Fishin' 0.36 -> 0.63 and 0.31 -> 0.44 played 1.25x faster from its middle (the comb that marked a beat only
 when its best phase was the frame itself), the 808 kick loop played three times 0.87
 -> 0.92, Vibe Ace 0.32 -> 0.33 and 0.28 -> 0.32 (its tempo is ambiguous: this tempogram peaks at 129
-BPM, librosa's beat tracker says 104, and librosa's own tempo estimate 129 too).
+BPM, librosa's beat tracker says 104, and librosa's own tempo estimate 129 too). The lock
+depends on where the listening starts: docs/design.md, "Which beats", has the spread.
 """
 
 from __future__ import annotations
