@@ -208,8 +208,15 @@ def music_table(results: dict) -> list[str]:
     if t:
         lines += [
             "",
-            f"Streaming beat tracker against librosa's offline beats over {t['seconds']:.1f} s: "
-            f"precision {t['precision']:.2f}, recall {t['recall']:.2f}, F1 {t['f1']:.2f} (+-70 ms).",
+            f"Streaming beat tracker (what a sound card gives) against librosa's offline beats over the "
+            f"whole recording ({t['seconds']:.1f} s): precision {t['precision']:.2f}, recall "
+            f"{t['recall']:.2f}, F1 {t['f1']:.2f} (+-70 ms)."
+            + (
+                f" Played {t['stepped']['rate']:g}x faster from its middle (librosa's beats moved with it): "
+                f"F1 {t['stepped']['f1']:.2f}."
+                if t.get("stepped")
+                else ""
+            ),
         ]
     tempo = study.get("tempo")
     if tempo:

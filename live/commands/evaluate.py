@@ -13,6 +13,8 @@ from dany.live.commands.common import check_out_dir, check_seed
 from dany.live.commands.generate import add_forecast_option, add_model_options, controls_from, load_model
 
 if TYPE_CHECKING:
+    import numpy as np
+
     from dany.engine.evaluation.evaluate import EvalConfig
     from dany.engine.motion.take import Take
 
@@ -179,8 +181,7 @@ def _music_study(
 
     from dany.engine.evaluation.evaluate import music_study
     from dany.engine.evaluation.metrics import beat_frames
-    from dany.engine.evaluation.musicality import beat_f1
-    from dany.engine.music.features import MusicConfig, load_audio, music_features
+    from dany.engine.music.features import MusicConfig, load_audio
     from dany.engine.music.layout import BEAT, SAMPLE_RATE
     from dany.engine.music.takemusic import offline_beats, recording_features
 
@@ -190,12 +191,7 @@ def _music_study(
         audio = load_audio(args.music, SAMPLE_RATE)
         reference = offline_beats(audio, SAMPLE_RATE, fps)
         beats = [reference for _ in takes]
-        longest = max(len(t) for t in takes)
-        heard = music_features(audio, MusicConfig(fps=int(round(fps))), n_frames=longest)  # as a sound card
-        stream = np.flatnonzero(heard[:, BEAT] > 0.5)
-        ref = reference[reference < longest]
-        p, r, f1 = beat_f1(stream / fps, ref / fps)
-        tracker = {"precision": p, "recall": r, "f1": f1, "seconds": longest / fps, "reference": "librosa"}
+        tracker = _tracker_f1(audio, reference, fps, args.tempo_step)
     else:
         beats = [beat_frames(t.music[:, BEAT]) for t in takes]
     study = music_study(model, takes, beats, train, cfg, device=args.device)
@@ -216,6 +212,31 @@ def _music_study(
         tempo.update(take=take.name, rate=args.tempo_step)
         study["tempo"] = tempo
     return study
+
+
+def _tracker_f1(audio: np.ndarray, reference: np.ndarray, fps: float, rate: float) -> dict:
+    """The streaming tracker's beats (as a sound card hears the recording) against librosa's offline
+    ones, over the whole recording and, with a tempo step, over the recording played `rate` times
+    faster from its middle (the reference: librosa's beats moved with the music)."""
+    import numpy as np
+
+    from dany.engine.evaluation.musicality import beat_f1, stepped_beats, tempo_stepped
+    from dany.engine.music.features import MusicConfig, music_features
+    from dany.engine.music.layout import BEAT, SAMPLE_RATE
+
+    config = MusicConfig(fps=int(round(fps)))
+
+    def score(samples: np.ndarray, beats: np.ndarray) -> dict:
+        heard = np.flatnonzero(music_features(samples, config)[:, BEAT] > 0.5)
+        p, r, f1 = beat_f1(heard / fps, np.asarray(beats) / fps)
+        return {"precision": p, "recall": r, "f1": f1, "seconds": len(samples) / SAMPLE_RATE}
+
+    tracker = {**score(audio, reference), "reference": "librosa"}
+    if rate != 1.0:
+        change = len(audio) / SAMPLE_RATE / 2
+        stepped = tempo_stepped(audio, SAMPLE_RATE, change, rate)
+        tracker["stepped"] = {"rate": rate, **score(stepped, stepped_beats(reference, change * fps, rate))}
+    return tracker
 
 
 def run(args: argparse.Namespace) -> int:
