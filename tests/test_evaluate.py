@@ -227,3 +227,25 @@ def test_output_folder_is_made_only_inside_an_existing_folder(tiny_model_path, f
     (tmp_path / "taken").write_text("a file, not a folder")
     assert main([*base, "--out", str(tmp_path / "taken")]) == 2
     assert "not a folder" in capsys.readouterr().err
+
+
+def test_music_study_scores_the_tracker_over_the_recording_and_a_tempo_step(
+    tiny_model_path, folders, tmp_path
+):
+    import soundfile as sf
+
+    from dany.engine.music.beatgrid import render_percussion
+    from dany.engine.music.layout import SAMPLE_RATE
+
+    held, train = folders
+    song = tmp_path / "kick.wav"
+    sf.write(song, render_percussion(np.arange(0.25, 19.9, 0.5), 20.0, SAMPLE_RATE), SAMPLE_RATE)
+    out = tmp_path / "eval"
+    args = ["evaluate", "--checkpoint", str(tiny_model_path), "--data", str(held), "--train-data", str(train)]
+    extra = ["--methods", "dany", "--lambdas", "0", "--samples", "1", "--steps", "1", "--dpgd-steps", "1"]
+    assert main([*args, *extra, "--music", str(song), "--out", str(out)]) == 0
+    tracker = json.loads((out / "metrics.json").read_text())["music"]["tracker"]
+    assert tracker["seconds"] == pytest.approx(20.0)  # the whole recording, not the takes' 3 s
+    assert tracker["f1"] > 0.8  # a steady kick: the streaming beats are librosa's once it has locked
+    assert tracker["stepped"]["rate"] == 1.25 and 0.0 <= tracker["stepped"]["f1"] <= 1.0
+    assert "Played 1.25x faster from its middle" in (out / "report.md").read_text()
