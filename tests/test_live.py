@@ -261,6 +261,28 @@ def test_music_units_are_the_newest_feature_frames_and_silence_when_audio_stops(
     assert resampled.units(2).shape == (2, 8, 419) and resampled.features.frames_out >= 20
 
 
+def test_a_sound_card_sending_broken_samples_is_heard_as_silence_and_dancing_goes_on(model, lead):
+    now = [0.0]
+    engine = StreamEngine(model, Controls(), seed=0)
+    handler = InputHandler(clock=lambda: now[0])
+    audio = _FakeAudio(24000)
+    session = LiveSession(engine, handler, audio=audio, warmup=False, clock=lambda: now[0])
+    hop = 24000 // 30
+    noise = np.random.default_rng(2).normal(0, 0.05, 24000 * 3).astype(np.float32)
+    noise[5000:5100] = np.nan  # a broken driver: NaN and infinite samples among the sound
+    noise[30000:30004] = np.inf
+    results = []
+    for u in range(8):
+        for k in range(u * F, (u + 1) * F):
+            now[0] = k / FPS
+            handler.frames.put(LeadFrame(k, k / FPS, lead[k], arrival=now[0]))
+        now[0] = (u + 1) * F / FPS
+        audio.pending = [noise[u * F * hop : (u + 1) * F * hop]]
+        results += session.tick(now[0])
+    assert len(results) >= 7 and session.music.features.bad_samples == 104
+    assert all(np.isfinite(r.partner).all() for r in results)
+
+
 def test_beats_sent_over_osc_are_the_engines_beats_and_the_status_tempo(model, lead):
     """A sound card hearing noise (no pulse of its own) and a DJ program sending /music/beat at 120 BPM:
     the engine's beat clock holds those beats, 15 frames apart, and the session's tempo is theirs."""

@@ -126,6 +126,14 @@ def test_unreadable_or_missing_file_raises_audio_error(tmp_path) -> None:
         load_audio(bad, 24000)
     with pytest.raises(AudioError, match="no such file"):
         load_audio(tmp_path / "missing.ogg", 24000)
+    import soundfile as sf
+
+    corrupt = tmp_path / "nan.wav"
+    samples = np.zeros(2400, np.float32)
+    samples[100:110] = np.nan
+    sf.write(corrupt, samples, 24000, subtype="FLOAT")
+    with pytest.raises(AudioError, match="nan.wav: 10 samples are not numbers"):
+        load_audio(corrupt, 24000)
 
 
 def test_load_audio_resamples_to_mono_float32(kick: np.ndarray) -> None:
@@ -168,3 +176,15 @@ def test_beats_stop_when_the_music_does() -> None:
     beats = np.flatnonzero(music_features(audio, CONFIG)[:, BEAT]) / CONFIG.fps
     assert (beats > 9.0).sum() >= 1
     assert (beats > 16.0).sum() == 0  # 6 s of silence: the comb's 8 beats are empty after ~5 s
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf, 1e30])
+def test_broken_samples_are_silence_and_the_beat_comes_back(kick: np.ndarray, bad: float) -> None:
+    extractor = StreamingMusicFeatures(CONFIG)
+    cut = 5 * CONFIG.sample_rate
+    feats = np.concatenate(
+        [extractor.push(kick[:cut]), extractor.push(np.full(400, bad)), extractor.push(kick[cut:])]
+    )
+    assert np.isfinite(feats).all() and extractor.bad_samples == 400
+    beats = np.flatnonzero(feats[:, BEAT]) / CONFIG.fps
+    assert ((beats > 6.0) & (beats < 10.0)).sum() >= 6  # the kick's beat goes on after the glitch

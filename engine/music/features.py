@@ -47,6 +47,7 @@ from dany.engine.music.beattracker import BeatTracker
 from dany.engine.music.layout import MUSIC_DIM, N_MFCC, SAMPLE_RATE, TEMPOGRAM_FRAMES
 
 AUDIO_SUFFIXES = (".wav", ".ogg", ".flac", ".mp3", ".m4a", ".aiff", ".aif")  # what load_audio reads
+MAX_SAMPLE = 1e3  # |sample| beyond this (full scale is 1) is a broken input, not sound
 _OFFLINE_BLOCK_FRAMES = 1024  # frames per block offline: bounds the STFT matrix to ~16 MB
 
 
@@ -112,6 +113,9 @@ def load_audio(path: str | Path, sample_rate: int) -> np.ndarray:
             raise AudioError(f"{path}: cannot decode audio ({str(exc) or type(exc).__name__})") from exc
     if audio.size == 0:
         raise AudioError(f"{path}: no audio samples")
+    broken = int(np.count_nonzero(~np.isfinite(audio)))
+    if broken:
+        raise AudioError(f"{path}: {broken} samples are not numbers (NaN or infinite): a corrupt file")
     if rate != sample_rate:
         audio = soxr.resample(audio, rate, sample_rate, quality="HQ")
     return np.ascontiguousarray(audio, dtype=np.float32)
@@ -186,6 +190,7 @@ class StreamingMusicFeatures:
         self._frame = 0  # index of the next frame to emit
         self._last_peak = -(10**9)
         self._beats.reset()
+        self.bad_samples = 0  # samples that were not finite or beyond MAX_SAMPLE, heard as silence
 
     @property
     def tempo_bpm(self) -> float:
@@ -198,9 +203,16 @@ class StreamingMusicFeatures:
         return self._frame
 
     def push(self, samples: np.ndarray) -> np.ndarray:
-        """Add mono samples at config.sample_rate; return the (k, 419) frames now complete."""
+        """Add mono samples at config.sample_rate; return the (k, 419) frames now complete.
+
+        Samples that are not finite, or beyond MAX_SAMPLE, are taken as silence (`bad_samples`
+        counts them), so a broken input cannot stop the features or the beat."""
         c = self.config
         samples = np.asarray(samples, dtype=np.float64).reshape(-1)
+        bad = ~np.isfinite(samples) | (np.abs(samples) > MAX_SAMPLE)
+        if bad.any():  # a broken driver or cable: heard as silence, counted, never a crash
+            self.bad_samples += int(bad.sum())
+            samples = np.where(bad, 0.0, samples)
         buf = np.concatenate([self._audio, samples])
         k = (len(buf) - (c.n_fft - c.hop)) // c.hop
         if k <= 0:

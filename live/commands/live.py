@@ -420,6 +420,9 @@ def _summary(session, sender, recorder: Recorder | None) -> str:
         f"live: {s.units} units, {sender.sent_frames} partner frames sent{sender.detail()}, {timing}, "
         f"{session.dropped_inputs()} dropped inputs{_input_detail(session)}"
     )
+    broken = session.music.features.bad_samples if session.music is not None else 0
+    if broken:
+        text += f"; {broken} broken audio samples (not finite, or far past full scale) heard as silence"
     placed = sender.revised_frames + sender.late_revisions
     if placed:  # forecasting: frames made a unit early, placed against the lead of their instant
         text += f"; {sender.revised_frames} of {placed} {PLACED_IN_TIME}"
