@@ -80,27 +80,25 @@ def facing_error(lead: np.ndarray, partner: np.ndarray) -> np.ndarray:
     return out
 
 
-def facing(lead: np.ndarray, partner: np.ndarray) -> float:
-    """Median over frames of `facing_error` (degrees); NaN when no frame defines it."""
-    err = facing_error(lead, partner)
+def _median(err: np.ndarray) -> float:
+    """Median of the frames that define an angle (degrees); NaN when none does."""
     err = err[~np.isnan(err)]
     return float(np.median(err)) if len(err) else float("nan")
+
+
+def facing(lead: np.ndarray, partner: np.ndarray) -> float:
+    """Median over frames of `facing_error` (degrees); NaN when no frame defines it."""
+    return _median(facing_error(lead, partner))
 
 
 def bearing_error(lead: np.ndarray, partner: np.ndarray) -> np.ndarray:
     """Per frame (T,), degrees in [0, 180]: where the partner stands, as the angle between the lead's
-    facing and the lead's direction to the partner. 0: right in front of the lead (where a couple
-    dancing face to face stands); 90: at its side; 180: behind it. NaN where the pelvises coincide."""
-    lead, partner = _pair(lead, partner)
-    to_partner = (partner[:, PELVIS] - lead[:, PELVIS])[:, [0, 2]]
-    direction = np.arctan2(to_partner[:, 0], to_partner[:, 1])
-    out = np.degrees(np.abs(np.angle(np.exp(1j * (direction - heading(lead))))))
-    out[np.linalg.norm(to_partner, axis=-1) < 1e-9] = np.nan
-    return out
+    facing and the lead's direction to the partner, which is how squarely the lead faces it
+    (`facing_error` with the roles swapped). 0: right in front of the lead (where a couple dancing
+    face to face stands); 90: at its side; 180: behind it. NaN where the pelvises coincide."""
+    return facing_error(partner, lead)
 
 
 def bearing(lead: np.ndarray, partner: np.ndarray) -> float:
     """Median over frames of `bearing_error` (degrees); NaN when no frame defines it."""
-    err = bearing_error(lead, partner)
-    err = err[~np.isnan(err)]
-    return float(np.median(err)) if len(err) else float("nan")
+    return _median(bearing_error(lead, partner))
