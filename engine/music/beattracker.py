@@ -17,16 +17,17 @@
   `relock_ratio` on `relock_beats` beats in a row, the clock jumps there: it can
   leave a wrong first lock, but not for a subdivision that is strong for a bar; it
   locks again at once when the tempo moves by over 30 % from the one it locked at
-  (a new tempo, or the first seconds' estimate settling). It
-  unlocks when the tempogram shows no pulse or no onset falls under the comb
-  (silence), and locks again on the best comb when the music is back.
+  (a new tempo, or the first seconds' estimate settling). It unlocks when the
+  tempogram shows no pulse or no onset falls under the comb (silence), and locks again
+  on the best comb when the music is back.
 
-Measured against librosa's offline tracker (beat F1 within +-70 ms, `dany evaluate
---music`), 30 fps: Let's Go Fishin' 0.36 -> 0.63 and 0.31 -> 0.44 played 1.25x faster from its middle (the comb that marked a beat only
-when its best phase was the frame itself), the 808 kick loop played three times 0.87
--> 0.92, Vibe Ace 0.32 -> 0.33 and 0.28 -> 0.32 (its tempo is ambiguous: this tempogram peaks at 129
-BPM, librosa's beat tracker says 104, and librosa's own tempo estimate 129 too). The lock
-depends on where the listening starts: docs/design.md, "Which beats", has the spread.
+Measured against librosa's offline tracker (beat F1 within +-70 ms, 30 fps), before (the
+comb that marked a beat only when its best phase was the frame itself) -> now: Let's Go
+Fishin' 0.36 -> 0.62, and 0.31 -> 0.44 played 1.25x faster from its middle; the 808 kick
+loop played three times 0.87 -> 0.96; Vibe Ace 0.32 -> 0.32, and 0.28 -> 0.30 stepped. Vibe
+Ace's tempo is ambiguous: this tempogram peaks at 129 BPM, librosa's beat tracker says 104,
+and librosa's own tempo estimate 129 too. The lock depends on where the listening starts:
+docs/design.md, "Which beats", has the spread.
 """
 
 from __future__ import annotations
@@ -83,11 +84,6 @@ class BeatTracker:
     def tempo_bpm(self) -> float:
         """The tempo followed now (BPM); NaN before the tempogram shows a pulse."""
         return self._tempo_bpm
-
-    @property
-    def locked(self) -> bool:
-        """Whether the clock marks beats now."""
-        return self._next is not None
 
     def step(self, tempogram_row: np.ndarray, onsets: np.ndarray) -> bool:
         """Advance one frame (its tempogram row; trailing onset strengths, newest last): a beat?"""
