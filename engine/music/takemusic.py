@@ -31,7 +31,12 @@ def known_beats(audio: np.ndarray, config: MusicConfig, n_frames: int | None = N
     at config.sample_rate; n_frames defaults to the recording's length in frames."""
     if n_frames is None:
         n_frames = max(1, int(round(len(audio) / config.hop)))
-    beats = offline_beats(audio, config.sample_rate, config.fps)
+    return beat_column(offline_beats(audio, config.sample_rate, config.fps), n_frames)
+
+
+def beat_column(beats: np.ndarray, n_frames: int) -> np.ndarray:
+    """Beat frames (rounded to whole frames) as a beat column (n_frames,) bool; beats outside it dropped."""
+    beats = np.round(np.asarray(beats, np.float64)).astype(int)
     column = np.zeros(n_frames, dtype=bool)
     column[beats[(beats >= 0) & (beats < n_frames)]] = True
     return column

@@ -177,13 +177,12 @@ def _music_study(
     args: argparse.Namespace, model, takes: list[Take], train: list[Take], cfg: EvalConfig
 ) -> dict:
     """Music beats per take (offline tracker on --music, else the take's beat column), the study, the tracker F1."""
-    import numpy as np
 
     from dany.engine.evaluation.evaluate import music_study
     from dany.engine.evaluation.metrics import beat_frames
-    from dany.engine.music.features import MusicConfig, load_audio
+    from dany.engine.music.features import MusicConfig, load_audio, music_features
     from dany.engine.music.layout import BEAT, SAMPLE_RATE
-    from dany.engine.music.takemusic import offline_beats, recording_features
+    from dany.engine.music.takemusic import beat_column, offline_beats
 
     fps = model.cfg.fps
     tracker = None
@@ -204,10 +203,9 @@ def _music_study(
         take = max(takes, key=len)
         change = len(take) / fps / 2
         stepped = tempo_stepped(audio, SAMPLE_RATE, change, args.tempo_step)
-        feats = recording_features(stepped, MusicConfig(fps=int(round(fps))), len(take))
-        moved = np.round(stepped_beats(reference, change * fps, args.tempo_step)).astype(int)
-        feats[:, BEAT] = 0.0  # the beats moved with the music, not the offline tracker's on the stepped audio
-        feats[moved[(moved >= 0) & (moved < len(take))], BEAT] = 1.0
+        feats = music_features(stepped, MusicConfig(fps=int(round(fps))), n_frames=len(take))
+        # the beats moved with the music, not the offline tracker's on the stepped audio
+        feats[:, BEAT] = beat_column(stepped_beats(reference, change * fps, args.tempo_step), len(take))
         tempo = tempo_study(model, take.lead, feats, change, cfg, device=args.device)
         tempo.update(take=take.name, rate=args.tempo_step)
         study["tempo"] = tempo
