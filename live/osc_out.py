@@ -126,6 +126,19 @@ def _robust_high(values: collections.deque) -> float:
     return med + 3.0 * 1.4826 * float(np.median(np.abs(a - med)))
 
 
+class _Spread:
+    """How late things came (s, never below 0) over the last `n`, and its robust top (`_robust_high`),
+    kept up as each comes: the margin reads it every frame, and it changes only with a new sample."""
+
+    def __init__(self, n: int = 64) -> None:
+        self.values: collections.deque[float] = collections.deque(maxlen=n)
+        self.high = 0.0
+
+    def add(self, late: float) -> None:
+        self.values.append(max(late, 0.0))
+        self.high = _robust_high(self.values)
+
+
 class LeadClock:
     """Lead time -> this machine's monotonic time: the lower envelope of (lead time, push time).
 
@@ -320,9 +333,9 @@ class PartnerSender:
         self.start_margin = max(float(start_margin_s), self.min_margin)
         self.bridge_frames_max = max(1, int(round(bridge_s * self.fps)))
         self.seam_frames = int(seam_frames)
-        self._lateness: collections.deque[float] = collections.deque(maxlen=64)
+        self._lateness = _Spread()  # how late each unit came, against the lead clock's envelope
         # forecasting: how long after its lead frame's local time each frame made ahead was placed
-        self._placing: collections.deque[float] = collections.deque(maxlen=64)
+        self._placing = _Spread()
         self.margin = self.start_margin  # seconds after the envelope a frame is due
         self._queue: collections.deque[_Queued] = collections.deque()
         self._capacity = capacity_units
@@ -375,7 +388,7 @@ class PartnerSender:
         with self._cond:
             if unit.mode != WAITING:
                 x = float(unit.times[0])
-                usual = float(np.median(self._lateness)) if self._lateness else 0.0
+                usual = float(np.median(self._lateness.values)) if self._lateness.values else 0.0
                 late = self.lead_clock.observe(x, now, usual, shift_s=self.margin + self.tolerance)
                 if late is None and self._last_time is not None and x < self._last_time - 1.0:
                     # the lead's clock started over well behind what went out: a new time base
@@ -383,7 +396,7 @@ class PartnerSender:
                     self.time_resets += 1
                 unit_s = len(unit.frames) * self.period
                 if late is not None and late > -0.5 * unit_s:  # a unit far early is a backlog's
-                    self._lateness.append(max(late, 0.0))
+                    self._lateness.add(late)
                     self._update_margin(unit_s)
                 self._overtake(float(unit.times[0]))
             room = len(self._queue) < self._capacity
@@ -405,7 +418,7 @@ class PartnerSender:
                     if self.lead_clock.ready and j < len(q.unit.times):
                         # the margin covers placing too: a frame goes out once its lead frame is in
                         late = self._clock() - self.lead_clock.local(float(q.unit.times[j]))
-                        self._placing.append(max(late, 0.0))
+                        self._placing.add(late)
                         self._update_margin(len(q.unit.frames) * self.period, ease=False)
                     if q.next <= j < q.end and q.poses.shape[1:] == np.shape(poses):
                         q.poses[j] = poses
@@ -434,11 +447,8 @@ class PartnerSender:
         """The margin: the robust top of the lateness spread (of the pushes, and of the placing of
         frames made ahead, whichever is later); generous until 8 units are seen, then eased down
         (5 ms a unit, `ease`: once per push, so pacing never bunches), raised at once."""
-        target = self.min_margin
-        for spread in (self._lateness, self._placing):
-            if spread:
-                target = max(target, _robust_high(spread))
-        if len(self._lateness) < 8:
+        target = max(self.min_margin, self._lateness.high, self._placing.high)
+        if len(self._lateness.values) < 8:
             target = max(target, self.start_margin)
         target = min(target, unit_s)
         if target > self.margin or not ease:
