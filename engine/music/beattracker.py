@@ -102,15 +102,17 @@ class BeatTracker:
             self._next = None
             return False
         phases = np.arange(0.0, math.ceil(period), _PHASE_STEP)
-        anywhere = self._comb(onsets, phases, period)
-        best = float(anywhere.max())
-        if best <= 0.0:  # nothing under the comb: silence
+        # Nothing under the comb (silence): no onset where any of its teeth reads, at any phase.
+        oldest = len(onsets) - 1 - (phases[-1] + period * self._teeth[-1])
+        if onsets[max(0, math.floor(oldest)) :].max() <= 0.0:
             self._next = None
             return False
+        if self._next is not None and t < self._next - 0.5:
+            return False  # between beats: no comb needed
+        anywhere = self._comb(onsets, phases, period)
+        best = float(anywhere.max())
         if self._next is None:
             self._lock(t - phases[int(np.argmax(anywhere))] + period, period)
-            return False
-        if t < self._next - 0.5:
             return False
         # The beat due now: the clock's grid, shifted by each offset, laid over the beats heard.
         heard = (t - (self._next - period)) - self._offsets * period
