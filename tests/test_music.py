@@ -188,3 +188,11 @@ def test_broken_samples_are_silence_and_the_beat_comes_back(kick: np.ndarray, ba
     assert np.isfinite(feats).all() and extractor.bad_samples == 400
     beats = np.flatnonzero(feats[:, BEAT]) / CONFIG.fps
     assert ((beats > 6.0) & (beats < 10.0)).sum() >= 6  # the kick's beat goes on after the glitch
+
+
+def test_the_beat_combs_reading_between_frames_reads_the_newest_onset_as_itself() -> None:
+    from dany.engine.music.beattracker import _between
+
+    onsets = np.array([0.0, 1.0, 2.0, 3.0])
+    at = np.array([3.0, 2.5, 2.0, 0.0, -0.5])
+    np.testing.assert_allclose(_between(onsets, at), [3.0, 2.5, 2.0, 0.0, 0.0])

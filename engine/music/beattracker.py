@@ -50,8 +50,8 @@ RETIME = 0.3  # a tempo this much away from the one the clock locked at: lock ag
 def _between(values: np.ndarray, at: np.ndarray) -> np.ndarray:
     """values read at fractional indices (linear interpolation; 0 before the first)."""
     lo = np.floor(at)
-    frac = at - lo
     i = np.clip(lo.astype(int), 0, len(values) - 2)
+    frac = at - i  # from the index read, so the newest value reads as itself (frac 1)
     read = values[i] * (1.0 - frac) + values[i + 1] * frac
     return np.where(lo >= 0, read, 0.0)
 
