@@ -5,6 +5,7 @@ import pytest
 import torch
 from conftest import TINY_MODEL, cmu_take
 
+from dany.engine.model.denoiser import attend
 from dany.engine.model.tokens import newest_positions
 from dany.engine.runtime.controls import Controls
 from dany.engine.runtime.kernels import Kernels, ShapeTraced
@@ -78,3 +79,15 @@ def test_the_kernels_predict_the_newest_unit_as_the_whole_window_would(model):
     assert out.shape == full.shape == (6, 2 * n, c)
     torch.testing.assert_close(out[:, newest], full[:, newest], atol=1e-5, rtol=1e-5)
     assert (out[:, held] == 0).all()
+
+
+def test_attention_is_pytorchs_attention_written_out():
+    """`attend` (two batched products, faster at a window's sizes) is scaled dot-product attention."""
+    torch.manual_seed(0)
+    q, k, v = torch.randn(12, 4, 16, 32), torch.randn(12, 4, 24, 32), torch.randn(12, 4, 24, 32)
+    torch.testing.assert_close(
+        attend(q, k, v), torch.nn.functional.scaled_dot_product_attention(q, k, v), atol=2e-6, rtol=1e-5
+    )
+    torch.manual_seed(1)
+    dropped = attend(q, k, v, dropout=0.5)
+    assert not torch.allclose(dropped, attend(q, k, v))

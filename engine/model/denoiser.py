@@ -63,8 +63,19 @@ class TokenConv(nn.Conv1d):
         return F.linear(stacked, self.weight.transpose(1, 2).flatten(1), self.bias)
 
 
+def attend(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, dropout: float = 0.0) -> torch.Tensor:
+    """softmax(q k^T / sqrt(d)) v for queries (B, H, L, d) and keys and values (B, H, M, d).
+
+    Written out as two batched products: for the few dozen tokens of a window PyTorch's
+    fused CPU kernel (`scaled_dot_product_attention`) costs 1.5-4x as much (2 threads,
+    DMTD's shapes: 172 against 68 us for 16 queries over 24 keys), and agrees to 5e-7.
+    """
+    weights = torch.softmax((q * q.shape[-1] ** -0.5) @ k.transpose(-2, -1), dim=-1)
+    return F.dropout(weights, dropout) @ v if dropout else weights @ v
+
+
 class Attention(nn.Module):
-    """Multi-head attention with nn.MultiheadAttention's parameters, on scaled_dot_product_attention.
+    """Multi-head attention with nn.MultiheadAttention's parameters (`attend`).
 
     Keys and values can be projected once (`memory`) and attended by many queries: the
     condition tokens of a unit do not change over its diffusion steps.
@@ -103,7 +114,7 @@ class Attention(nn.Module):
         else:
             q = self._split(F.linear(x, self.in_proj_weight[:d], self.in_proj_bias[:d]))
             k, v = memory if memory is not None else self.memory(source)
-        out = F.scaled_dot_product_attention(q, k, v, dropout_p=self.dropout if self.training else 0.0)
+        out = attend(q, k, v, self.dropout if self.training else 0.0)
         return self.out_proj(out.transpose(1, 2).flatten(2))
 
 

@@ -603,15 +603,20 @@ class StreamEngine:
                 ["u"] + ["l"] * bool(newest_aligned.any()) + ["m"] * bool((~newest_aligned).any()) + ["lm"]
             )
         v = len(names)
-        keeps = torch.tensor([VARIANTS[name] for name in names], device=self.device).repeat(p, 1)  # (P V, 2)
+        # Rows with the same aligned units (a partner's drafts; partners in the same lambda phase)
+        # share their conditions: each distinct one is made once, then given to its rows.
+        masks, row_mask = torch.unique(w.aligned, dim=0, return_inverse=True)
+        q = len(masks)
+        keeps = torch.tensor([VARIANTS[name] for name in names], device=self.device).repeat(q, 1)  # (Q V, 2)
         cond = dmtd.conditions(
-            lead.repeat_interleave(v, 0),
-            w.aligned.repeat_interleave(v, 0),
-            None if music is None else music.repeat_interleave(v, 0),
+            lead[:1].expand(q * v, -1, -1),
+            masks.repeat_interleave(v, 0),
+            None if music is None else music[:1].expand(q * v, -1, -1, -1),
             ~keeps[:, 0],
             ~keeps[:, 1],
         )
-        memory = dmtd.net.memory(cond)  # partner-major: row p * V + variant
+        rows = (row_mask[:, None] * v + torch.arange(v, device=self.device)).flatten()
+        memory = [(k[rows], m[rows]) for k, m in dmtd.net.memory(cond)]  # partner-major: row p * V + variant
         phi = w.token_aligned[..., None].float()
 
         def forward(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
