@@ -35,8 +35,8 @@ def test_warm_up_makes_every_graph_a_performance_needs(model, take):
     engine.warm_up(music=True)
     graphs = {name: len(fn.graphs) for name, fn in engine.kernels._graphs.items()}
     # 1 or 2 partners needing the models, with 1 or 4 drafts each; the troupe, 1 or 2 partners' drafts,
-    # and the lead's guess (forecasting may be switched on: /ctl/forecast)
-    assert graphs == {"dpgd": 4, "dmtd": 4, "encode": 1, "decode": 4}
+    # each also with the lead's guess decoded in the same call (forecasting may be switched on: /ctl/forecast)
+    assert graphs == {"dpgd": 4, "dmtd": 4, "encode": 1, "decode": 6}
     run_engine(engine, take.lead, take.music)  # past a full window (4 units), both own and aligned
     assert {name: len(fn.graphs) for name, fn in engine.kernels._graphs.items()} == graphs
 
@@ -53,7 +53,7 @@ def test_warm_up_covers_a_forecasting_troupe_without_guidance(model, take):
     engine = StreamEngine(model, Controls(guidance=False), traced=True, partners=2, forecast=True)
     engine.warm_up(music=True)
     graphs = {name: len(fn.graphs) for name, fn in engine.kernels._graphs.items()}
-    assert graphs["decode"] == 4  # the troupe's windows, 1 or 2 partners' 4 drafts, the forecast lead's
+    assert graphs["decode"] == 6  # the troupe's windows, 1 or 2 partners' 4 drafts; each with the lead's
     run_engine(engine, take.lead, take.music)
     assert {name: len(fn.graphs) for name, fn in engine.kernels._graphs.items()} == graphs
 

@@ -187,6 +187,7 @@ class StreamEngine:
         self.floor = Floor(self.model.placement, self.cfg.fps, self.partners, together=together)
         self.fallback_steps: int | None = None
         self._ahead: np.ndarray | None = None  # the forecast lead unit's decoded body, until it arrives
+        self._lead_rides = False  # forecasting: the lead's window waits to be decoded with the partners'
         self._coming: Coming | None = None  # forecasting: the unit made ahead, until it is placed
         self.opening: UnitResult | None = None  # forecasting: the first unit's partner, made lagged
         self.settled: UnitResult | None = None  # forecasting: the unit made ahead, placed against its lead
@@ -204,7 +205,7 @@ class StreamEngine:
         needing = range(1, self.partners + 1)  # how many partners may need the models in a unit
         batches = {p * d for p in needing for d in {1, drafts}}
         decodes = {self.partners} | {p * drafts for p in needing if drafts > 1}  # all, drafts of some
-        for p in decodes | {1}:  # a forecast decodes the lead too (forecasting may be switched on)
+        for p in decodes | {p + 1 for p in decodes}:  # forecasting, the lead's window rides along
             k.decode(torch.zeros(p, w, 2, c, device=self.device))
         variants = 1 if not self.controls.guidance else 3 if music else 2
         for p in sorted(batches):
@@ -279,8 +280,10 @@ class StreamEngine:
         if music is not None and beats_ahead is not None:
             self.clock.hear(beats_ahead, start=self._stepped * f)
         guess = self.extrapolate(lead_unit)
+        self._lead_rides = True  # the forecast lead's window is decoded with the partners' (_decode_newest)
         frames, idx = self._make_unit(self._forecast_lead(ctl), music, ctl, steps, guess)
-        self._ahead = self._decode_lead_newest()
+        if self._lead_rides:  # no partner window was decoded with it: decoded alone
+            self._decode_newest(torch.zeros(0))
         guessed = copy.deepcopy(self.floor)(frames, guess)  # the real one stays put
         result = self._result(ctl, steps, mode, guessed, idx, lead_idx, started)
         result = replace(result, forecast=True, forecast_error_mm=error_mm)
@@ -448,11 +451,24 @@ class StreamEngine:
         )
         return self.model.vqvae.quantize(self.model.vectors(newest(out)))[0, 0]
 
-    def _decode_lead_newest(self) -> np.ndarray:
-        """The forecast lead unit's body (8, 24, 3), as an aligned partner would copy it, decoded."""
+    def _decode_newest(self, vectors: torch.Tensor) -> np.ndarray:
+        """The newest unit's model frames (B, f, 25, 3) of windows of code vectors (B, n, 2, C).
+
+        While the forecast lead's window waits (`_lead_rides`), it is decoded in the same call
+        (one call of B + 1 rows costs about a row more than B, where two calls cost a call
+        more; the rows come out the same) and its newest unit's body, as an aligned partner
+        would copy it, is kept as `_ahead`, to measure the forecast by when the lead arrives."""
         f = self.cfg.unit_frames
-        vectors = self.model.vectors(self._lead_window())
-        return body(self.kernels.decode(vectors)[0, -f:].cpu().numpy())
+        lead = self.model.vectors(self._lead_window()) if self._lead_rides else None
+        if lead is not None and (len(vectors) == 0 or lead.shape[1:] == vectors.shape[1:]):
+            vectors = torch.cat([vectors, lead]) if len(vectors) else lead
+            self._lead_rides = False
+        else:
+            lead = None
+        out = self.kernels.decode(vectors)[:, -f:].cpu().numpy()
+        if lead is not None:
+            self._ahead, out = body(out[-1]), out[:-1]
+        return out
 
     def extrapolate(self, lead_unit: np.ndarray) -> np.ndarray:
         """The lead over the next unit as guessed from this one: its last pose carried on at the
@@ -644,10 +660,9 @@ class StreamEngine:
     def _decode(self, decoded: np.ndarray | None = None) -> np.ndarray:
         """Every partner's newest unit as model frames (P, f, 25, 3): decoded with its history (or
         `decoded` so already) and joined to the frames before it (the body rows; docs/design.md, Seams)."""
-        f = self.cfg.unit_frames
         if decoded is None:
             vectors = torch.stack([torch.stack(list(d.vectors)) for d in self.dancers])  # (P, n, 2, C)
-            decoded = self.kernels.decode(vectors)[:, -f:].cpu().numpy()  # (P, 8, 25, 3) model frames
+            decoded = self._decode_newest(vectors)  # (P, 8, 25, 3) model frames
         poses = np.array(decoded)
         for p, dancer in enumerate(self.dancers):
             poses[p, :, :ROOT_MOTION] = dancer.join(poses[p, :, :ROOT_MOTION])
@@ -664,7 +679,7 @@ class StreamEngine:
                 for j in range(k)
             ]
         )  # (len(free) k, n, 2, C)
-        return self.kernels.decode(vectors)[:, -self.cfg.unit_frames :].cpu().numpy()
+        return self._decode_newest(vectors)
 
     def _adapt(self, compute_ms: float, wanted: int, ran: int) -> None:
         """After a unit over the deadline, run fewer steps; earn them back when there is room."""
