@@ -45,6 +45,24 @@ def test_unit_by_unit_placement_equals_the_whole_take(couple):
     np.testing.assert_array_equal(units, whole)
 
 
+def test_a_copied_placer_goes_on_without_touching_the_original(couple):
+    """Drafts and forecast units are placed on copies: a copy places what the original would,
+    and the original is left as it was."""
+    import copy
+
+    lead, partner = couple
+    frames = to_model(partner, FPS)
+    placer = Placer(Placement(), FPS)
+    placer(frames[:120], lead[:120])
+    root, floor, anchor = placer.planter.root, list(placer.lock.floor.lows), list(placer.lock.anchor)
+    trial = copy.deepcopy(placer)
+    tried = trial(frames[120:], lead[120:])
+    assert trial.planter.root != root and list(trial.lock.floor.lows) != floor
+    assert (placer.planter.root, list(placer.lock.floor.lows), placer.lock.anchor) == (root, floor, anchor)
+    np.testing.assert_array_equal(placer(frames[120:], lead[120:]), tried)
+    np.testing.assert_array_equal(np.array(placer.recent), np.array(trial.recent))
+
+
 def test_the_partner_never_stands_inside_the_lead(couple):
     lead, partner = couple
     # a placement that wants the partner exactly where the lead is

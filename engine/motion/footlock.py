@@ -13,6 +13,7 @@ and an offline run give the same joints.
 
 from __future__ import annotations
 
+import copy
 import math
 from collections import deque
 from collections.abc import Iterable
@@ -34,6 +35,11 @@ class FloorLevel:
     ) -> None:
         self.contact_height = contact_height
         self.lows: deque[float] = deque(maxlen=max(1, round(window_s * fps)))
+
+    def __deepcopy__(self, memo: dict) -> FloorLevel:
+        new = copy.copy(self)  # the settings are shared; the heights seen are the copy's own
+        new.lows = deque(self.lows, maxlen=self.lows.maxlen)
+        return new
 
     def touch_below(self, heights: Iterable[float]) -> float:
         """After one more frame's foot joint heights: the height under which a joint touches."""
@@ -91,6 +97,13 @@ class FootLock:
         self.anchor: list[tuple[float, float] | None] = [None, None]  # per leg: the pinned ankle's (x, z)
         self.offset = [(0.0, 0.0), (0.0, 0.0)]  # per leg: what was added to the ankle's (x, z) last frame
         self.fading = [0, 0]  # frames of fade left after a release
+
+    def __deepcopy__(self, memo: dict) -> FootLock:
+        """A lock that goes on from this one's state on its own (drafts are placed on copies)."""
+        new = copy.copy(self)
+        new.floor = copy.deepcopy(self.floor)
+        new.anchor, new.offset, new.fading = list(self.anchor), list(self.offset), list(self.fading)
+        return new
 
     def __call__(self, joints: np.ndarray) -> np.ndarray:
         """The frame (24, 3) with its touching feet pinned."""

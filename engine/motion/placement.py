@@ -11,6 +11,7 @@ inside the lead.
 
 from __future__ import annotations
 
+import copy
 import math
 from collections import deque
 from collections.abc import Sequence
@@ -87,6 +88,9 @@ class HeadingFilter:
         self.keep = math.exp(-1.0 / max(1e-6, time_constant_s * fps))
         self.state: complex | None = None
 
+    def __deepcopy__(self, memo: dict) -> HeadingFilter:
+        return copy.copy(self)  # its state is one immutable number
+
     def step(self, h: float) -> float:
         """The smoothed heading after one more frame's heading h (radians)."""
         z = complex(math.cos(h), math.sin(h))
@@ -125,6 +129,12 @@ class FootPlanter:
         self.swing_gain = _gain(swing_time_s, fps)
         self.feet = list(feet)
         self.reset()
+
+    def __deepcopy__(self, memo: dict) -> FootPlanter:
+        """A planter that goes on from this one's state on its own (its other state is immutable)."""
+        new = copy.copy(self)
+        new.floor = copy.deepcopy(self.floor)
+        return new
 
     def reset(self) -> None:
         self.root: np.ndarray | None = None
@@ -236,6 +246,16 @@ class Placer:
         self.lock = FootLock(fps) if lock_feet else None
         self.facing: float | None = None
         self.recent: deque[np.ndarray] = deque(maxlen=RECENT_FRAMES)  # the last world frames placed
+
+    def __deepcopy__(self, memo: dict) -> Placer:
+        """A placer that goes on from this one's state on its own, as a unit's drafts and a forecast
+        unit are tried: the settings are shared, the changing state copied (the frames placed so
+        far shared, since none is ever changed; a whole deep copy cost about 3x as much)."""
+        new = copy.copy(self)
+        new.heading, new.planter = copy.deepcopy(self.heading), copy.deepcopy(self.planter)
+        new.lock = copy.deepcopy(self.lock)
+        new.recent = deque(self.recent, maxlen=self.recent.maxlen)
+        return new
 
     def _goal(self, lead_root: tuple[float, float], offset: tuple[float, float], root) -> tuple[float, float]:
         n = max(1e-6, math.hypot(*offset))
