@@ -455,9 +455,9 @@ class StreamEngine:
         """The newest unit's model frames (B, f, 25, 3) of windows of code vectors (B, n, 2, C).
 
         While the forecast lead's window waits (`_lead_rides`), it is decoded in the same call
-        (one call of B + 1 rows costs about a row more than B, where two calls cost a call
-        more; the rows come out the same) and its newest unit's body, as an aligned partner
-        would copy it, is kept as `_ahead`, to measure the forecast by when the lead arrives."""
+        (one call of B + 1 rows costs about a row more than B, where two calls cost a call more;
+        the rows come out the same to float rounding) and its newest unit's body, as an aligned
+        partner would copy it, is kept as `_ahead`, to measure the forecast by when the lead arrives."""
         f = self.cfg.unit_frames
         lead = self.model.vectors(self._lead_window()) if self._lead_rides else None
         if lead is not None and (len(vectors) == 0 or lead.shape[1:] == vectors.shape[1:]):
