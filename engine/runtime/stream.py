@@ -241,6 +241,7 @@ class StreamEngine:
         if beats_ahead is not None and np.shape(beats_ahead) != (f,):
             raise ValueError(f"the beats ahead are a unit's beat column ({f},), got {np.shape(beats_ahead)}")
         started = time.perf_counter()
+        self._lead_rides = False  # set again below when forecasting (a failed step may have left it)
         if self._pending is not None:
             if self._pending.lam != self.controls.lam:
                 for dancer in self.dancers:
