@@ -31,7 +31,7 @@ from dany.engine.motion.pose import MODEL_ROWS, ROOT_MOTION, body
 from dany.engine.motion.skeleton import PELVIS
 from dany.engine.music.layout import BEAT
 from dany.engine.runtime.controls import KNOB, MAX_PARTNERS, Controls
-from dany.engine.runtime.kernels import Kernels
+from dany.engine.runtime.kernels import Kernels, Memory
 from dany.engine.runtime.rhythm import BeatClock, on_beat
 from dany.engine.runtime.unit import Member, UnitResult
 
@@ -606,12 +606,9 @@ class StreamEngine:
         the lead-only one for an aligned newest unit, the music-only one for the others.
         Without music the music variants equal the unconditional and the lead ones.
         """
-        dmtd, p = self.model.dmtd, len(w.aligned)
-        lead = w.lead.expand(p, -1, -1)
-        music = None if w.music is None else w.music.expand(p, -1, -1, -1)
-        if not ctl.guidance:
-            keep = torch.zeros(p, dtype=torch.bool, device=self.device)
-            memory = dmtd.net.memory(dmtd.conditions(lead, w.aligned, music, keep, keep | (music is None)))
+        p, music = len(w.aligned), w.music
+        if not ctl.guidance:  # one variant: whatever conditions there are, kept
+            memory = self._memory(w, [VARIANTS["lm"]])
             return lambda x_t, t: self.kernels.dmtd(x_t, t, memory)
         newest_aligned = w.aligned[:, -1]
         names = ["u", "l"]
@@ -620,20 +617,7 @@ class StreamEngine:
                 ["u"] + ["l"] * bool(newest_aligned.any()) + ["m"] * bool((~newest_aligned).any()) + ["lm"]
             )
         v = len(names)
-        # Rows with the same aligned units (a partner's drafts; partners in the same lambda phase)
-        # share their conditions: each distinct one is made once, then given to its rows.
-        masks, row_mask = torch.unique(w.aligned, dim=0, return_inverse=True)
-        q = len(masks)
-        keeps = torch.tensor([VARIANTS[name] for name in names], device=self.device).repeat(q, 1)  # (Q V, 2)
-        cond = dmtd.conditions(
-            lead[:1].expand(q * v, -1, -1),
-            masks.repeat_interleave(v, 0),
-            None if music is None else music[:1].expand(q * v, -1, -1, -1),
-            ~keeps[:, 0],
-            ~keeps[:, 1],
-        )
-        rows = (row_mask[:, None] * v + torch.arange(v, device=self.device)).flatten()
-        memory = [(k[rows], m[rows]) for k, m in dmtd.net.memory(cond)]  # partner-major: row p * V + variant
+        memory = self._memory(w, [VARIANTS[name] for name in names])  # partner-major: row p * V + variant
         phi = w.token_aligned[..., None].float()
 
         def forward(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
@@ -657,6 +641,25 @@ class StreamEngine:
             return compose(u, out.get("l", u), out.get("m", u), out["lm"], phi, ctl.alpha, ctl.chi)
 
         return denoise
+
+    def _memory(self, w: Window, variants: list[tuple[bool, bool]]) -> Memory:
+        """Every block's cross-attention keys and values of each row's conditions under each variant
+        ((keep lead, keep music) pairs), row p * V + variant. Rows with the same aligned units (a
+        partner's drafts; partners in the same lambda phase) share their conditions: each distinct
+        one is made once, then given to its rows."""
+        dmtd, v = self.model.dmtd, len(variants)
+        masks, row_mask = torch.unique(w.aligned, dim=0, return_inverse=True)
+        q = len(masks)
+        keeps = torch.tensor(variants, device=self.device).repeat(q, 1)  # (Q V, 2)
+        cond = dmtd.conditions(
+            w.lead.expand(q * v, -1, -1),
+            masks.repeat_interleave(v, 0),
+            None if w.music is None else w.music.expand(q * v, -1, -1, -1),
+            ~keeps[:, 0],
+            ~keeps[:, 1],
+        )
+        rows = (row_mask[:, None] * v + torch.arange(v, device=self.device)).flatten()
+        return [(k[rows], m[rows]) for k, m in dmtd.net.memory(cond)]
 
     def _decode(self, decoded: np.ndarray | None = None) -> np.ndarray:
         """Every partner's newest unit as model frames (P, f, 25, 3): decoded with its history (or

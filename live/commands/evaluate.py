@@ -177,7 +177,6 @@ def _music_study(
     args: argparse.Namespace, model, takes: list[Take], train: list[Take], cfg: EvalConfig
 ) -> dict:
     """Music beats per take (offline tracker on --music, else the take's beat column), the study, the tracker F1."""
-
     from dany.engine.evaluation.evaluate import music_study
     from dany.engine.evaluation.metrics import beat_frames
     from dany.engine.music.features import MusicConfig, load_audio, music_features
