@@ -17,7 +17,10 @@ from dany.engine.errors import DanyError
 # subcommand -> (module providing configure(parser) and run(args) -> int, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "data": ("dany.live.commands.data", "import takes (CMU BVH pairs, AIST-M) into dany's .npz pair files"),
-    "train": ("dany.live.commands.train", "train the VQ-VAE, DPGD and DMTD (vqvae|dpgd|dmtd|all)"),
+    "train": (
+        "dany.live.commands.train",
+        "train the VQ-VAE, DPGD, DMTD and its one-pass student (vqvae|dpgd|dmtd|distill|all)",
+    ),
     "generate": ("dany.live.commands.generate", "generate a partner for a recorded lead, offline"),
     "live": ("dany.live.commands.live", "dance live: lead over OSC, music from the sound card, partner out"),
     "replay": (

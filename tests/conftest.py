@@ -18,7 +18,7 @@ from dany.engine.model.danymodel import ModelConfig
 from dany.engine.model.denoiser import DenoiserConfig
 from dany.engine.model.vqvae import VQVAEConfig
 from dany.engine.training.loop import TrainConfig
-from dany.engine.training.pipeline import PipelineConfig, prepare_data, run_stage
+from dany.engine.training.pipeline import STAGES, PipelineConfig, prepare_data, run_stage
 
 ROOT = Path(__file__).resolve().parent.parent
 CMU = ROOT / "data" / "cmu_salsa"
@@ -99,7 +99,7 @@ TINY_MODEL = ModelConfig(
 
 def tiny_pipeline(steps: int = 20) -> PipelineConfig:
     train = TrainConfig(steps=steps, batch_size=8, lr=1e-3, warmup=5, checkpoint_every=1000)
-    return PipelineConfig(model=TINY_MODEL, vqvae=train, dpgd=train, dmtd=train)
+    return PipelineConfig(model=TINY_MODEL, vqvae=train, dpgd=train, dmtd=train, distill=train)
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -137,10 +137,11 @@ def tiny_model(tiny_model_path):
 
 @pytest.fixture(scope="session")
 def tiny_model_path(tmp_path_factory, tiny_data) -> Path:
-    """A tiny model file trained for a few steps per stage (seconds, not minutes)."""
+    """A tiny model file trained for a few steps per stage (seconds, not minutes), its one-pass
+    guidance (the distilled DMTD) included, as `dany train all` makes it."""
     run = tmp_path_factory.mktemp("tiny_run")
     cfg = tiny_pipeline()
-    for stage in ("vqvae", "dpgd", "dmtd"):
+    for stage in STAGES:
         model = run_stage(stage, tiny_data, cfg, run, resume=False)
     path = run / "model.pt"
     model.save(path)

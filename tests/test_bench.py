@@ -16,7 +16,7 @@ def test_quick_json_is_well_formed(tmp_path, tiny_model_path, capsys):
     data = json.loads(out.read_text())
     assert data["environment"]["threads"] == 1 and data["environment"]["device"] == "cpu"
     steps = {(r["steps"], r["guidance"]) for r in data["compute"]}
-    assert steps == {(s, g) for s in (1, 4, 10) for g in ("batched", "none")}
+    assert steps == {(s, g) for s in (1, 4, 10) for g in ("one-pass", "batched", "none")}  # a distilled model
     table = capsys.readouterr().out
     for row in data["compute"]:
         assert row["units"] == 2 and row["median_ms"] > 0 and row["p99_ms"] >= row["median_ms"]

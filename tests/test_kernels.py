@@ -35,9 +35,12 @@ def test_warm_up_makes_every_graph_a_performance_needs(model, take):
     engine.warm_up(music=True)
     graphs = {name: len(fn.graphs) for name, fn in engine.kernels._graphs.items()}
     # 1 or 2 partners needing the models, with 1 or 4 drafts each; the troupe, 1 or 2 partners' drafts,
-    # each also with the lead's guess decoded in the same call (forecasting may be switched on: /ctl/forecast)
-    assert graphs == {"dpgd": 4, "dmtd": 4, "encode": 1, "decode": 6}
+    # each also with the lead's guess decoded in the same call (forecasting may be switched on: /ctl/forecast);
+    # DMTD's guidance in one pass (the distilled DMTD) and from its variants (a /ctl/alpha may need them)
+    assert graphs == {"dpgd": 4, "dmtd": 4, "guided": 4, "encode": 1, "decode": 6}
     run_engine(engine, take.lead, take.music)  # past a full window (4 units), both own and aligned
+    engine.set_controls(alpha=5.0)  # off the distilled DMTD's alpha: the variants' graphs are ready
+    run_engine(engine, take.lead, take.music)
     assert {name: len(fn.graphs) for name, fn in engine.kernels._graphs.items()} == graphs
 
 

@@ -43,12 +43,17 @@ class ModelConfig:
     gamma: float = 0.1  # DPGD nearest-code weight
     tau: float = 2.0  # DMTD partner-term weight
     align: str = "same"  # aligned units copy the lead "same" or its left/right "mirror" image
+    # (alpha, chi) that a guidance-distilled DMTD (`DanyModel.guided`) learnt to compose in one pass;
+    # None: the model has none, and guidance always runs DMTD's condition variants
+    distilled: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         if self.align not in ("same", "mirror"):
             raise ValueError(f"align must be 'same' or 'mirror', got {self.align!r}")
         if self.window_units < 2:
             raise ValueError("window_units must be at least 2")
+        if self.distilled is not None and len(self.distilled) != 2:
+            raise ValueError(f"distilled must be (alpha, chi), got {self.distilled!r}")
 
     @property
     def unit_frames(self) -> int:
@@ -77,19 +82,23 @@ class DanyModel(nn.Module):
         c = cfg.vqvae.code_dim
         self.vqvae = PoseVQVAE(cfg.vqvae)
         self.dpgd = DPGD(cfg.denoiser, code_dim=c, window_units=cfg.window_units)
-        self.dmtd = DMTD(
-            cfg.denoiser,
-            code_dim=c,
-            window_units=cfg.window_units,
-            music_dim=cfg.music_dim,
-            unit_frames=cfg.unit_frames,
+        dmtd = dict(
+            code_dim=c, window_units=cfg.window_units, music_dim=cfg.music_dim, unit_frames=cfg.unit_frames
         )
+        self.dmtd = DMTD(cfg.denoiser, **dmtd)
+        # DMTD distilled (docs/design.md, "Guidance in one pass"): given both conditions, it predicts
+        # what DMTD's variants composed at cfg.distilled's alpha and chi predict, in one row, not three
+        self.guided = DMTD(cfg.denoiser, **dmtd) if cfg.distilled is not None else None
         # Diffusion runs on codes scaled per half (mean vector, one std), which keeps nearest-code
         # geometry; music features are standardised per dimension.
         self.register_buffer("code_mean", torch.zeros(2, c))
         self.register_buffer("code_std", torch.ones(2))
         self.register_buffer("music_mean", torch.zeros(cfg.music_dim))
         self.register_buffer("music_std", torch.ones(cfg.music_dim))
+
+    def distilled_for(self, alpha: float, chi: float) -> bool:
+        """Whether `guided` composes guidance at this alpha and chi (the ones it was distilled at)."""
+        return self.guided is not None and (float(alpha), float(chi)) == tuple(map(float, self.cfg.distilled))
 
     @property
     def device(self) -> torch.device:

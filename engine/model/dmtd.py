@@ -6,6 +6,7 @@ import torch
 from torch import nn
 
 from dany.engine.model.denoiser import Denoiser, DenoiserConfig
+from dany.engine.model.guidance import compose
 from dany.engine.model.tokens import token_mask, unit_count
 
 
@@ -74,3 +75,34 @@ def dmtd_loss(
     on = (((out - lead) ** 2).mean(-1) * m).sum() / m.sum().clamp(min=1)
     off = (((out - partner) ** 2).mean(-1) * (1 - m)).sum() / (1 - m).sum().clamp(min=1)
     return {"lead": on, "partner": off, "total": on + tau * off}
+
+
+# The four condition variants of composed guidance: (keep lead, keep music), in guidance.compose's order.
+GUIDANCE_VARIANTS = ((False, False), (True, False), (False, True), (True, True))
+
+
+def composed_prediction(
+    dmtd: DMTD,
+    x_t: torch.Tensor,
+    t: torch.Tensor,
+    lead: torch.Tensor,
+    aligned: torch.Tensor,
+    music: torch.Tensor | None,
+    no_music: torch.Tensor,
+    alpha: float,
+    chi: float,
+) -> torch.Tensor:
+    """DMTD's x0 prediction (B, 2N, C) under composed guidance (paper eq. 8), all four variants in
+    one batch; rows with `no_music` (B,) bool hear no music in any variant (as with music None)."""
+    b, v = len(x_t), len(GUIDANCE_VARIANTS)
+    keep = torch.tensor(GUIDANCE_VARIANTS, device=x_t.device).repeat(b, 1)  # (B V, 2), row-major
+    cond = dmtd.conditions(
+        lead.repeat_interleave(v, 0),
+        aligned.repeat_interleave(v, 0),
+        None if music is None else music.repeat_interleave(v, 0),
+        ~keep[:, 0],
+        ~keep[:, 1] | no_music.repeat_interleave(v, 0),
+    )
+    u, l, m, lm = dmtd.net(x_t, t, memory=dmtd.net.memory(cond)).unflatten(0, (b, v)).unbind(1)
+    phi = token_mask(aligned)[..., None].to(x_t.dtype)
+    return compose(u, l, m, lm, phi, alpha, chi)

@@ -24,7 +24,9 @@ from dany.engine.runtime.stream import StreamEngine
 class ComputeRow:
     config: str  # model: "default" or "paper"
     steps: int  # DMTD steps (DPGD steps in the controls)
-    guidance: str  # "batched" (4 variants in one pass), "sequential" (4 passes) or "none" (1 pass)
+    # "one-pass" (the distilled DMTD, one row; the default where the model has it), "batched" (the
+    # condition variants composed, in one pass), "sequential" (a pass per variant) or "none" (1 pass)
+    guidance: str
     units: int
     warmup: int
     median_ms: float
@@ -140,14 +142,17 @@ def compute_rows(
     forecast: bool = False,
     progress: Callable[[str], None] | None = None,
 ) -> list[ComputeRow]:
-    """One row per (model, steps, guidance mode)."""
+    """One row per (model, steps, guidance mode); "one-pass" only for models with a distilled DMTD for
+    their controls' alpha and chi."""
     rows = []
     for name, (model, base) in models.items():
         unit_ms = 1000.0 * model.cfg.unit_frames / model.cfg.fps
         timer = UnitTimer(model, lead, music, device=device, forecast=forecast)
         for s in steps:
             for mode in guidance:
-                ctl = replace(base, steps=s, guidance=mode != "none")
+                if mode == "one-pass" and not model.distilled_for(base.alpha, base.chi):
+                    continue
+                ctl = replace(base, steps=s, guidance=mode != "none", distilled=mode == "one-pass")
                 if progress:
                     progress(f"{name} steps={s} {mode}")
                 times = timer.measure(
@@ -162,6 +167,12 @@ def compute_rows(
                     ComputeRow(name, s, mode, len(times), warmup, *map(float, p), unit_ms, tuple(times))
                 )
     return rows
+
+
+def live_guidance(model: DanyModel) -> str:
+    """The guidance mode `dany live` runs with this model by default."""
+    default = Controls()
+    return "one-pass" if model.distilled_for(default.alpha, default.chi) else "batched"
 
 
 def _timed_rows(

@@ -109,6 +109,9 @@ class Controls:
     candidates: int = KNOB["candidates"].default
     strength: float = KNOB["strength"].default
     guidance: bool = True  # False: one joint-condition pass per step instead of four
+    # guidance composed in one pass by the model's distilled DMTD where it has one for this alpha and
+    # chi (docs/design.md, "Guidance in one pass"); False: DMTD's condition variants, composed
+    distilled: bool = True
     pin_aligned: bool = True  # aligned units keep the lead's codes exactly (False: as the paper, guided only)
 
     def __post_init__(self) -> None:

@@ -1,7 +1,8 @@
 """The stream engine's model calls, eager or as TorchScript graphs traced once per input shape.
 
 A stream step calls four things of the model: DPGD, DMTD's denoiser (on condition
-keys and values made once per unit), the VQ-VAE encoder and its decoder. At these
+keys and values made once per unit; or the distilled DMTD's), the VQ-VAE encoder and
+its decoder. At these
 sizes (a window of 16 tokens, 128 channels) Python and operator dispatch cost more
 than the arithmetic, so a traced, frozen graph of the same call runs 20-30 % faster.
 A graph holds the weights it was traced with and the shapes it was traced for: it is
@@ -92,11 +93,13 @@ class Kernels:
     def __init__(self, model: DanyModel, *, traced: bool) -> None:
         self.model, self.traced = model, traced
         self.window_units = model.cfg.window_units
-        net = model.dmtd.net
 
-        def dmtd(x_t: torch.Tensor, t: torch.Tensor, *keys_values: torch.Tensor) -> torch.Tensor:
-            pairs = list(zip(keys_values[::2], keys_values[1::2], strict=True))
-            return at_newest(net(x_t, t, memory=pairs, only=_newest(x_t)), unit_count(x_t))
+        def denoiser(net: nn.Module):
+            def call(x_t: torch.Tensor, t: torch.Tensor, *keys_values: torch.Tensor) -> torch.Tensor:
+                pairs = list(zip(keys_values[::2], keys_values[1::2], strict=True))
+                return at_newest(net(x_t, t, memory=pairs, only=_newest(x_t)), unit_count(x_t))
+
+            return call
 
         def dpgd(
             x_t: torch.Tensor, t: torch.Tensor, selected: torch.Tensor, known: torch.Tensor
@@ -105,7 +108,8 @@ class Kernels:
 
         self._eager = {
             "dpgd": dpgd,
-            "dmtd": dmtd,
+            "dmtd": denoiser(model.dmtd.net),
+            **({"guided": denoiser(model.guided.net)} if model.guided is not None else {}),
             "encode": model.vqvae.encode,
             "decode": model.vqvae.decode,
         }
@@ -121,10 +125,13 @@ class Kernels:
         """DPGD's x0 prediction of the newest unit of x_t (B, 2N, C), zeros at the held tokens."""
         return self._run("dpgd", x_t.shape[1] // 2, x_t, t, selected, known)
 
-    def dmtd(self, x_t: torch.Tensor, t: torch.Tensor, memory: Memory) -> torch.Tensor:
+    def dmtd(
+        self, x_t: torch.Tensor, t: torch.Tensor, memory: Memory, *, guided: bool = False
+    ) -> torch.Tensor:
         """DMTD's x0 prediction of the newest unit of x_t (P, 2N, C) under each row of `memory`
-        (P V rows), zeros at the held tokens."""
-        return self._run("dmtd", x_t.shape[1] // 2, x_t, t, *(a for pair in memory for a in pair))
+        (P V rows), zeros at the held tokens; `guided`: the distilled DMTD's (the model's `guided`)."""
+        name = "guided" if guided else "dmtd"
+        return self._run(name, x_t.shape[1] // 2, x_t, t, *(a for pair in memory for a in pair))
 
     def encode(self, poses: torch.Tensor) -> torch.Tensor:
         """Code indices (B, N, 2) of model frames (B, T, 25, 3)."""

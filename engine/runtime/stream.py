@@ -207,12 +207,20 @@ class StreamEngine:
         decodes = {self.partners} | {p * drafts for p in needing if drafts > 1}  # all, drafts of some
         for p in decodes | {p + 1 for p in decodes}:  # forecasting, the lead's window rides along
             k.decode(torch.zeros(p, w, 2, c, device=self.device))
+        # DMTD's rows per draft: its guidance variants (a /ctl/alpha or /ctl/chi may leave the
+        # distilled DMTD's), or one without guidance; the distilled DMTD's one, where it serves
         variants = 1 if not self.controls.guidance else 3 if music else 2
+        denoisers = [(self.model.dmtd, variants, False)]
+        if self.model.guided is not None and self.controls.guidance and self.controls.distilled:
+            denoisers.append((self.model.guided, 1, True))
         for p in sorted(batches):
             x = torch.zeros(p, 2 * w, c, device=self.device)
             t = torch.zeros(p, dtype=torch.long, device=self.device)
             k.dpgd(x, t, x, torch.zeros(p, 2 * w, dtype=torch.bool, device=self.device))
-            k.dmtd(x, t, self.model.dmtd.net.memory(torch.zeros(p * variants, 3 * w, d, device=self.device)))
+            for dmtd, rows, guided in denoisers:
+                k.dmtd(
+                    x, t, dmtd.net.memory(torch.zeros(p * rows, 3 * w, d, device=self.device)), guided=guided
+                )
 
     # ---- one unit -------------------------------------------------------------------------
     @torch.inference_mode()  # no autograd bookkeeping at all: 8 % faster than no_grad offline
@@ -601,12 +609,17 @@ class StreamEngine:
         """DMTD's x0 prediction under composed guidance, for the window's P partners.
 
         The condition tokens, and every block's keys and values of them, do not depend on
-        x_t or t: made once per unit, not once per step. Only the newest unit's prediction
-        is kept (the rest is held), so only the variants its composition weighs are run:
-        the lead-only one for an aligned newest unit, the music-only one for the others.
-        Without music the music variants equal the unconditional and the lead ones.
+        x_t or t: made once per unit, not once per step. Where the model's distilled DMTD
+        was made for these alpha and chi, it gives the composed prediction in one row a
+        draft. Otherwise only the newest unit's prediction is kept (the rest is held), so
+        only the variants its composition weighs are run: the lead-only one for an aligned
+        newest unit, the music-only one for the others. Without music the music variants
+        equal the unconditional and the lead ones.
         """
         p, music = len(w.aligned), w.music
+        if self._one_pass(ctl):  # the distilled DMTD: both conditions, guidance composed in one row
+            memory = self._memory(w, [VARIANTS["lm"]], self.model.guided)
+            return lambda x_t, t: self.kernels.dmtd(x_t, t, memory, guided=True)
         if not ctl.guidance:  # one variant: whatever conditions there are, kept
             memory = self._memory(w, [VARIANTS["lm"]])
             return lambda x_t, t: self.kernels.dmtd(x_t, t, memory)
@@ -642,12 +655,17 @@ class StreamEngine:
 
         return denoise
 
-    def _memory(self, w: Window, variants: list[tuple[bool, bool]]) -> Memory:
+    def _one_pass(self, ctl: Controls) -> bool:
+        """Whether DMTD's guidance runs as the model's distilled DMTD, in one row (docs/design.md,
+        "Guidance in one pass"): asked for, and distilled at these alpha and chi."""
+        return ctl.guidance and ctl.distilled and self.model.distilled_for(ctl.alpha, ctl.chi)
+
+    def _memory(self, w: Window, variants: list[tuple[bool, bool]], dmtd=None) -> Memory:
         """Every block's cross-attention keys and values of each row's conditions under each variant
-        ((keep lead, keep music) pairs), row p * V + variant. Rows with the same aligned units (a
-        partner's drafts; partners in the same lambda phase) share their conditions: each distinct
-        one is made once, then given to its rows."""
-        dmtd, v = self.model.dmtd, len(variants)
+        ((keep lead, keep music) pairs), row p * V + variant, for `dmtd` (DMTD's own by default).
+        Rows with the same aligned units (a partner's drafts; partners in the same lambda phase)
+        share their conditions: each distinct one is made once, then given to its rows."""
+        dmtd, v = dmtd or self.model.dmtd, len(variants)
         masks, row_mask = torch.unique(w.aligned, dim=0, return_inverse=True)
         q = len(masks)
         keeps = torch.tensor(variants, device=self.device).repeat(q, 1)  # (Q V, 2)

@@ -36,7 +36,7 @@ def fit_statistics(model: DanyModel, takes: Sequence[Take]) -> None:
         model.music_std.copy_(m.std(0).clamp(min=1e-3))
 
 
-def _random_aligned(batch: int, n_units: int, gen: torch.Generator) -> torch.Tensor:
+def random_aligned(batch: int, n_units: int, gen: torch.Generator) -> torch.Tensor:
     """Aligned units (B, N) for a random lambda and phase per window."""
     lam = torch.rand(batch, generator=gen).numpy()
     start = torch.randint(0, 64, (batch,), generator=gen).numpy()
@@ -55,7 +55,7 @@ def dpgd_step(model: DanyModel, abar: torch.Tensor):
     def loss(model: DanyModel, batch: dict[str, torch.Tensor], gen: torch.Generator):
         _, partner = window_tokens(model, batch)  # a single dancer's codes
         b, n = len(partner), unit_count(partner)
-        units = _random_aligned(b, n, gen)
+        units = random_aligned(b, n, gen)
         past = torch.rand(b, generator=gen) < PAST_KNOWN_P
         units[past, : n - 1] = True  # every unit but the newest
         mask = token_mask(units)
@@ -72,7 +72,7 @@ def dmtd_step(model: DanyModel, abar: torch.Tensor):
     def loss(model: DanyModel, batch: dict[str, torch.Tensor], gen: torch.Generator):
         lead, partner = window_tokens(model, batch)
         b, n = len(lead), unit_count(lead)
-        aligned = _random_aligned(b, n, gen)
+        aligned = random_aligned(b, n, gen)
         mask = token_mask(aligned)
         target = torch.where(mask[..., None], lead, partner)
         t = torch.randint(0, TRAIN_STEPS, (b,), generator=gen)

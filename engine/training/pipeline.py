@@ -1,7 +1,9 @@
-"""The training pipeline: VQ-VAE, then DPGD, then DMTD, each resumable, into one model file."""
+"""The training pipeline: VQ-VAE, DPGD, DMTD, then DMTD distilled under guidance, each resumable,
+into one model file."""
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -15,15 +17,20 @@ from dany.engine.motion.placement import Placement
 from dany.engine.motion.take import Take
 from dany.engine.music.features import AUDIO_SUFFIXES
 from dany.engine.music.takemusic import attach_music
+from dany.engine.runtime.controls import KNOB
 from dany.engine.training import distributed
 from dany.engine.training.dataset import load_takes, split_by_take
 from dany.engine.training.diffusion_stage import fit_statistics, train_stage
+from dany.engine.training.distill_stage import start_from_teacher, train_distill
 from dany.engine.training.loop import TrainConfig
 from dany.engine.training.variants import training_variants
 from dany.engine.training.vqvae_stage import KIND as VQVAE_KIND
 from dany.engine.training.vqvae_stage import ReconReport, reconstruction_report, train_vqvae
 
-STAGES = ("vqvae", "dpgd", "dmtd")
+STAGES = ("vqvae", "dpgd", "dmtd", "distill")
+DIFFUSION_STAGES = ("dpgd", "dmtd", "distill")  # trained on the training variants
+# the guidance the student composes in one pass: the controls' defaults
+DISTILLED = (KNOB["alpha"].default, KNOB["chi"].default)
 HELD_OUT_CMU = ("take_03", "take_10")
 
 
@@ -33,6 +40,7 @@ class PipelineConfig:
     vqvae: TrainConfig = field(default_factory=lambda: TrainConfig(steps=8000, batch_size=32, lr=1e-3))
     dpgd: TrainConfig = field(default_factory=lambda: TrainConfig(steps=6000, batch_size=64, lr=3e-4))
     dmtd: TrainConfig = field(default_factory=lambda: TrainConfig(steps=12000, batch_size=64, lr=3e-4))
+    distill: TrainConfig = field(default_factory=lambda: TrainConfig(steps=8000, batch_size=64, lr=2e-4))
 
 
 @dataclass
@@ -68,7 +76,8 @@ def run_stage(
     """Train one stage (earlier stages must exist in run_dir) and return the model so far."""
     run_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(getattr(cfg, stage).seed)  # the same initial weights on every run
-    model = DanyModel(cfg.model, Placement.fit(data.train))
+    model_cfg = dataclasses.replace(cfg.model, distilled=DISTILLED) if stage == "distill" else cfg.model
+    model = DanyModel(model_cfg, Placement.fit(data.train))
     started = time.time()
     if stage == "vqvae":
         train_vqvae(
@@ -81,11 +90,23 @@ def run_stage(
         )
     vq = load_checkpoint(run_dir / "vqvae.pt", VQVAE_KIND)
     load_state(model.vqvae, vq["state"], run_dir / "vqvae.pt")
-    takes = data.diffusion_takes(run_dir, progress=_progress) if stage in ("dpgd", "dmtd") else data.train
+    diffusion = stage in DIFFUSION_STAGES
+    takes = data.diffusion_takes(run_dir, progress=_progress) if diffusion else data.train
     fit_statistics(model, takes)
-    if stage in ("dmtd",) and (run_dir / "dpgd.pt").exists():
+    if stage == "dmtd" and (run_dir / "dpgd.pt").exists():
         load_state(model, load_checkpoint(run_dir / "dpgd.pt", "dpgd")["state"], run_dir / "dpgd.pt")
-    if stage in ("dpgd", "dmtd"):
+    if stage == "distill":
+        teacher = run_dir / "dmtd.pt"
+        load_state(model, start_from_teacher(load_checkpoint(teacher, "dmtd")["state"]), teacher)
+        train_distill(
+            model,
+            takes,
+            cfg.distill,
+            run_dir / "distill.pt",
+            strength=KNOB["strength"].default,
+            resume=resume,
+        )
+    elif stage in ("dpgd", "dmtd"):
         train_stage(model, stage, takes, getattr(cfg, stage), run_dir / f"{stage}.pt", resume=resume)
     if distributed.is_main():
         (run_dir / f"{stage}.seconds").write_text(f"{time.time() - started:.0f}\n")

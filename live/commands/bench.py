@@ -73,16 +73,24 @@ def readme_tables(result: dict) -> str:
         f"{env['cpu']}, {env['device']}, torch {env['torch']}; units made "
         f"{'a unit ahead (forecast)' if result.get('forecast') else 'lagged'}",
         "",
-        "| default model, DMTD steps (+2 DPGD) | guidance batched: median, p99 (share of unit) | no guidance |",
-        "|---|---|---|",
+        "| default model, DMTD steps (+2 DPGD) | guidance in one pass (distilled): median, p99 (share of "
+        "unit) | guidance from the variants, batched | no guidance |",
+        "|---|---|---|---|",
     ]
-    for (config, steps, guidance), r in compute.items():
-        if config != "default" or guidance != "batched":
+
+    def cell(r: dict | None) -> str:
+        if r is None:
+            return ""
+        return f"{r['median_ms']:.1f} ms, p99 {r['p99_ms']:.1f} ({r['p99_ms'] / r['unit_ms']:.0%})"
+
+    for config, steps in dict.fromkeys((c, s) for c, s, _ in compute):
+        if config != "default":
             continue
         none = compute.get((config, steps, "none"))
         live = " (live default)" if steps == 4 else ""
         lines.append(
-            f"| {steps}{live} | {r['median_ms']:.1f} ms, p99 {r['p99_ms']:.1f} ({r['p99_ms'] / r['unit_ms']:.0%}) "
+            f"| {steps}{live} | {cell(compute.get((config, steps, 'one-pass')))} "
+            f"| {cell(compute.get((config, steps, 'batched')))} "
             f"| {'' if none is None else format(none['median_ms'], '.1f') + ' ms'} |"
         )
     if result.get("troupe"):
@@ -136,6 +144,7 @@ def run(args: argparse.Namespace) -> int:
         compute_rows,
         draft_rows,
         environment,
+        live_guidance,
         realtime_factor,
         troupe_rows,
     )
@@ -157,7 +166,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"dany bench on {env['cpu']}, {env['device']}, torch {env['torch']}, {env['threads']} thread(s)")
 
     steps = (1, 4, 10) if quick else (1, 2, 4, 10, 50)
-    guidance = ("batched", "none") if quick else ("batched", "sequential", "none")
+    guidance = ("one-pass", "batched", "none") if quick else ("one-pass", "batched", "sequential", "none")
     models = {"default": (model, Controls())}
     if not quick:
         paper_size = DanyModel(PAPER_CONFIG, model.placement).eval()  # untrained: timing only
@@ -195,7 +204,8 @@ def run(args: argparse.Namespace) -> int:
         PAPER_CONTROLS, units=min(units, 1 if quick else 20), warmup=0 if quick else 1, max_seconds=120
     )
     bar.close()
-    live_default = next(r for r in rows if r.config == "default" and r.steps == 4 and r.guidance == "batched")
+    live_mode = live_guidance(model)
+    live_default = next(r for r in rows if r.config == "default" and r.steps == 4 and r.guidance == live_mode)
     paper = {
         "units": len(paper_times),
         "median_ms": float(np.median(paper_times)),
@@ -213,7 +223,7 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"\npaper configuration (DPGD 10 + DMTD 50 steps, 4 passes, {paper['window_frames']}-frame window, "
         f"paper-size networks): median {paper['median_ms']:.0f} ms per unit over {paper['units']} units; "
-        f"the default live configuration (4 steps, batched) is {paper['speedup_of_default_live']:.0f}x faster"
+        f"the default live configuration (4 steps, {live_mode}) is {paper['speedup_of_default_live']:.0f}x faster"
     )
     print(
         f"offline generation: {rtf['realtime_factor']:.1f}x real time "
@@ -278,9 +288,9 @@ def _plot(rows, paper_times, runs: dict, path: Path, unit_ms: float) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    shown = [r for r in rows if r.guidance == "batched"]
+    shown = [r for r in rows if r.guidance in ("one-pass", "batched")]
     data = [list(r.samples_ms) for r in shown] + [paper_times]
-    labels = [f"{r.config}\n{r.steps} st" for r in shown] + ["paper\nconfig"]
+    labels = [f"{r.config}\n{r.steps} st\n{r.guidance}" for r in shown] + ["paper\nconfig"]
     for key, label in (("end_to_end", "end to end\nlagged"), ("end_to_end_forecast", "end to end\nforecast")):
         if runs.get(key):  # either way: a forecast frame may go out before its lead frame
             data.append(np.abs(runs[key]["latency_samples_ms"]))

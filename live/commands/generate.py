@@ -37,6 +37,12 @@ def add_model_options(p: argparse.ArgumentParser, *, lam: bool = True) -> None:
         )
     p.add_argument("--no-guidance", action="store_true", help="one joint-condition pass instead of four")
     p.add_argument(
+        "--exact-guidance",
+        action="store_true",
+        help="compose guidance from DMTD's condition variants (3 rows a draft) even where the model's "
+        "distilled DMTD does it in one (its alpha and chi; the default there)",
+    )
+    p.add_argument(
         "--unpinned",
         action="store_true",
         help="let DMTD refine aligned units too, as the paper (default: they keep the lead's codes exactly)",
@@ -98,7 +104,10 @@ def controls_from(args: argparse.Namespace) -> Controls:
         values["lam"] = lambdas_from(args)[0]
     try:
         return Controls(
-            **values, guidance=not args.no_guidance, pin_aligned=not getattr(args, "unpinned", False)
+            **values,
+            guidance=not args.no_guidance,
+            distilled=not args.exact_guidance,
+            pin_aligned=not getattr(args, "unpinned", False),
         )
     except ValueError as exc:
         raise UserError(str(exc)) from exc

@@ -1,4 +1,4 @@
-"""`dany train vqvae|dpgd|dmtd|all`: train the model stages, resumable, torchrun-ready."""
+"""`dany train vqvae|dpgd|dmtd|distill|all`: train the model stages, resumable, torchrun-ready."""
 
 from __future__ import annotations
 
@@ -24,7 +24,12 @@ def _tiny():
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    p.add_argument("stage", metavar="STAGE", help="vqvae, dpgd, dmtd, or all (the three in that order)")
+    p.add_argument(
+        "stage",
+        metavar="STAGE",
+        help="vqvae, dpgd, dmtd, distill (DMTD in one pass at the default alpha and chi), or all (the four in "
+        "that order)",
+    )
     p.add_argument(
         "--data", type=Path, default=Path("data/cmu_salsa"), help="folder of takes (default %(default)s)"
     )
@@ -99,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
         model = run_stage(stage, data, cfg, args.run_dir, resume=not args.fresh)
         if stage == "vqvae" and distributed.is_main():
             print(vqvae_report(model, data))
-    if stages[-1] == "dmtd" and distributed.is_main():
+    if stages[-1] in ("dmtd", "distill") and distributed.is_main():
         out = args.out or args.run_dir / "model.pt"
         model.save(out, held_out=[t.name for t in data.held_out])
         print(f"wrote {out}")
