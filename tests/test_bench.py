@@ -58,3 +58,24 @@ def test_bad_options_are_one_line_errors_before_any_timing(capsys, extra, needle
     assert main(["bench", "--quick", "--no-e2e", *extra]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and err.startswith("dany bench: error:") and needle in err
+
+
+def test_compared_configurations_are_timed_in_turns():
+    """A table's rows share the machine's moods: their units are timed in alternating turns, the
+    warm-up whole on the first turn only."""
+    from dany.engine.runtime.bench import _in_turns
+
+    calls = []
+
+    def measure(name):
+        def run(units, seconds, *, first, at_least):
+            calls.append((name, units, first))
+            return [float(len(calls))] * units
+
+        return run
+
+    times = _in_turns([measure("a"), measure("b")], units=11, max_seconds=30.0, rounds=5)
+    assert [c[0] for c in calls] == ["a", "b"] * 5
+    assert [len(t) for t in times] == [11, 11] and [c[1] for c in calls[::2]] == [3, 2, 2, 2, 2]
+    assert [c[2] for c in calls] == [True, True] + [False] * 8
+    assert max(times[0]) > min(times[1])  # a's last turn came after b's first

@@ -1,7 +1,8 @@
 """Compute-time benchmarks of the stream engine and offline generation (no wall-time assertions).
 
 Every figure is a distribution over units measured after a warm-up that is excluded
-and reported; ratios are taken between figures measured in the same run.
+and reported; ratios are taken between figures measured in the same run, and the
+configurations a table compares are timed in turns (`ROUNDS`), not one after another.
 """
 
 from __future__ import annotations
@@ -112,9 +113,17 @@ class UnitTimer:
         return 1000.0 * (time.perf_counter() - t0)
 
     def measure(
-        self, controls: Controls, *, units: int, warmup: int, max_seconds: float, batch_guidance: bool = True
+        self,
+        controls: Controls,
+        *,
+        units: int,
+        warmup: int,
+        max_seconds: float,
+        batch_guidance: bool = True,
+        at_least: int = 5,
     ) -> list[float]:
-        """Per-unit compute times (ms) after `warmup` untimed units; stops early at max_seconds."""
+        """Per-unit compute times (ms) after `warmup` untimed units; stops early at max_seconds once
+        `at_least` are timed."""
         self.engine.set_controls(controls)
         self.engine.batch_guidance = batch_guidance
         for _ in range(warmup):
@@ -123,9 +132,44 @@ class UnitTimer:
         started = time.perf_counter()
         while len(times) < units:
             times.append(self._step())
-            if time.perf_counter() - started > max_seconds and len(times) >= 5:
+            if time.perf_counter() - started > max_seconds and len(times) >= at_least:
                 break
         return times
+
+
+ROUNDS = 5  # configurations compared are timed in turns, a fifth of their units at a time
+
+
+def _in_turns(
+    measures: Sequence[Callable[..., list[float]]], units: int, max_seconds: float, rounds: int
+) -> list[list[float]]:
+    """Each measure's times, taken in `rounds` turns (a share of the units and the time limit each),
+    so that configurations compared in one run share the machine's moods: its speed moves by 2x
+    within an hour (docs/design.md, Speed), more than most differences between rows."""
+    rounds = max(1, min(rounds, units))
+    times: list[list[float]] = [[] for _ in measures]
+    for r in range(rounds):
+        share = units // rounds + (r < units % rounds)
+        for out, measure in zip(times, measures, strict=True):
+            out += measure(share, max_seconds / rounds, first=r == 0, at_least=max(1, 5 // rounds))
+    return times
+
+
+def _measure(timer: UnitTimer, controls: Controls, warmup: int, *, batch_guidance: bool = True):
+    """`timer`'s measurement of `controls` for `_in_turns`: the whole warm-up on its first turn, one
+    untimed unit on each later one (the controls just switched back)."""
+
+    def measure(units: int, seconds: float, *, first: bool, at_least: int) -> list[float]:
+        return timer.measure(
+            controls,
+            units=units,
+            warmup=warmup if first else min(warmup, 1),
+            max_seconds=seconds,
+            batch_guidance=batch_guidance,
+            at_least=at_least,
+        )
+
+    return measure
 
 
 def compute_rows(
@@ -141,27 +185,29 @@ def compute_rows(
     device: str = "cpu",
     forecast: bool = False,
     progress: Callable[[str], None] | None = None,
+    rounds: int = ROUNDS,
 ) -> list[ComputeRow]:
-    """One row per (model, steps, guidance mode); "one-pass" only for models with a distilled DMTD for
-    their controls' alpha and chi."""
+    """One row per (model, steps, guidance mode), a step count's modes timed in turns; "one-pass" only
+    for models with a distilled DMTD for their controls' alpha and chi."""
     rows = []
     for name, (model, base) in models.items():
         unit_ms = 1000.0 * model.cfg.unit_frames / model.cfg.fps
         timer = UnitTimer(model, lead, music, device=device, forecast=forecast)
+        modes = [m for m in guidance if m != "one-pass" or model.distilled_for(base.alpha, base.chi)]
         for s in steps:
-            for mode in guidance:
-                if mode == "one-pass" and not model.distilled_for(base.alpha, base.chi):
-                    continue
-                ctl = replace(base, steps=s, guidance=mode != "none", distilled=mode == "one-pass")
-                if progress:
-                    progress(f"{name} steps={s} {mode}")
-                times = timer.measure(
-                    ctl,
-                    units=units,
-                    warmup=warmup,
-                    max_seconds=max_seconds,
+            measures = [
+                _measure(
+                    timer,
+                    replace(base, steps=s, guidance=mode != "none", distilled=mode == "one-pass"),
+                    warmup,
                     batch_guidance=mode != "sequential",
                 )
+                for mode in modes
+            ]
+            timed = _in_turns(measures, units, max_seconds, rounds)
+            for mode, times in zip(modes, timed, strict=True):
+                if progress:
+                    progress(f"{name} steps={s} {mode}")
                 p = np.percentile(times, [50, 95, 99])
                 rows.append(
                     ComputeRow(name, s, mode, len(times), warmup, *map(float, p), unit_ms, tuple(times))
@@ -184,18 +230,23 @@ def _timed_rows(
     device: str,
     progress: Callable[[str], None] | None,
     forecast: bool = False,
-    **timing,
+    units: int,
+    warmup: int,
+    max_seconds: float,
+    rounds: int = ROUNDS,
 ) -> list[tuple[int, float, float, float]]:
     """(units timed, median ms, p99 ms, unit ms) of each (label, controls, partners) variant, each on
-    its own traced engine warmed up for it."""
+    its own traced engine warmed up for it, the variants timed in turns."""
+    timers = [
+        UnitTimer(model, lead, music, device=device, partners=partners, controls=controls, forecast=forecast)
+        for _, controls, partners in variants
+    ]
+    measures = [_measure(t, c, warmup) for t, (_, c, _) in zip(timers, variants, strict=True)]
+    timed = _in_turns(measures, units, max_seconds, rounds)
     out = []
-    for label, controls, partners in variants:
+    for (label, _, _), timer, times in zip(variants, timers, timed, strict=True):
         if progress:
             progress(label)
-        timer = UnitTimer(
-            model, lead, music, device=device, partners=partners, controls=controls, forecast=forecast
-        )
-        times = timer.measure(controls, **timing)
         p50, p99 = np.percentile(times, [50, 99])
         out.append((len(times), float(p50), float(p99), timer.engine.unit_ms))
     return out

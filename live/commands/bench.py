@@ -193,12 +193,17 @@ def run(args: argparse.Namespace) -> int:
         "forecast": FORECAST,  # as `dany live` runs by default
         "progress": tick,
     }
-    rows = compute_rows(models, steps, guidance, take.lead, music, **timing)
+    # The default model's guidance modes are timed in turns (their ratios are the point); the
+    # paper-size rows, seconds a unit, one after another.
+    rows = compute_rows({"default": models.pop("default")}, steps, guidance, take.lead, music, **timing)
+    rows += compute_rows(models, steps, guidance, take.lead, music, rounds=1, **timing)
     troupe = troupe_rows(model, sizes, take.lead, music, **timing)
     draft = draft_rows(model, drafts, take.lead, music, **timing)
     # The paper's own configuration, streamed the same way: DPGD 10 + DMTD 50 steps, four
     # passes per step, 256-frame (32-unit) windows, paper-size networks.
-    paper_model = models.get("paper-size", (None,))[0] or DanyModel(PAPER_CONFIG, model.placement)
+    paper_model = (
+        models["paper-size"][0] if "paper-size" in models else DanyModel(PAPER_CONFIG, model.placement)
+    )
     tick("paper configuration")
     paper_times = UnitTimer(paper_model, take.lead, music, device=args.device, forecast=FORECAST).measure(
         PAPER_CONTROLS, units=min(units, 1 if quick else 20), warmup=0 if quick else 1, max_seconds=120
