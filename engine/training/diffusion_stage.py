@@ -68,13 +68,19 @@ def dpgd_step(model: DanyModel, abar: torch.Tensor):
     return loss
 
 
+def transfer_window(model: DanyModel, batch: dict[str, torch.Tensor], gen: torch.Generator):
+    """A DMTD training window: the lead's and partner's tokens (B, 2N, C), random aligned units (B, N)
+    and their token mask (B, 2N), and the clean target (the lead on aligned units, the partner elsewhere)."""
+    lead, partner = window_tokens(model, batch)
+    aligned = random_aligned(len(lead), unit_count(lead), gen)
+    mask = token_mask(aligned)
+    return lead, partner, aligned, mask, torch.where(mask[..., None], lead, partner)
+
+
 def dmtd_step(model: DanyModel, abar: torch.Tensor):
     def loss(model: DanyModel, batch: dict[str, torch.Tensor], gen: torch.Generator):
-        lead, partner = window_tokens(model, batch)
-        b, n = len(lead), unit_count(lead)
-        aligned = random_aligned(b, n, gen)
-        mask = token_mask(aligned)
-        target = torch.where(mask[..., None], lead, partner)
+        lead, partner, aligned, mask, target = transfer_window(model, batch, gen)
+        b = len(lead)
         t = torch.randint(0, TRAIN_STEPS, (b,), generator=gen)
         x_t = q_sample(target, t, torch.randn(target.shape, generator=gen), abar)
         variant = torch.multinomial(torch.tensor(CONDITION_P), b, replacement=True, generator=gen)

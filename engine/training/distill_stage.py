@@ -20,10 +20,10 @@ import torch
 from dany.engine.model.danymodel import DanyModel
 from dany.engine.model.diffusion import TRAIN_STEPS, cosine_alphas_cumprod, ddim_timesteps, q_sample
 from dany.engine.model.dmtd import composed_prediction
-from dany.engine.model.tokens import newest_positions, token_mask, unit_count
+from dany.engine.model.tokens import newest_positions, unit_count
 from dany.engine.motion.take import Take
 from dany.engine.training.codepool import CodeWindows
-from dany.engine.training.diffusion_stage import random_aligned, window_tokens
+from dany.engine.training.diffusion_stage import transfer_window
 from dany.engine.training.loop import TrainConfig, fit
 
 KIND = "distill"
@@ -43,11 +43,8 @@ def distill_step(model: DanyModel, abar: torch.Tensor, visited: torch.Tensor):
     alpha, chi = model.cfg.distilled
 
     def loss(model: DanyModel, batch: dict[str, torch.Tensor], gen: torch.Generator):
-        lead, partner = window_tokens(model, batch)
+        lead, _, aligned, _, target = transfer_window(model, batch, gen)
         b, n = len(lead), unit_count(lead)
-        aligned = random_aligned(b, n, gen)
-        mask = token_mask(aligned)
-        target = torch.where(mask[..., None], lead, partner)
         uniform = torch.randint(0, TRAIN_STEPS, (b,), generator=gen)
         on_schedule = visited[torch.randint(0, len(visited), (b,), generator=gen)]
         t = torch.where(torch.rand(b, generator=gen) < SCHEDULE_P, on_schedule, uniform)
