@@ -158,3 +158,29 @@ def test_a_model_file_keeps_its_student(tmp_path, tiny_model):
     plain = tmp_path / "plain.pt"
     _without_student(tiny_model).save(plain)
     assert DanyModel.load(plain).guided is None and not DanyModel.load(plain).distilled_for(*DISTILLED)
+
+
+@pytest.mark.parametrize(
+    ("extra", "says"),
+    [
+        ([], "guidance in one pass (distilled at alpha 9, chi 0.9)"),
+        (["--exact-guidance"], "guidance from DMTD's variants"),
+        (["--alpha", "5"], "guidance from DMTD's variants"),
+        (["--no-guidance"], "no guidance"),
+    ],
+)
+def test_generate_says_how_it_guided(tmp_path, tiny_model_path, capsys, extra, says):
+    from dany.live.cli import main
+
+    out = tmp_path / "p.npz"
+    argv = [
+        "generate",
+        "--lead",
+        str(CMU / "take_10.npz"),
+        "--out",
+        str(out),
+        "--checkpoint",
+        str(tiny_model_path),
+    ]
+    assert main([*argv, "--steps", "1", *extra]) == 0
+    assert says in capsys.readouterr().out and out.exists()

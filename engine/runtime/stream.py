@@ -42,6 +42,21 @@ FORECASTERS = ("repeat", "dpgd")  # how a forecasting engine guesses the lead's 
 VARIANTS = {"u": (False, False), "l": (True, False), "m": (False, True), "lm": (True, True)}
 
 
+def one_pass(model: DanyModel, ctl: Controls) -> bool:
+    """Whether DMTD's guidance runs as the model's distilled DMTD, in one row (docs/design.md,
+    "Guidance in one pass"): asked for, and distilled at these alpha and chi."""
+    return ctl.guidance and ctl.distilled and model.distilled_for(ctl.alpha, ctl.chi)
+
+
+def guidance_text(model: DanyModel, ctl: Controls) -> str:
+    """How DMTD is guided under `ctl`, for the commands' status lines."""
+    if not ctl.guidance:
+        return "no guidance"
+    if one_pass(model, ctl):
+        return f"guidance in one pass (distilled at alpha {ctl.alpha:g}, chi {ctl.chi:g})"
+    return "guidance from DMTD's variants"
+
+
 class Dancer:
     """One partner's own part of the stream: its noise, lambda and lambda phase, its codes so far,
     and the join of its decoded units."""
@@ -656,9 +671,7 @@ class StreamEngine:
         return denoise
 
     def _one_pass(self, ctl: Controls) -> bool:
-        """Whether DMTD's guidance runs as the model's distilled DMTD, in one row (docs/design.md,
-        "Guidance in one pass"): asked for, and distilled at these alpha and chi."""
-        return ctl.guidance and ctl.distilled and self.model.distilled_for(ctl.alpha, ctl.chi)
+        return one_pass(self.model, ctl)
 
     def _memory(self, w: Window, variants: list[tuple[bool, bool]], dmtd=None) -> Memory:
         """Every block's cross-attention keys and values of each row's conditions under each variant

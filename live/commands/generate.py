@@ -161,6 +161,7 @@ def run(args: argparse.Namespace) -> int:
     from dany.engine.motion.files import load_take, save_take, stature_notice
     from dany.engine.music.takemusic import features_for
     from dany.engine.runtime.offline import generate, troupe_of
+    from dany.engine.runtime.stream import guidance_text
 
     model = load_model(args)
     take = load_take(args.lead, model.cfg.fps, joint_map=args.joint_map, allow_pickle=args.aist_m)
@@ -204,6 +205,7 @@ def run(args: argparse.Namespace) -> int:
         errors = [r.forecast_error_mm for r in results if r.forecast_error_mm == r.forecast_error_mm]
         if errors:
             music += f", forecast (lead forecast error {sum(errors) / len(errors):.0f} mm)"
+    music += f", {guidance_text(model, controls)}"
     print(
         f"wrote {args.out}: {len(take)} frames ({take.duration:.1f} s) at {take.fps:g} fps, {music}, "
         f"{aligned.mean():.0%} aligned, {took:.2f} s ({take.duration / took:.0f}x real time)"

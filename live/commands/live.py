@@ -444,7 +444,7 @@ def run(args: argparse.Namespace) -> int:
     lambdas = lambdas_from(args)
     logging.basicConfig(level=logging.WARNING, format="live: %(message)s")
 
-    from dany.engine.runtime.stream import StreamEngine
+    from dany.engine.runtime.stream import StreamEngine, guidance_text
     from dany.live.osc_in import OscReceiver
     from dany.live.osc_out import PartnerSender
     from dany.live.recorder import Recorder
@@ -516,6 +516,7 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"live: listening on {bound}, partner to {args.osc_out}{rigs.describe()}, {music}, "
             f"{troupe}lambda {','.join(f'{x:g}' for x in lambdas)}, {controls.steps} steps, "
+            f"{guidance_text(session.engine.model, controls)}, "
             f"{'each unit made a unit ahead (forecast)' if args.forecast else 'lagged (--no-forecast)'}",
             file=sys.stderr,
             flush=True,
