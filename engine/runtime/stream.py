@@ -632,7 +632,7 @@ class StreamEngine:
         equal the unconditional and the lead ones.
         """
         p, music = len(w.aligned), w.music
-        if self._one_pass(ctl):  # the distilled DMTD: both conditions, guidance composed in one row
+        if one_pass(self.model, ctl):  # the distilled DMTD: both conditions, guidance composed in one row
             memory = self._memory(w, [VARIANTS["lm"]], self.model.guided)
             return lambda x_t, t: self.kernels.dmtd(x_t, t, memory, guided=True)
         if not ctl.guidance:  # one variant: whatever conditions there are, kept
@@ -670,15 +670,12 @@ class StreamEngine:
 
         return denoise
 
-    def _one_pass(self, ctl: Controls) -> bool:
-        return one_pass(self.model, ctl)
-
     def _memory(self, w: Window, variants: list[tuple[bool, bool]], dmtd=None) -> Memory:
         """Every block's cross-attention keys and values of each row's conditions under each variant
         ((keep lead, keep music) pairs), row p * V + variant, for `dmtd` (DMTD's own by default).
         Rows with the same aligned units (a partner's drafts; partners in the same lambda phase)
         share their conditions: each distinct one is made once, then given to its rows."""
-        dmtd, v = dmtd or self.model.dmtd, len(variants)
+        dmtd, v = self.model.dmtd if dmtd is None else dmtd, len(variants)
         masks, row_mask = torch.unique(w.aligned, dim=0, return_inverse=True)
         q = len(masks)
         keeps = torch.tensor(variants, device=self.device).repeat(q, 1)  # (Q V, 2)
