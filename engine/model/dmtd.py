@@ -77,8 +77,8 @@ def dmtd_loss(
     return {"lead": on, "partner": off, "total": on + tau * off}
 
 
-# The four condition variants of composed guidance: (keep lead, keep music), in guidance.compose's order.
-GUIDANCE_VARIANTS = ((False, False), (True, False), (False, True), (True, True))
+# The guidance variants: which conditions each keeps (lead, music), named and ordered as in guidance.compose.
+VARIANTS = {"u": (False, False), "l": (True, False), "m": (False, True), "lm": (True, True)}
 
 
 def composed_prediction(
@@ -94,8 +94,8 @@ def composed_prediction(
 ) -> torch.Tensor:
     """DMTD's x0 prediction (B, 2N, C) under composed guidance (paper eq. 8), all four variants in
     one batch; rows with `no_music` (B,) bool hear no music in any variant (as with music None)."""
-    b, v = len(x_t), len(GUIDANCE_VARIANTS)
-    keep = torch.tensor(GUIDANCE_VARIANTS, device=x_t.device).repeat(b, 1)  # (B V, 2), row-major
+    b, v = len(x_t), len(VARIANTS)
+    keep = torch.tensor(list(VARIANTS.values()), device=x_t.device).repeat(b, 1)  # (B V, 2), row-major
     cond = dmtd.conditions(
         lead.repeat_interleave(v, 0),
         aligned.repeat_interleave(v, 0),

@@ -22,6 +22,7 @@ import torch
 
 from dany.engine.model.danymodel import DanyModel
 from dany.engine.model.diffusion import cosine_alphas_cumprod, ddim_timesteps, inpaint, q_sample, sample
+from dany.engine.model.dmtd import VARIANTS
 from dany.engine.model.guidance import compose
 from dany.engine.model.lam import LambdaSchedule
 from dany.engine.model.tokens import from_tokens, history_mask, newest, newest_mask, to_tokens, token_mask
@@ -37,9 +38,6 @@ from dany.engine.runtime.unit import Member, UnitResult
 
 TROUPE_DRAFT_ROWS = 8  # a troupe's drafts per own unit, all partners together (see `draft_count`)
 FORECASTERS = ("repeat", "dpgd")  # how a forecasting engine guesses the lead's next unit
-
-# The guidance variants: which conditions each keeps (lead, music). Named as in guidance.compose.
-VARIANTS = {"u": (False, False), "l": (True, False), "m": (False, True), "lm": (True, True)}
 
 
 def one_pass(model: DanyModel, ctl: Controls) -> bool:

@@ -16,7 +16,7 @@ from dany.engine.model.lam import aligned_units
 from dany.engine.model.tokens import token_mask, unit_count
 from dany.engine.motion.take import Take
 from dany.engine.training.codepool import CodeWindows
-from dany.engine.training.loop import TrainConfig, fit
+from dany.engine.training.loop import LossFn, TrainConfig, fit
 
 # Classifier-free condition dropout (paper fig. 4): none, lead only, music only, both.
 CONDITION_P = (0.1, 0.2, 0.2, 0.5)
@@ -93,6 +93,36 @@ def dmtd_step(model: DanyModel, abar: torch.Tensor):
     return loss
 
 
+def train_part(
+    model: DanyModel,
+    part: str,
+    loss: LossFn,
+    takes: Sequence[Take],
+    train: TrainConfig,
+    checkpoint: Path,
+    *,
+    kind: str,
+    resume: bool = True,
+) -> dict[str, float]:
+    """Train `model`'s `part` ("dpgd", "dmtd", "guided") in place on code windows of `takes` with
+    `loss`, every other part frozen, checkpointing the whole model as `kind`."""
+    for name, p in model.named_parameters():
+        p.requires_grad_(name.startswith(part + "."))
+    model.vqvae.eval()
+    data = CodeWindows(model, takes, model.cfg.window_units)
+    return fit(
+        model,
+        loss,
+        data,
+        train,
+        kind=kind,
+        checkpoint=checkpoint,
+        payload=lambda _m: model.payload(),
+        resume=resume,
+        desc=kind,
+    )
+
+
 def train_stage(
     model: DanyModel,
     stage: str,
@@ -106,19 +136,5 @@ def train_stage(
     if stage not in ("dpgd", "dmtd"):
         raise ValueError(f"unknown stage {stage!r}")
     abar = cosine_alphas_cumprod()
-    for name, p in model.named_parameters():
-        p.requires_grad_(name.startswith(stage + "."))
-    model.vqvae.eval()
-    data = CodeWindows(model, takes, model.cfg.window_units)
     step = dpgd_step(model, abar) if stage == "dpgd" else dmtd_step(model, abar)
-    return fit(
-        model,
-        step,
-        data,
-        train,
-        kind=stage,
-        checkpoint=checkpoint,
-        payload=lambda _m: model.payload(),
-        resume=resume,
-        desc=stage,
-    )
+    return train_part(model, stage, step, takes, train, checkpoint, kind=stage, resume=resume)

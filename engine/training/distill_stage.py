@@ -22,9 +22,8 @@ from dany.engine.model.diffusion import TRAIN_STEPS, cosine_alphas_cumprod, ddim
 from dany.engine.model.dmtd import composed_prediction
 from dany.engine.model.tokens import newest_positions, unit_count
 from dany.engine.motion.take import Take
-from dany.engine.training.codepool import CodeWindows
-from dany.engine.training.diffusion_stage import transfer_window
-from dany.engine.training.loop import TrainConfig, fit
+from dany.engine.training.diffusion_stage import train_part, transfer_window
+from dany.engine.training.loop import TrainConfig
 
 KIND = "distill"
 NO_MUSIC_P = 0.2  # share of windows composed as without music (a stream with no music runs so)
@@ -84,18 +83,5 @@ def train_distill(
     """Train `model.guided` in place against `model.dmtd` (frozen), checkpointing the whole model."""
     if model.guided is None:
         raise ValueError("the model has no guided DMTD to distil (its config's `distilled` is None)")
-    for name, p in model.named_parameters():
-        p.requires_grad_(name.startswith("guided."))
-    data = CodeWindows(model, takes, model.cfg.window_units)
     step = distill_step(model, cosine_alphas_cumprod(), schedule_timesteps(strength))
-    return fit(
-        model,
-        step,
-        data,
-        train,
-        kind=KIND,
-        checkpoint=checkpoint,
-        payload=lambda _m: model.payload(),
-        resume=resume,
-        desc="distill",
-    )
+    return train_part(model, "guided", step, takes, train, checkpoint, kind=KIND, resume=resume)

@@ -90,8 +90,7 @@ def run_stage(
         )
     vq = load_checkpoint(run_dir / "vqvae.pt", VQVAE_KIND)
     load_state(model.vqvae, vq["state"], run_dir / "vqvae.pt")
-    diffusion = stage in DIFFUSION_STAGES
-    takes = data.diffusion_takes(run_dir, progress=_progress) if diffusion else data.train
+    takes = data.diffusion_takes(run_dir, progress=_progress) if stage in DIFFUSION_STAGES else data.train
     fit_statistics(model, takes)
     if stage == "dmtd" and (run_dir / "dpgd.pt").exists():
         load_state(model, load_checkpoint(run_dir / "dpgd.pt", "dpgd")["state"], run_dir / "dpgd.pt")
