@@ -225,15 +225,17 @@ STATUS_FIELDS = (
     "tempo_bpm",
     "forecast",
     "forecast_error_mm",
+    "guidance",
 )
-_STATUS_TAGS = ("ih", "ihTF", "ifd", "ifd", "ih", "s", "ifd", "ihTF", "ifd")  # what each field may be sent as
+# what each field may be sent as
+_STATUS_TAGS = ("ih", "ihTF", "ifd", "ifd", "ih", "s", "ifd", "ihTF", "ifd", "s")
 
 
 def parse_status(dgram: bytes, tags: str, offset: int) -> UnitResult | Rejected:
     """`/engine/status` as a UnitResult of the status fields: unit, aligned, compute ms, lambda,
-    dropped inputs and (from engines that send them) mode, tempo (0: none), forecast and forecast
-    error (0: none). Later arguments,
-    which a newer engine may add, are decoded and ignored."""
+    dropped inputs and (from engines that send them) mode, tempo (0: none), forecast, forecast
+    error (0: none) and guidance. Later arguments, which a newer engine may add, are decoded and
+    ignored."""
     if len(tags) < 5:
         return Rejected("arity", f"{len(tags)} arguments, expected at least 5")
     if any(t not in allowed for t, allowed in zip(tags, _STATUS_TAGS, strict=False)):

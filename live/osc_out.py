@@ -59,7 +59,8 @@ def encode_joints(address: str, frame: int, t: float, joints: np.ndarray) -> byt
 def encode_status(unit: UnitResult) -> bytes:
     """`/engine/status`: unit i, aligned i (0/1), compute ms f, lambda f, dropped inputs i, mode s,
     tempo f (the music's tracked BPM; 0 without music or before a pulse), forecast i (0/1: made a
-    unit ahead), forecast error f (mm, the last forecast lead unit against the real one; 0: none)."""
+    unit ahead), forecast error f (mm, the last forecast lead unit against the real one; 0: none),
+    guidance s (how DMTD is guided: one-pass, variants or none; empty for a unit not computed)."""
     lam = float(unit.lam) if math.isfinite(unit.lam) else 0.0
     builder = OscMessageBuilder(STATUS_ADDRESS)
     builder.add_arg(int(unit.index), OscMessageBuilder.ARG_TYPE_INT)
@@ -73,6 +74,7 @@ def encode_status(unit: UnitResult) -> bytes:
     builder.add_arg(int(bool(unit.forecast)), OscMessageBuilder.ARG_TYPE_INT)
     error = float(unit.forecast_error_mm) if math.isfinite(unit.forecast_error_mm) else 0.0
     builder.add_arg(error, OscMessageBuilder.ARG_TYPE_FLOAT)
+    builder.add_arg(str(unit.guidance), OscMessageBuilder.ARG_TYPE_STRING)
     return builder.build().dgram
 
 

@@ -19,9 +19,9 @@ says so in one line (`dany live` prints it). `recover(path)` does the same on it
 Arrays beside the contract's lead/partner/aligned/fps/joint_names:
   time (T,) lead time of each frame on the sender's clock; frame (T,) model-frame index;
   held (T,) the lead had stopped (or rested) and its last pose was held;
-  unit_index, unit_compute_ms, unit_mode (str), unit_steps, unit_lam, unit_aligned,
-  unit_dropped_inputs (U,); unit_arrival_s, unit_ready_s, unit_due_s (U,) the live timing
-  on the monotonic clock: the lead data completing the unit arrived, the unit was ready,
+  unit_index, unit_compute_ms, unit_mode (str), unit_steps, unit_guidance (str: one-pass,
+  variants, none; empty for a unit not computed), unit_lam, unit_aligned, unit_dropped_inputs
+  (U,); unit_arrival_s, unit_ready_s, unit_due_s (U,) the live timing on the monotonic clock: the lead data completing the unit arrived, the unit was ready,
   its first frame was due (latency of that frame = due - arrival + the unit's span);
   notices (N,) str; stats_json () str, input counters; flush_ms (C,) what each chunk's
   write cost; recording_id () str, the session's id (also in the chunk folder's meta.json).
@@ -226,6 +226,7 @@ def _arrays(units: list[UnitResult], notices: list[str], stats: dict) -> dict[st
         "unit_compute_ms": per_unit([u.compute_ms for u in units], np.float64),
         "unit_mode": per_unit([u.mode for u in units], str),
         "unit_steps": per_unit([u.steps for u in units], np.int64),
+        "unit_guidance": per_unit([u.guidance for u in units], str),
         "unit_lam": per_unit([u.lam for u in units], np.float64),
         "unit_aligned": per_unit([u.aligned for u in units], bool),
         "unit_dropped_inputs": per_unit([u.dropped_inputs for u in units], np.int64),

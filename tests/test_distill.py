@@ -120,6 +120,7 @@ def test_the_engine_guides_in_one_pass_where_the_student_was_distilled(tiny_mode
     assert student and not teacher
     assert max(student) <= candidates  # one row a draft, not three
     assert any(not r.aligned for r in results)
+    assert {r.guidance for r in results} == {"one-pass"}  # what /engine/status says
 
 
 @pytest.mark.parametrize(
@@ -132,6 +133,7 @@ def test_elsewhere_the_engine_composes_the_variants_as_without_a_student(tiny_mo
     with_student = _dance(model, ctl)
     plain = _dance(_without_student(model), ctl)
     assert not student
+    assert {r.guidance for r in with_student} == {"variants"}
     for a, b in zip(with_student, plain, strict=True):
         assert a.partner_codes == b.partner_codes and np.allclose(a.partner, b.partner)
 

@@ -369,9 +369,9 @@ def test_paced_sender_sends_one_datagram_per_frame_in_order():
             assert [m.params[1] for m in joints_msgs] == [100.0 + f / fps for f in range(24)]
             assert all(len(m.params) == 74 for m in joints_msgs)
             assert [m.params[:2] + m.params[4:] for m in status_msgs] == [
-                [0, 1, 0, "normal", 0.0, 0, 0.0],  # tempo 0: no music; lagged, no forecast error
-                [1, 0, 1, "normal", 0.0, 0, 0.0],
-                [2, 1, 2, "normal", 0.0, 0, 0.0],
+                [0, 1, 0, "normal", 0.0, 0, 0.0, ""],  # tempo 0: no music; lagged, no forecast error
+                [1, 0, 1, "normal", 0.0, 0, 0.0, ""],  # guidance "": units made by hand, not an engine
+                [2, 1, 2, "normal", 0.0, 0, 0.0, ""],
             ]
     assert sender.sent_frames - sender.bridged_frames == 24 and sender.dropped_units == 0
     assert sender.late_frames == 0
@@ -457,12 +457,13 @@ def test_status_message_layout():
         tempo_bpm=118.5,
         forecast=True,
         forecast_error_mm=42.5,
+        guidance="one-pass",
     )
     msg = OscMessage(encode_status(unit))
     assert msg.address == "/engine/status"
-    assert msg.params == [5, 1, 33.0, 0.25, 2, "fewer_steps", 118.5, 1, 42.5]
+    assert msg.params == [5, 1, 33.0, 0.25, 2, "fewer_steps", 118.5, 1, 42.5, "one-pass"]
     # the type tags are the contract's, and the strict parser reads the unit back
-    assert msg.dgram[16:28] == b",iiffisfif\x00\x00"
+    assert msg.dgram[16:28] == b",iiffisfifs\x00"
     header = read_header(msg.dgram)
     status = parse_status(msg.dgram, header[1], header[2])
     assert (
@@ -475,6 +476,7 @@ def test_status_message_layout():
         status.tempo_bpm,
         status.forecast,
         status.forecast_error_mm,
+        status.guidance,
     ) == (
         5,
         True,
@@ -485,6 +487,7 @@ def test_status_message_layout():
         118.5,
         True,
         42.5,
+        "one-pass",
     )
 
 

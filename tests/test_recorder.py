@@ -33,6 +33,7 @@ def unit(k: int, *, music: bool = True, mode: str = "full") -> UnitResult:
         compute_ms=10.0 + k,
         mode=mode,
         steps=4,
+        guidance="" if mode == "skipped" else "one-pass",
         lam=0.5,
         dropped_inputs=k,
         music=rng.normal(size=(F, 419)).astype(np.float32) if music else None,
@@ -68,6 +69,7 @@ def test_chunks_join_into_the_motion_contract_with_per_frame_and_per_unit_extras
         np.testing.assert_array_equal(f["frame"], np.arange(32))
         np.testing.assert_array_equal(f["unit_compute_ms"], [10.0, 11.0, 12.0, 13.0])
         assert list(f["unit_mode"]) == ["full", "full", "full", "skipped"]
+        assert list(f["unit_guidance"]) == ["one-pass", "one-pass", "one-pass", ""]
         np.testing.assert_array_equal(f["unit_dropped_inputs"], [0, 1, 2, 3])
         assert list(f["notices"]) == ["stopped: frame 32"]
         assert json.loads(str(f["stats_json"])) == {"rejected": {"non_finite": 2}}

@@ -268,5 +268,7 @@ def test_dany_live_takes_a_vmc_performer_and_sends_the_partner_as_one(tiny_model
         cos = np.sum(a * b, -1) / np.linalg.norm(a, axis=-1) / np.maximum(np.linalg.norm(b, axis=-1), 1e-9)
         angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
         assert np.percentile(angle, 99) < 1.0, (JOINT_NAMES[c], np.percentile(angle, 99))
+    # sent with its frame, not held for a later one: the two arrive within a frame period (the
+    # receiving threads' clocks, on a loaded 2-core machine 14 ms apart at the median once)
     gaps = [abs(a - b) for (a, _), (b, _) in zip(vmc_out.got[:n], partner[:n], strict=True)]
-    assert np.median(gaps) < 0.01
+    assert np.median(gaps) < 1 / 30

@@ -46,11 +46,20 @@ def one_pass(model: DanyModel, ctl: Controls) -> bool:
     return ctl.guidance and ctl.distilled and model.distilled_for(ctl.alpha, ctl.chi)
 
 
+def guidance_mode(model: DanyModel, ctl: Controls) -> str:
+    """How DMTD is guided under `ctl`, in a word: "one-pass" (the distilled DMTD), "variants" (DMTD's
+    condition variants composed) or "none"; what `/engine/status` and `dany bench` call it."""
+    if not ctl.guidance:
+        return "none"
+    return "one-pass" if one_pass(model, ctl) else "variants"
+
+
 def guidance_text(model: DanyModel, ctl: Controls) -> str:
     """How DMTD is guided under `ctl`, for the commands' status lines."""
-    if not ctl.guidance:
+    mode = guidance_mode(model, ctl)
+    if mode == "none":
         return "no guidance"
-    if one_pass(model, ctl):
+    if mode == "one-pass":
         return f"guidance in one pass (distilled at alpha {ctl.alpha:g}, chi {ctl.chi:g})"
     return "guidance from DMTD's variants"
 
@@ -440,6 +449,7 @@ class StreamEngine:
             mode=mode,  # "full", or "fewer-steps" after a missed deadline
             lam=first.lam,
             steps=steps,
+            guidance=guidance_mode(self.model, ctl),
             partner=first.partner,
             partner_codes=first.partner_codes,
             lead_codes=(int(lead_idx[0]), int(lead_idx[1])),

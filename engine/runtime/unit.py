@@ -40,6 +40,7 @@ class UnitResult:
     mode: str = "full"  # full | fewer-steps (after a missed deadline) | skipped | error (held, not computed)
     lam: float = math.nan  # the lambda in force for the unit
     steps: int = 0  # DMTD steps actually run (0: not computed)
+    guidance: str = ""  # how DMTD was guided: "one-pass", "variants", "none" ("": not computed or not said)
     dropped_inputs: int = 0  # input messages lost so far (live)
     partner: np.ndarray | None = None  # (f, 24, 3) float32 world joints
     lead: np.ndarray | None = None  # (f, 24, 3) float32, the lead at the model rate (live)
