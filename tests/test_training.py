@@ -63,3 +63,34 @@ def test_pipeline_writes_resumable_checkpoints(tmp_path, tiny_data):
     more = tiny_pipeline(steps=5)
     run_stage("vqvae", tiny_data, more, tmp_path, resume=True)
     assert torch.load(tmp_path / "vqvae.pt", weights_only=True)["train"]["step"] == 5
+
+
+def test_a_stage_trains_on_top_of_a_model_file(tmp_path, tiny_model_path, capsys):
+    """`dany train distill --from MODEL.pt`: the VQ-VAE, DPGD, DMTD and their statistics are the
+    file's, bit for bit; only the one-pass student is trained again. A second start into the same
+    run folder is refused in one line, before any work."""
+    import shutil
+
+    from conftest import CMU
+
+    from dany.live.cli import main
+
+    data = tmp_path / "takes"
+    data.mkdir()
+    for name in ("take_10", "take_12"):
+        shutil.copy(CMU / f"{name}.npz", data / f"{name}.npz")
+    run = tmp_path / "run"
+    argv = ["train", "distill", "--from", str(tiny_model_path), "--run-dir", str(run), "--data", str(data)]
+    argv += ["--music", str(tmp_path / "no-music"), "--steps", "3", "--batch-size", "4"]
+    assert main(argv) == 0
+    assert "from " in capsys.readouterr().out
+    source, made = DanyModel.load(tiny_model_path), DanyModel.load(run / "model.pt")
+    assert made.cfg == source.cfg
+    kept = {k: v for k, v in source.state_dict().items() if not k.startswith("guided.")}
+    assert all(torch.equal(v, made.state_dict()[k]) for k, v in kept.items())
+    student = [k for k in source.state_dict() if k.startswith("guided.")]
+    assert any(not torch.equal(source.state_dict()[k], made.state_dict()[k]) for k in student)
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "vqvae.pt exists" in err and len(err.strip().splitlines()) == 1
+    assert main(["train", "all", "--from", str(tiny_model_path), "--run-dir", str(tmp_path / "r2")]) == 2

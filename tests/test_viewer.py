@@ -404,10 +404,11 @@ def test_osc_status_with_unknown_arguments_is_ignored_gracefully():
         2,
     )
     # a newer engine that says more still shows what this viewer understands
-    newer = osc_message("/engine/status", 4, 1, 3.0, 0.5, 2, "full", 120.0, 1, 35.0, 7, "more")
+    newer = osc_message("/engine/status", 4, 1, 3.0, 0.5, 2, "full", 120.0, 1, 35.0, "one-pass", 7, "more")
     _, newer = parse_view_message(newer)
     assert newer.aligned and newer.mode == "full"
     assert (newer.tempo_bpm, newer.forecast, newer.forecast_error_mm) == (120.0, True, 35.0)
+    assert newer.guidance == "one-pass"
 
 
 def test_osc_source_over_a_real_socket():

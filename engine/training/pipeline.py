@@ -11,7 +11,8 @@ from pathlib import Path
 
 import torch
 
-from dany.engine.checkpoint import load_checkpoint, load_state
+from dany.engine.checkpoint import load_checkpoint, load_state, save_checkpoint
+from dany.engine.config import to_dict
 from dany.engine.model.danymodel import DanyModel, ModelConfig
 from dany.engine.motion.placement import Placement
 from dany.engine.motion.take import Take
@@ -110,6 +111,33 @@ def run_stage(
     if distributed.is_main():
         (run_dir / f"{stage}.seconds").write_text(f"{time.time() - started:.0f}\n")
     return model.eval()
+
+
+def earlier_checkpoints(run_dir: Path, stage: str) -> list[Path]:
+    """The checkpoint files of the stages before `stage` in a run folder."""
+    return [run_dir / f"{s}.pt" for s in STAGES[: STAGES.index(stage)]]
+
+
+def seed_run(model: DanyModel, run_dir: Path, stage: str) -> list[Path]:
+    """Write the checkpoints of the stages before `stage` from a model file's parts, as those stages
+    would have left them, so that `stage` trains on top of them (`dany train STAGE --from MODEL.pt`).
+
+    The one-pass student is left out: a DPGD or DMTD checkpoint holds none. Refuses to write
+    over a checkpoint the run folder already has. Returns the files written."""
+    paths = earlier_checkpoints(run_dir, stage)
+    for path in paths:
+        if path.exists():
+            raise FileExistsError(f"{path} exists: --from starts a new run folder (or use another --run-dir)")
+    plain = DanyModel(dataclasses.replace(model.cfg, distilled=None), model.placement)
+    plain.load_state_dict({k: v for k, v in model.state_dict().items() if not k.startswith("guided.")})
+    for s, path in zip(STAGES[: len(paths)], paths, strict=True):
+        if s == "vqvae":
+            save_checkpoint(
+                path, VQVAE_KIND, {"config": to_dict(model.cfg.vqvae), "state": model.vqvae.state_dict()}
+            )
+        else:
+            save_checkpoint(path, s, plain.payload())
+    return paths
 
 
 def _progress(done: int, total: int) -> None:

@@ -51,14 +51,25 @@ def configure(p: argparse.ArgumentParser) -> None:
         "a missing folder: percussion only)",
     )
     p.add_argument("--fresh", action="store_true", help="start over instead of resuming from checkpoints")
+    p.add_argument(
+        "--from",
+        dest="start_from",
+        type=Path,
+        metavar="MODEL.pt",
+        help="start a new run folder from a model file (the shipped one: engine/models/default.pt): the "
+        "stages before STAGE are the file's, its sizes too, and STAGE trains on top of them",
+    )
 
 
-def _config(args: argparse.Namespace):
+def _config(args: argparse.Namespace, start=None):
     from dany.engine.config import replace
     from dany.engine.model.danymodel import PAPER_CONFIG, ModelConfig
     from dany.engine.training.pipeline import STAGES, PipelineConfig
 
-    model = {"default": ModelConfig, "paper": lambda: PAPER_CONFIG, "tiny": _tiny}[args.size]()
+    if start is not None:  # the model file's sizes, without its student (the pipeline adds it)
+        model = dataclasses.replace(start.cfg, distilled=None)
+    else:
+        model = {"default": ModelConfig, "paper": lambda: PAPER_CONFIG, "tiny": _tiny}[args.size]()
     if args.fps:
         model = dataclasses.replace(model, fps=args.fps)
     cfg = PipelineConfig(model=model)
@@ -77,9 +88,11 @@ def run(args: argparse.Namespace) -> int:
     from dany.engine.training.pipeline import (
         HELD_OUT_CMU,
         STAGES,
+        earlier_checkpoints,
         music_tracks,
         prepare_data,
         run_stage,
+        seed_run,
         vqvae_report,
     )
 
@@ -92,7 +105,25 @@ def run(args: argparse.Namespace) -> int:
     check_positive(args.fps, "--fps")
     if args.out is not None:
         check_out_file(args.out)
-    cfg = _config(args)
+    start = None
+    if args.start_from is not None:
+        from dany.engine.errors import CheckpointError
+        from dany.engine.model.danymodel import DanyModel
+
+        if args.stage in ("all", "vqvae"):
+            raise UserError(
+                f"--from gives the stages before STAGE; {args.stage} has none (name dpgd, dmtd or distill)"
+            )
+        if args.fps:
+            raise UserError("--fps with --from: the model file's frame rate is kept")
+        for path in earlier_checkpoints(args.run_dir, args.stage):
+            if path.exists():
+                raise UserError(f"{path} exists: --from starts a new run folder (or use another --run-dir)")
+        try:
+            start = DanyModel.load(args.start_from)
+        except CheckpointError as exc:
+            raise UserError(str(exc)) from exc
+    cfg = _config(args, start)
     held_out = HELD_OUT_CMU if args.held_out is None else [h for h in args.held_out.split(",") if h]
     data = prepare_data(args.data, cfg.model.fps, held_out, music_tracks(args.music))
     if distributed.is_main():
@@ -100,6 +131,12 @@ def run(args: argparse.Namespace) -> int:
         print(f"{len(data.train)} training takes, held out: {names}")
         print("training music: " + (", ".join(p.name for p in data.tracks) or "percussion only"))
     stages = STAGES if args.stage == "all" else (args.stage,)
+    if start is not None:
+        distributed.setup()  # under torchrun one process writes them, the others wait
+        if distributed.is_main():
+            written = seed_run(start, args.run_dir, args.stage)
+            print(f"from {args.start_from}: " + ", ".join(str(p) for p in written))
+        distributed.barrier()
     for stage in stages:
         model = run_stage(stage, data, cfg, args.run_dir, resume=not args.fresh)
         if stage == "vqvae" and distributed.is_main():
