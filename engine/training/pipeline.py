@@ -114,8 +114,13 @@ def run_stage(
 
 
 def earlier_checkpoints(run_dir: Path, stage: str) -> list[Path]:
-    """The checkpoint files of the stages before `stage` in a run folder."""
-    return [run_dir / f"{s}.pt" for s in STAGES[: STAGES.index(stage)]]
+    """The checkpoint files of the stages before `stage` in a run folder; FileExistsError when the
+    folder has one already (a run folder is started from a model file only once)."""
+    paths = [run_dir / f"{s}.pt" for s in STAGES[: STAGES.index(stage)]]
+    for path in paths:
+        if path.exists():
+            raise FileExistsError(f"{path} exists: --from starts a new run folder (or use another --run-dir)")
+    return paths
 
 
 def seed_run(model: DanyModel, run_dir: Path, stage: str) -> list[Path]:
@@ -125,9 +130,6 @@ def seed_run(model: DanyModel, run_dir: Path, stage: str) -> list[Path]:
     The one-pass student is left out: a DPGD or DMTD checkpoint holds none. Refuses to write
     over a checkpoint the run folder already has. Returns the files written."""
     paths = earlier_checkpoints(run_dir, stage)
-    for path in paths:
-        if path.exists():
-            raise FileExistsError(f"{path} exists: --from starts a new run folder (or use another --run-dir)")
     plain = DanyModel(dataclasses.replace(model.cfg, distilled=None), model.placement)
     plain.load_state_dict({k: v for k, v in model.state_dict().items() if not k.startswith("guided.")})
     for s, path in zip(STAGES[: len(paths)], paths, strict=True):

@@ -116,12 +116,10 @@ def run(args: argparse.Namespace) -> int:
             )
         if args.fps:
             raise UserError("--fps with --from: the model file's frame rate is kept")
-        for path in earlier_checkpoints(args.run_dir, args.stage):
-            if path.exists():
-                raise UserError(f"{path} exists: --from starts a new run folder (or use another --run-dir)")
         try:
+            earlier_checkpoints(args.run_dir, args.stage)  # all of them still to write
             start = DanyModel.load(args.start_from)
-        except CheckpointError as exc:
+        except (FileExistsError, CheckpointError) as exc:
             raise UserError(str(exc)) from exc
     cfg = _config(args, start)
     held_out = HELD_OUT_CMU if args.held_out is None else [h for h in args.held_out.split(",") if h]
