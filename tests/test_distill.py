@@ -88,12 +88,6 @@ def test_the_schedule_timesteps_are_the_engines():
     assert 999 in visited and all(0 <= v < 1000 for v in visited)
 
 
-def _without_student(model: DanyModel) -> DanyModel:
-    plain = DanyModel(dataclasses.replace(model.cfg, distilled=None), model.placement)
-    plain.load_state_dict({k: v for k, v in model.state_dict().items() if not k.startswith("guided.")})
-    return plain.eval()
-
-
 def _dance(model, controls, units=8):
     f = TINY_MODEL.unit_frames
     lead = read_npz(CMU / "take_10.npz").lead[: units * f]
@@ -131,7 +125,7 @@ def test_elsewhere_the_engine_composes_the_variants_as_without_a_student(tiny_mo
     student = _rows(model.guided.net)
     ctl = Controls(lam=0.5, candidates=1, **changes)
     with_student = _dance(model, ctl)
-    plain = _dance(_without_student(model), ctl)
+    plain = _dance(model.without_student(), ctl)
     assert not student
     assert {r.guidance for r in with_student} == {"variants"}
     for a, b in zip(with_student, plain, strict=True):
@@ -158,7 +152,7 @@ def test_a_model_file_keeps_its_student(tmp_path, tiny_model):
     for a, b in zip(loaded.guided.parameters(), tiny_model.guided.parameters(), strict=True):
         assert torch.equal(a, b)
     plain = tmp_path / "plain.pt"
-    _without_student(tiny_model).save(plain)
+    tiny_model.without_student().save(plain)
     assert DanyModel.load(plain).guided is None and not DanyModel.load(plain).distilled_for(*DISTILLED)
 
 

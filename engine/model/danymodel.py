@@ -100,6 +100,12 @@ class DanyModel(nn.Module):
         """Whether `guided` composes guidance at this alpha and chi (the ones it was distilled at)."""
         return self.guided is not None and (float(alpha), float(chi)) == tuple(map(float, self.cfg.distilled))
 
+    def without_student(self) -> DanyModel:
+        """A copy of this model without its distilled DMTD (`guided`): what a model trained to DMTD holds."""
+        plain = DanyModel(dataclasses.replace(self.cfg, distilled=None), self.placement)
+        plain.load_state_dict({k: v for k, v in self.state_dict().items() if not k.startswith("guided.")})
+        return plain.eval()
+
     @property
     def device(self) -> torch.device:
         """Where the weights are: every tensor the model is given must be there too."""

@@ -12,7 +12,6 @@ from pathlib import Path
 import torch
 
 from dany.engine.checkpoint import load_checkpoint, load_state, save_checkpoint
-from dany.engine.config import to_dict
 from dany.engine.model.danymodel import DanyModel, ModelConfig
 from dany.engine.motion.placement import Placement
 from dany.engine.motion.take import Take
@@ -27,6 +26,7 @@ from dany.engine.training.loop import TrainConfig
 from dany.engine.training.variants import training_variants
 from dany.engine.training.vqvae_stage import KIND as VQVAE_KIND
 from dany.engine.training.vqvae_stage import ReconReport, reconstruction_report, train_vqvae
+from dany.engine.training.vqvae_stage import payload as vqvae_payload
 
 STAGES = ("vqvae", "dpgd", "dmtd", "distill")
 DIFFUSION_STAGES = ("dpgd", "dmtd", "distill")  # trained on the training variants
@@ -113,9 +113,9 @@ def run_stage(
     return model.eval()
 
 
-def earlier_checkpoints(run_dir: Path, stage: str) -> list[Path]:
-    """The checkpoint files of the stages before `stage` in a run folder; FileExistsError when the
-    folder has one already (a run folder is started from a model file only once)."""
+def checkpoints_to_seed(run_dir: Path, stage: str) -> list[Path]:
+    """The checkpoint files `seed_run` writes for `stage` (the stages before it); FileExistsError
+    when the folder has one already (a run folder is started from a model file only once)."""
     paths = [run_dir / f"{s}.pt" for s in STAGES[: STAGES.index(stage)]]
     for path in paths:
         if path.exists():
@@ -129,14 +129,11 @@ def seed_run(model: DanyModel, run_dir: Path, stage: str) -> list[Path]:
 
     The one-pass student is left out: a DPGD or DMTD checkpoint holds none. Refuses to write
     over a checkpoint the run folder already has. Returns the files written."""
-    paths = earlier_checkpoints(run_dir, stage)
-    plain = DanyModel(dataclasses.replace(model.cfg, distilled=None), model.placement)
-    plain.load_state_dict({k: v for k, v in model.state_dict().items() if not k.startswith("guided.")})
+    paths = checkpoints_to_seed(run_dir, stage)
+    plain = model.without_student()
     for s, path in zip(STAGES[: len(paths)], paths, strict=True):
         if s == "vqvae":
-            save_checkpoint(
-                path, VQVAE_KIND, {"config": to_dict(model.cfg.vqvae), "state": model.vqvae.state_dict()}
-            )
+            save_checkpoint(path, VQVAE_KIND, vqvae_payload(model.vqvae))
         else:
             save_checkpoint(path, s, plain.payload())
     return paths

@@ -26,6 +26,11 @@ def vqvae_loss(model: torch.nn.Module, batch: dict[str, torch.Tensor], gen: torc
     return losses
 
 
+def payload(model: PoseVQVAE) -> dict:
+    """What a VQ-VAE checkpoint holds: its config and weights."""
+    return {"config": to_dict(model.cfg), "state": model.state_dict()}
+
+
 def train_vqvae(
     takes: Sequence[Take],
     cfg: VQVAEConfig,
@@ -45,7 +50,7 @@ def train_vqvae(
         train,
         kind=KIND,
         checkpoint=checkpoint,
-        payload=lambda m: {"config": to_dict(cfg), "state": m.state_dict()},
+        payload=payload,
         resume=resume,
         desc="vqvae",
     )

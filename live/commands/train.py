@@ -88,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
     from dany.engine.training.pipeline import (
         HELD_OUT_CMU,
         STAGES,
-        earlier_checkpoints,
+        checkpoints_to_seed,
         music_tracks,
         prepare_data,
         run_stage,
@@ -117,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
         if args.fps:
             raise UserError("--fps with --from: the model file's frame rate is kept")
         try:
-            earlier_checkpoints(args.run_dir, args.stage)  # all of them still to write
+            checkpoints_to_seed(args.run_dir, args.stage)  # none of them there yet
             start = DanyModel.load(args.start_from)
         except (FileExistsError, CheckpointError) as exc:
             raise UserError(str(exc)) from exc
