@@ -94,3 +94,23 @@ def test_attention_is_pytorchs_attention_written_out():
     torch.manual_seed(1)
     dropped = attend(q, k, v, dropout=0.5)
     assert not torch.allclose(dropped, attend(q, k, v))
+
+
+def test_a_long_lead_is_generated_with_graphs(model, take, monkeypatch):
+    """`generate` traces the model calls for a lead of TRACE_FROM_S seconds or more, not for a shorter one."""
+    from dany.engine.runtime import offline
+
+    made = []
+
+    class Recording(StreamEngine):
+        def __init__(self, *args, traced=False, **kw):
+            made.append(traced)
+            super().__init__(*args, traced=traced, **kw)
+
+    monkeypatch.setattr(offline, "StreamEngine", Recording)
+    monkeypatch.setattr(offline, "TRACE_FROM_S", len(take) / model.cfg.fps)
+    long, _, _ = offline.generate(model, take.lead, take.music, Controls(lam=0.5), seed=2)
+    eager, _, _ = offline.generate(model, take.lead, take.music, Controls(lam=0.5), seed=2, traced=False)
+    offline.generate(model, take.lead[:-1], take.music[:-1], Controls(lam=0.5), seed=2)
+    assert made == [True, False, False]
+    np.testing.assert_allclose(long, eager, atol=1e-4)

@@ -12,6 +12,11 @@ from dany.engine.music.layout import BEAT
 from dany.engine.runtime.controls import Controls
 from dany.engine.runtime.stream import StreamEngine, UnitResult
 
+# Leads this long or longer are generated with the model calls traced (runtime/kernels.py): making
+# the graphs costs about 2 s, and on 151 s of lead they took 5-24 % less time than eager ones, the
+# partner bit for bit the same (docs/design.md, Speed); on a 15 s take they cost 2.5x.
+TRACE_FROM_S = 120.0
+
 
 @dataclass
 class Troupe:
@@ -31,7 +36,7 @@ def generate(
     seed: int = 0,
     device: str = "cpu",
     forecast: bool = False,
-    traced: bool = False,
+    traced: bool | None = None,
     partners: int = 1,
     lambdas: Sequence[float] | None = None,
     seeds: Sequence[int] | None = None,
@@ -41,7 +46,10 @@ def generate(
     """Partner (T, 24, 3) and per-frame aligned flags (T,) for a lead at the model frame rate.
 
     With `partners` > 1 the others are in each result's `troupe` (`troupe_of` gathers them).
+    `traced`: the model calls as graphs; by default for a lead of TRACE_FROM_S seconds or more.
     """
+    if traced is None:
+        traced = len(lead) >= TRACE_FROM_S * model.cfg.fps
     engine = StreamEngine(
         model,
         controls,
