@@ -102,9 +102,10 @@ def tiny_pipeline(steps: int = 20) -> PipelineConfig:
     return PipelineConfig(model=TINY_MODEL, vqvae=train, dpgd=train, dmtd=train, distill=train)
 
 
-@pytest.fixture(scope="session", autouse=True)
+@pytest.fixture(autouse=True)
 def _one_thread():
-    # Two cores shared with other work: one torch thread avoids OpenMP spin contention.
+    # Two cores shared with other work: one torch thread avoids OpenMP spin contention. Before every
+    # test, since a command run in-process sets its own (`dany evaluate`: every core).
     torch.set_num_threads(1)
 
 

@@ -74,7 +74,7 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="first noise seed (default 0)")
     add_forecast_option(p, "DanY makes each unit a unit ahead from a guess of the lead, as `dany live`")
     p.add_argument("--out", type=Path, required=True, help="output folder: metrics.json, report.md, PNGs")
-    add_model_options(p, lam=False)
+    add_model_options(p, lam=False, batched=True)
 
 
 def _floats(text: str, what: str) -> tuple[float, ...]:

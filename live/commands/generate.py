@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 from dany.engine.errors import UserError
 from dany.engine.runtime.controls import KNOB, KNOBS, MAX_PARTNERS, Controls
 from dany.live.commands.common import check_at_least, check_out_file, check_seed, warn
 
+EVERY_CORE = os.cpu_count() or 1  # `dany evaluate`'s threads: its partners are batched, wide enough to share
 
-def add_model_options(p: argparse.ArgumentParser, *, lam: bool = True) -> None:
-    """Options shared by the commands that run the model (lam=False: the command sets lambda)."""
+
+def add_model_options(p: argparse.ArgumentParser, *, lam: bool = True, batched: bool = False) -> None:
+    """Options shared by the commands that run the model (lam=False: the command sets lambda;
+    batched: it runs many partners in one pass, so its model calls use every core by default)."""
     p.add_argument("--checkpoint", type=Path, help="model file (default: the shipped default model)")
     for knob in KNOBS:
         if knob.field == "lam" and not lam:
@@ -47,7 +51,15 @@ def add_model_options(p: argparse.ArgumentParser, *, lam: bool = True) -> None:
         action="store_true",
         help="let DMTD refine aligned units too, as the paper (default: they keep the lead's codes exactly)",
     )
-    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1: lowest latency)")
+    if batched:
+        p.add_argument(
+            "--threads",
+            type=int,
+            default=EVERY_CORE,
+            help=f"torch CPU threads (default: every core, {EVERY_CORE} here; its partners are batched)",
+        )
+    else:
+        p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1: lowest latency)")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
 
 
