@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from importlib import metadata
@@ -113,8 +114,6 @@ def test_broken_import_inside_a_subcommand_is_not_hidden(monkeypatch, tmp_path):
 def test_evaluate_batches_on_every_core_and_generate_on_one():
     """`dany evaluate` runs many partners in one pass, so its threads default to the machine's cores;
     `dany generate` keeps one (a single partner's calls are too small to share)."""
-    import os
-
     for command, threads in (("evaluate", os.cpu_count() or 1), ("generate", 1)):
         argv = [command, "--out", "x", "--lead", "x.npz"]
         args, _ = cli.build_parser(argv).parse_known_args(argv)

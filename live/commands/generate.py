@@ -51,15 +51,13 @@ def add_model_options(p: argparse.ArgumentParser, *, lam: bool = True, batched: 
         action="store_true",
         help="let DMTD refine aligned units too, as the paper (default: they keep the lead's codes exactly)",
     )
-    if batched:
-        p.add_argument(
-            "--threads",
-            type=int,
-            default=EVERY_CORE,
-            help=f"torch CPU threads (default: every core, {EVERY_CORE} here; its partners are batched)",
-        )
-    else:
-        p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1: lowest latency)")
+    threads = f"every core, {EVERY_CORE} here; its partners are batched" if batched else "1: lowest latency"
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=EVERY_CORE if batched else 1,
+        help=f"torch CPU threads (default {threads})",
+    )
     p.add_argument("--device", default="cpu", help="cpu or cuda")
 
 
