@@ -33,6 +33,8 @@ from dany.engine.evaluation.metrics import (
     stature,
     torso_distance,
     torso_overlap,
+    touch_down_rate,
+    touch_downs,
 )
 from dany.engine.motion.skeleton import rotate_y
 
@@ -256,6 +258,39 @@ def test_foot_sliding_static_and_skating():
     assert foot_sliding_rate(still) == 0.0
     skate = REST[None] + (np.arange(60) / 60.0)[:, None, None] * np.array([0.0, 0.0, 1.0])  # 1 m/s
     assert foot_sliding_rate(skate) == 1.0
+
+
+def walking(frames: int, fps: float, lift: float, steps_per_s: float) -> np.ndarray:
+    """The rest pose whose feet take turns lifting by `lift` metres, `steps_per_s` steps a second in all."""
+    out = np.repeat(REST[None], frames, axis=0).copy()
+    t = np.arange(frames) / fps
+    for side, (ankle, toe) in enumerate(((7, 10), (8, 11))):
+        phase = 2 * np.pi * (steps_per_s / 2 * t - side / 2)
+        up = lift * np.clip(np.sin(phase), 0.0, None)  # each foot up half its cycle, down the other half
+        out[:, [ankle, toe], 1] += up[:, None]
+    return out
+
+
+def test_a_step_is_a_foot_coming_down_after_it_rose():
+    fps = 30.0
+    steps = walking(300, fps, lift=0.12, steps_per_s=2.0)  # 10 s, a step every half second
+    assert touch_down_rate(steps, fps) == pytest.approx(2.0, abs=0.15)
+    assert np.all(np.diff(touch_downs(steps, fps)) >= 10)  # one step per touch-down, not a flicker
+    shuffle = walking(300, fps, lift=0.05, steps_per_s=2.0)  # the feet never leave the floor's band
+    assert touch_down_rate(shuffle, fps) == 0.0
+    assert touch_down_rate(np.repeat(REST[None], 90, axis=0), fps) == 0.0
+    assert np.isnan(touch_down_rate(np.zeros((0, 24, 3)), fps))
+    # the floor may drift (a capture's floor rising 5 cm over the take): steps still count
+    ramp = steps + (np.arange(300) / 300.0)[:, None, None] * np.array([0.0, 0.05, 0.0])
+    assert touch_down_rate(ramp, fps) == pytest.approx(2.0, abs=0.15)
+
+
+def test_the_cmu_dancers_step_about_twice_a_second():
+    from conftest import cmu_take
+
+    take = cmu_take("take_03", 458)
+    assert 1.5 < touch_down_rate(take.lead, 30.0) < 3.0
+    assert 1.5 < touch_down_rate(take.partner, 30.0) < 3.0
 
 
 def test_aligned_position_error_in_mm():

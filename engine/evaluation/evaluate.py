@@ -78,6 +78,7 @@ from dany.engine.evaluation.metrics import (
     motion_features,
     seam_ratios,
     torso_overlap,
+    touch_down_rate,
 )
 from dany.engine.evaluation.metrics.beats import BAILANDO_FPS, BAILANDO_SIGMA, BAILANDO_SMOOTH
 from dany.engine.evaluation.metrics.couple import torso_distance
@@ -118,6 +119,7 @@ METRICS = (
     "div_cd",
     "bed_s",
     "foot_sliding",
+    "steps_per_s",
     "aligned_error_mm",
     "seam_ratio",
     "last_frame_ratio",
@@ -361,6 +363,7 @@ class Scorer:
             "seam_ratio": _nanmean([s for s, _ in seams]),
             "last_frame_ratio": _nanmean([last for _, last in seams]),
             "accel_p99": _nanmean([acceleration_p99(g, self.fps) for g in gens]),
+            "steps_per_s": _nanmean([touch_down_rate(g, self.fps) for g in gens]),
             "jump_p999_m": _nanmean([frame_jump_p999(g) for g in gens]),
             "torso_overlap": _nanmean([share for share, _ in overlaps]),
             "min_gap_m": min(gaps) if gaps else math.nan,

@@ -32,6 +32,7 @@ PARTNER_COLUMNS = (
     ("accel_p99", "Accel p99 (m/s²)"),
     ("jump_p999_m", "Jump p99.9 (m)"),
     ("foot_sliding", "Foot slide"),
+    ("steps_per_s", "Steps/s"),
     ("torso_overlap", "Torso overlap ↓"),
     ("min_gap_m", "Min gap (m)"),
     ("couple_distance", "Distance (statures)"),
@@ -98,7 +99,8 @@ def partner_table(results: dict) -> list[str]:
         f"### Partner quality at lambda = {lam:g}",
         "",
         "Seam ratio: acceleration on a code unit's first frame over its median phase (real dancers ~1.1); "
-        "last-frame ratio: its last frame over the median (~0: a frozen last frame). Torso overlap: share "
+        "last-frame ratio: its last frame over the median (~0: a frozen last frame). Steps/s: a foot "
+        "coming down after it rose 7 cm (a shuffle is no step). Torso overlap: share "
         "of frames with torsos under 0.15 m apart; distance in the lead's statures; facing: median angle "
         "between the partner's heading and the direction to the lead; bearing: median angle between the lead's "
         "heading and the direction to the partner (0: in front of the lead, 90: at its side). Closest to the "

@@ -25,6 +25,8 @@ from dany.engine.evaluation.metrics.duet import (
     fid_cd,
     foot_sliding_rate,
     mfid,
+    touch_down_rate,
+    touch_downs,
 )
 from dany.engine.evaluation.metrics.features import (
     canonical_pose,
@@ -84,5 +86,7 @@ __all__ = [
     "stature",
     "torso_distance",
     "torso_overlap",
+    "touch_down_rate",
+    "touch_downs",
     "zero_start",
 ]
