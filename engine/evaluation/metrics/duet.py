@@ -17,6 +17,7 @@ import numpy as np
 from dany.engine.evaluation.metrics.beats import motion_beats
 from dany.engine.evaluation.metrics.features import canonical_pose, kinetic_features
 from dany.engine.evaluation.metrics.fid import FeatureStats, frechet_distance, mean_pairwise_distance
+from dany.engine.motion.footlock import CONTACT_HEIGHT_M, FLOOR_WINDOW_S
 from dany.engine.motion.skeleton import FEET, PELVIS, heading, root_relative, rotate_y
 
 LEFT_HAND, RIGHT_HAND = 22, 23
@@ -259,9 +260,9 @@ def touch_downs(
     joints: np.ndarray,
     fps: float = 60.0,
     *,
-    contact_height: float = 0.04,
+    contact_height: float = CONTACT_HEIGHT_M,
     lift_height: float = 0.07,
-    floor_s: float = 2.0,
+    floor_s: float = FLOOR_WINDOW_S,
     feet: Sequence[int] = FEET,
 ) -> np.ndarray:
     """Frames (sorted) on which a foot comes down after a step: the dancer's steps.
@@ -269,8 +270,8 @@ def touch_downs(
     A foot is its ankle and toe (``feet`` in pairs: left ankle, right ankle, left toe,
     right toe), its height the lower of the two above the floor: the lowest foot joint
     over the last ``floor_s`` seconds (so a drifting floor or a dancer on the balls of
-    the feet needs no calibration). The foot touches below ``contact_height`` (m; the
-    foot lock's) and has stepped once it rose above ``lift_height`` since it last
+    the feet needs no calibration). The foot touches below ``contact_height`` (m); both
+    are the foot lock's. It has stepped once it rose above ``lift_height`` since it last
     touched: a step is that touch-down. The gap between the two heights keeps a foot
     resting on the floor, or shuffled along it, from counting. The CMU salsa dancers
     make 1.65-2.9 steps a second (leads) and 1.25-2.4 (followers) at 30 fps.
