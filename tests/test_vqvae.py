@@ -14,10 +14,11 @@ from dany.engine.config import ConfigError, from_dict, replace, to_dict
 from dany.engine.errors import CheckpointError
 from dany.engine.model.danymodel import DanyModel, ModelConfig
 from dany.engine.model.denoiser import DenoiserConfig
-from dany.engine.model.vqvae import Codebook, PoseVQVAE, VQVAEConfig
+from dany.engine.model.vqvae import Codebook, PoseVQVAE, VQVAEConfig, reconstruction_losses
 from dany.engine.motion.files import read_npz
 from dany.engine.motion.placement import Placement
 from dany.engine.motion.pose import MODEL_ROWS, to_model
+from dany.engine.motion.skeleton import FEET, PELVIS
 from dany.engine.training.loop import TrainConfig
 from dany.engine.training.vqvae_stage import reconstruction_report, train_vqvae
 
@@ -140,7 +141,7 @@ def test_upper_and_lower_codes_drive_their_own_joints():
 
 def test_overfits_one_real_window(take):
     poses = torch.from_numpy(to_model(take.lead[64:96]))[None]  # one 32-frame window, 4 units
-    model = make_vqvae(seed=0).train()
+    model = make_vqvae(seed=0, cfg=replace(TINY, foot_weight=0.0)).train()  # the paper's loss: capacity
     opt = torch.optim.Adam(model.parameters(), lr=2e-3)
     first = None
     for _ in range(150):
@@ -171,8 +172,21 @@ def test_losses_follow_the_paper_weights(ema_decay):
     # Codes updated by moving averages take no codebook-loss gradient (it stays a reported number).
     codebook = losses["codebook"] if ema_decay == 0 else 0.0
     expected = losses["position"] + losses["velocity"] + losses["acceleration"] + codebook
+    expected = expected + TINY.foot_weight * losses["feet"]
     torch.testing.assert_close(losses["total"], expected + 0.1 * losses["commitment"])
     assert losses["indices"].shape == (2, 4, 2)
+
+
+def test_the_feet_term_weighs_how_high_the_feet_are(take):
+    poses = torch.from_numpy(to_model(take.lead[:16]))[None].float()
+    assert float(reconstruction_losses(poses, poses, TINY)["feet"]) == 0.0
+    low = poses.clone()
+    low[:, :, PELVIS, 1] -= 0.05  # the whole body 5 cm lower: every foot 5 cm nearer the floor
+    assert float(reconstruction_losses(low, poses, TINY)["feet"]) == pytest.approx(0.05, abs=1e-6)
+    shuffled = poses.clone()
+    shuffled[:, 8:, list(FEET), 1] += 0.1  # the feet lift 10 cm half-way: height and its velocity off
+    feet = float(reconstruction_losses(shuffled, poses, TINY)["feet"])
+    assert feet == pytest.approx(0.05 + 0.1 / 15, abs=1e-6)
 
 
 def test_quantisation_passes_gradients_straight_through():

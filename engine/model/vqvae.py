@@ -14,7 +14,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from dany.engine.motion.pose import MODEL_ROWS, ROOT_MOTION
-from dany.engine.motion.skeleton import LOWER_BODY, UPPER_BODY
+from dany.engine.motion.skeleton import FEET, LOWER_BODY, PELVIS, UPPER_BODY
 
 
 @dataclass(frozen=True)
@@ -28,6 +28,9 @@ class VQVAEConfig:
     commitment: float = 0.1  # delta
     velocity_weight: float = 1.0
     acceleration_weight: float = 1.0
+    # L1 on the feet's height above the floor (pelvis height plus the foot joints' height under it)
+    # and on its velocity: the lifts that make a step (docs/design.md, Tempo, "Steps"). 0: off
+    foot_weight: float = 0.0
     dead_code_after: int = 50  # steps without use before a code is re-seeded
     ema_decay: float = 0.99  # codebook update by moving averages; 0: by the codebook loss
 
@@ -337,6 +340,7 @@ class PoseVQVAE(nn.Module):
             losses["position"]
             + self.cfg.velocity_weight * losses["velocity"]
             + self.cfg.acceleration_weight * losses["acceleration"]
+            + self.cfg.foot_weight * losses["feet"]
             + (losses["codebook"] if self.cfg.ema_decay == 0 else 0.0)
             + self.cfg.commitment * losses["commitment"]
         )
@@ -347,10 +351,19 @@ class PoseVQVAE(nn.Module):
 def reconstruction_losses(
     recon: torch.Tensor, target: torch.Tensor, cfg: VQVAEConfig
 ) -> dict[str, torch.Tensor]:
-    """L1 on positions, velocities and accelerations (per frame differences)."""
+    """L1 on positions, velocities and accelerations (per frame differences), and on the feet's
+    height above the floor and its velocity."""
     vel_r, vel_t = recon.diff(dim=1), target.diff(dim=1)
+    feet_r, feet_t = foot_heights(recon), foot_heights(target)
     return {
         "position": F.l1_loss(recon, target),
         "velocity": F.l1_loss(vel_r, vel_t),
         "acceleration": F.l1_loss(vel_r.diff(dim=1), vel_t.diff(dim=1)),
+        "feet": F.l1_loss(feet_r, feet_t) + F.l1_loss(feet_r.diff(dim=1), feet_t.diff(dim=1)),
     }
+
+
+def foot_heights(frames: torch.Tensor) -> torch.Tensor:
+    """The foot joints' heights above the floor (B, T, 4) of model frames (B, T, 25, 3): the pelvis
+    row keeps the pelvis height, the others are relative to it."""
+    return frames[:, :, list(FEET), 1] + frames[:, :, PELVIS : PELVIS + 1, 1]
