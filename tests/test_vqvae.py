@@ -141,7 +141,7 @@ def test_upper_and_lower_codes_drive_their_own_joints():
 
 def test_overfits_one_real_window(take):
     poses = torch.from_numpy(to_model(take.lead[64:96]))[None]  # one 32-frame window, 4 units
-    model = make_vqvae(seed=0, cfg=replace(TINY, foot_weight=0.0)).train()  # the paper's loss: capacity
+    model = make_vqvae(seed=0).train()
     opt = torch.optim.Adam(model.parameters(), lr=2e-3)
     first = None
     for _ in range(150):
@@ -162,17 +162,17 @@ def test_overfits_one_real_window(take):
     assert mpjpe < 0.4 * mean_pose  # better than standing still in the average pose
 
 
-@pytest.mark.parametrize("ema_decay", [0.0, 0.99])
-def test_losses_follow_the_paper_weights(ema_decay):
+@pytest.mark.parametrize(("ema_decay", "foot_weight"), [(0.0, 0.0), (0.99, 0.0), (0.99, 2.0)])
+def test_losses_follow_the_paper_weights(ema_decay, foot_weight):
     torch.manual_seed(0)
-    model = PoseVQVAE(replace(TINY, ema_decay=ema_decay)).train()
+    model = PoseVQVAE(replace(TINY, ema_decay=ema_decay, foot_weight=foot_weight)).train()
     poses = random_poses(2, 32)
     recon, losses = model(poses)
     torch.testing.assert_close(losses["position"], (recon - poses).abs().mean())
     # Codes updated by moving averages take no codebook-loss gradient (it stays a reported number).
     codebook = losses["codebook"] if ema_decay == 0 else 0.0
     expected = losses["position"] + losses["velocity"] + losses["acceleration"] + codebook
-    expected = expected + TINY.foot_weight * losses["feet"]
+    expected = expected + foot_weight * losses["feet"]  # the feet term, off unless asked for
     torch.testing.assert_close(losses["total"], expected + 0.1 * losses["commitment"])
     assert losses["indices"].shape == (2, 4, 2)
 

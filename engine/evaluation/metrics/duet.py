@@ -17,7 +17,7 @@ import numpy as np
 from dany.engine.evaluation.metrics.beats import motion_beats
 from dany.engine.evaluation.metrics.features import canonical_pose, kinetic_features
 from dany.engine.evaluation.metrics.fid import FeatureStats, frechet_distance, mean_pairwise_distance
-from dany.engine.motion.footlock import CONTACT_HEIGHT_M, FLOOR_WINDOW_S
+from dany.engine.motion.footlock import CONTACT_HEIGHT_M, FLOOR_WINDOW_S, FloorLevel
 from dany.engine.motion.skeleton import FEET, PELVIS, heading, root_relative, rotate_y
 
 LEFT_HAND, RIGHT_HAND = 22, 23
@@ -268,34 +268,29 @@ def touch_downs(
     """Frames (sorted) on which a foot comes down after a step: the dancer's steps.
 
     A foot is its ankle and toe (``feet`` in pairs: left ankle, right ankle, left toe,
-    right toe), its height the lower of the two above the floor: the lowest foot joint
-    over the last ``floor_s`` seconds (so a drifting floor or a dancer on the balls of
-    the feet needs no calibration). The foot touches below ``contact_height`` (m); both
-    are the foot lock's. It has stepped once it rose above ``lift_height`` since it last
+    right toe), its height the lower of the two above the floor: the foot lock's
+    `FloorLevel`, the lowest foot joint over the last ``floor_s`` seconds (so a drifting
+    floor or a dancer on the balls of the feet needs no calibration). The foot touches
+    within ``contact_height`` (m) of it, as the foot lock's joints do. It has stepped once it rose above ``lift_height`` since it last
     touched: a step is that touch-down. The gap between the two heights keeps a foot
     resting on the floor, or shuffled along it, from counting. The CMU salsa dancers
     make 1.65-2.9 steps a second (leads) and 1.25-2.4 (followers) at 30 fps.
     """
-    p = np.asarray(joints, dtype=np.float64)[:, list(feet), 1]
-    if len(p) == 0:
-        return np.zeros(0, dtype=np.int64)
-    low = p.min(axis=1)
-    w = max(1, int(round(floor_s * fps)))
-    floor = np.lib.stride_tricks.sliding_window_view(np.concatenate([np.full(w - 1, np.inf), low]), w).min(
-        axis=1
-    )
+    heights = np.asarray(joints, dtype=np.float64)[:, list(feet), 1]
+    level = FloorLevel(fps, contact_height, floor_s)
     half = len(feet) // 2
+    lifted = [False] * half
     out = []
-    for side in range(half):
-        foot = np.minimum(p[:, side], p[:, side + half]) - floor
-        lifted = False
-        for t, h in enumerate(foot):
-            if h > lift_height:
-                lifted = True
-            elif h < contact_height and lifted:
+    for t, frame in enumerate(heights.tolist()):
+        touch = level.touch_below(frame)
+        for side in range(half):
+            foot = min(frame[side], frame[side + half])
+            if foot > touch - contact_height + lift_height:
+                lifted[side] = True
+            elif foot < touch and lifted[side]:
                 out.append(t)
-                lifted = False
-    return np.sort(np.asarray(out, dtype=np.int64))
+                lifted[side] = False
+    return np.asarray(out, dtype=np.int64)
 
 
 def touch_down_rate(joints: np.ndarray, fps: float = 60.0, **kwargs) -> float:
