@@ -141,7 +141,7 @@ def test_upper_and_lower_codes_drive_their_own_joints():
 
 def test_overfits_one_real_window(take):
     poses = torch.from_numpy(to_model(take.lead[64:96]))[None]  # one 32-frame window, 4 units
-    model = make_vqvae(seed=0).train()
+    model = make_vqvae(seed=0, cfg=replace(TINY, foot_weight=0.0)).train()  # the network's capacity
     opt = torch.optim.Adam(model.parameters(), lr=2e-3)
     first = None
     for _ in range(150):

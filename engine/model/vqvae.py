@@ -29,8 +29,9 @@ class VQVAEConfig:
     velocity_weight: float = 1.0
     acceleration_weight: float = 1.0
     # L1 on the feet's height above the floor (pelvis height plus the foot joints' height under it)
-    # and on its velocity: the lifts that make a step (docs/design.md, Tempo, "Steps"). 0: off
-    foot_weight: float = 0.0
+    # and on its velocity: the lifts that make a step (docs/design.md, The VQ-VAE, "A feet term").
+    # 0: off, the paper's loss; 2 since the default model of 2026-12-24
+    foot_weight: float = 2.0
     dead_code_after: int = 50  # steps without use before a code is re-seeded
     ema_decay: float = 0.99  # codebook update by moving averages; 0: by the codebook loss
 
@@ -51,7 +52,9 @@ class VQVAEConfig:
         return self.codebook_size**self.levels
 
 
-PAPER_VQVAE = VQVAEConfig(codebook_size=512, levels=1, code_dim=512, hidden=512, res_blocks=3)
+PAPER_VQVAE = VQVAEConfig(
+    codebook_size=512, levels=1, code_dim=512, hidden=512, res_blocks=3, foot_weight=0.0
+)
 
 
 class TimeConv(nn.Conv1d):
