@@ -79,6 +79,12 @@ RECENT_FRAMES = 16  # world frames a Placer keeps of what it placed (the rhythm 
 # 36.3, 4.53, 0.355 (the real follower: foot sliding 0.315, distance 0.523, bearing 13.8 deg)
 PLANTED_PULL_S = 2.0
 SWING_PULL_S = 0.25
+# The pull's goal lies this many times the pairs' median distance from the lead: the partner's own
+# steps carry it in faster than the pull brings it back, so it settles nearer than its goal.
+# Chosen on training takes (05, 11, 02; 2 seeds; lambda 0.5) with the model of 2026-12-24, x1 /
+# x1.25: couple distance 0.440 / 0.540 statures (the real follower 0.523), FID_k 128.0 / 124.2,
+# FID_g 37.8 / 36.7, FID_cd 4.31 / 3.67, foot sliding 0.328 / 0.346, bearing 32.4 / 28.6 deg
+GOAL_STRETCH = 1.25
 
 
 class HeadingFilter:
@@ -216,7 +222,7 @@ class Placer:
     """Stands decoded partner frames beside the lead, frame by frame and causally.
 
     Position: `FootPlanter` over the partner's own steps, pulled towards a point at
-    the real pairs' median distance from the lead, in a direction halfway between
+    `GOAL_STRETCH` times the real pairs' median distance from the lead, in a direction halfway between
     where the partner is and where the learnt offset would put it (so the partner
     may circle the lead, but drifts back in front of it), never closer than the
     learnt torso gap. Facing: the partner's own turns, pulled towards facing the lead
@@ -260,7 +266,7 @@ class Placer:
     def _goal(self, lead_root: tuple[float, float], offset: tuple[float, float], root) -> tuple[float, float]:
         n = max(1e-6, math.hypot(*offset))
         lx, lz = offset[0] / n, offset[1] / n  # the learnt direction
-        d = self.placement.distance
+        d = self.placement.distance * GOAL_STRETCH
         if root is None:
             return lead_root[0] + d * lx, lead_root[1] + d * lz
         hx, hz = root[0] - lead_root[0], root[1] - lead_root[1]
