@@ -172,7 +172,7 @@ def test_losses_follow_the_paper_weights(ema_decay, foot_weight):
     # Codes updated by moving averages take no codebook-loss gradient (it stays a reported number).
     codebook = losses["codebook"] if ema_decay == 0 else 0.0
     expected = losses["position"] + losses["velocity"] + losses["acceleration"] + codebook
-    expected = expected + foot_weight * losses["feet"]  # the feet term, off unless asked for
+    expected = expected + foot_weight * losses["feet"]  # the feet term at the weight asked for
     torch.testing.assert_close(losses["total"], expected + 0.1 * losses["commitment"])
     assert losses["indices"].shape == (2, 4, 2)
 

@@ -34,7 +34,7 @@ class Placement:
     relative_heading: float = math.pi  # partner heading minus lead heading: face to face
     heading_smoothing_s: float = 0.5  # time constant of the lead heading the offset follows
     min_gap: float = 0.25  # m: the closest the real pairs' torsos come (horizontal); a hard floor
-    distance: float = 0.8  # m: the real pairs' median pelvis distance, which the pull keeps
+    distance: float = 0.8  # m: the real pairs' median pelvis distance (the pull aims GOAL_STRETCH times it)
 
     @classmethod
     def fit(cls, takes: Sequence[Take]) -> Placement:

@@ -283,9 +283,10 @@ def touch_downs(
     out = []
     for t, frame in enumerate(heights.tolist()):
         touch = level.touch_below(frame)
+        floor = touch - contact_height
         for side in range(half):
             foot = min(frame[side], frame[side + half])
-            if foot > touch - contact_height + lift_height:
+            if foot > floor + lift_height:
                 lifted[side] = True
             elif foot < touch and lifted[side]:
                 out.append(t)
