@@ -150,6 +150,7 @@ def test_missing_lead_file_exits_2_with_one_line_and_no_traceback(tmp_path, mode
         ("x.npz", ["--alpha", "inf"], ["alpha must be a finite number, got inf"]),
         ("x.npz", ["--threads", "0"], ["--threads must be at least 1, got 0"]),
         ("x.npz", ["--device", "tpu"], ["unknown device 'tpu'"]),
+        ("x.npz", ["--follow-tempo"], ["--follow-tempo needs --music FILE"]),
     ],
 )
 def test_bad_generate_options_are_one_line_errors(tmp_path, model_file, capsys, out_name, extra, needles):
@@ -272,6 +273,17 @@ def test_a_text_file_named_npz_is_not_a_motion_file(tmp_path, model_file, capsys
     assert main(generate_args(tmp_path, model_file, lead)) == 2
     err = one_line_error(capsys, f"{lead}: not a .npz motion file")
     assert "allow_pickle" not in err
+
+
+def test_generate_follows_the_tempo_of_a_music_file(tmp_path, model_file, capsys):
+    lead = tmp_path / "lead.npz"
+    save_take(lead, Take("lead", standing_lead(150), 30.0))
+    kick = Path(__file__).resolve().parent / "data" / "808kick120bpm.mp3"
+    args = [*generate_args(tmp_path, model_file, lead), "--music", str(kick), "--follow-tempo"]
+    assert main(args) == 0
+    assert "on a clock following the music's tempo (1.00-1.00x)" in capsys.readouterr().out  # a steady loop
+    take = read_npz(tmp_path / "out.npz")
+    assert take.partner.shape == (150, 24, 3) and take.aligned.shape == (150,)
 
 
 def test_generate_creates_one_missing_output_folder(tmp_path, model_file, capsys):

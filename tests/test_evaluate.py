@@ -244,7 +244,14 @@ def test_music_study_scores_the_tracker_over_the_recording_and_a_tempo_step(
     args = ["evaluate", "--checkpoint", str(tiny_model_path), "--data", str(held), "--train-data", str(train)]
     extra = ["--methods", "dany", "--lambdas", "0", "--samples", "1", "--steps", "1", "--dpgd-steps", "1"]
     assert main([*args, *extra, "--music", str(song), "--out", str(out)]) == 0
-    tracker = json.loads((out / "metrics.json").read_text())["music"]["tracker"]
+    study = json.loads((out / "metrics.json").read_text())["music"]
+    tracker = study["tracker"]
+    # the tempo step is danced with the music, without it, and on the model clock that follows it
+    assert [(r["lambda"], r["music"], r["clock"]) for r in study["tempo"]["rows"]] == [
+        (lam, heard, clock)
+        for lam in (0.0, 0.5)
+        for heard, clock in ((True, "room"), (False, "room"), (True, "model"))
+    ]
     assert tracker["seconds"] == pytest.approx(20.0)  # the whole recording, not the takes' 3 s
     assert tracker["f1"] > 0.8  # a steady kick: the streaming beats are librosa's once it has locked
     assert tracker["stepped"]["rate"] == 1.25 and 0.0 <= tracker["stepped"]["f1"] <= 1.0

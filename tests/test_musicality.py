@@ -18,6 +18,7 @@ from dany.engine.evaluation.musicality import (
     stepped_beats,
     tempo_stepped,
 )
+from dany.engine.motion.skeleton import FEET
 from dany.engine.motion.take import Take
 from dany.engine.motion.timewarp import time_warp, warp_take
 from dany.engine.music.beatgrid import BeatGrid, render_percussion
@@ -63,14 +64,46 @@ def test_motion_on_the_beat_beats_the_shifted_null_and_motion_off_it_does_not():
     assert len(NULL_SHIFTS) == 3
 
 
+def stepping(step_frames: np.ndarray, n: int, lift: float = 0.12) -> np.ndarray:
+    """A dancer (T,24,3) stepping with each foot in turn: a foot rises `lift` m and comes down on each frame."""
+    joints = np.zeros((n, 24, 3))
+    joints[:, :, 1] = 0.5
+    joints[:, list(FEET), 1] = 0.02
+    last = 0
+    for i, s in enumerate(np.asarray(step_frames, int)):
+        side = i % 2  # FEET: left ankle, right ankle, left toe, right toe
+        t = np.arange(last, s + 1)
+        bump = lift * np.sin(np.pi * (t - last) / max(1, s - last))
+        for j in (FEET[side], FEET[side + 2]):
+            joints[t, j, 1] = 0.02 + bump
+        last = s
+    return joints
+
+
 def test_step_rate_and_follow_time_see_a_change_of_pace():
-    beats = np.concatenate([np.arange(10, 450, 15), np.arange(450, 900, 10)])  # 2 -> 3 beats/s at 15 s
-    rate = step_rate(bouncing(beats, 900), FPS)
+    steps = np.concatenate([np.arange(10, 450, 15), np.arange(450, 900, 10)])  # 2 -> 3 steps/s at 15 s
+    rate = step_rate(stepping(steps, 900), FPS)
     res = follow_time(rate, FPS, change_s=15.0)
     assert res["before"] == pytest.approx(2.0, abs=0.3) and res["after"] == pytest.approx(3.0, abs=0.3)
     assert 0.0 <= res["follow_s"] <= 2.0
-    steady = follow_time(step_rate(bouncing(np.arange(10, 900, 15), 900), FPS), FPS, change_s=15.0)
+    steady = follow_time(step_rate(stepping(np.arange(10, 900, 15), 900), FPS), FPS, change_s=15.0)
     assert np.isnan(steady["follow_s"])
+    # a body that bobs on every beat but keeps its feet down makes no steps
+    assert np.nansum(step_rate(bouncing(steps, 900), FPS)) == 0.0
+
+
+def test_the_seeds_mean_step_rate_times_a_change_of_pace():
+    from dany.engine.evaluation.musicality import tempo_response, there_and_back
+
+    assert there_and_back(np.arange(3)).tolist() == [0, 1, 2, 2, 1, 0, 0, 1, 2]
+    # three seeds stepping at 2 a second, then 2.5 from 20 s on, each a few frames off the others
+    partners = [
+        stepping(np.concatenate([np.arange(5 + k, 600, 15), np.arange(600 + k, 1200, 12)]), 1200)
+        for k in range(3)
+    ]
+    res = tempo_response(partners, FPS, change_s=20.0)
+    assert res["before"] == pytest.approx(2.0, abs=0.1) and res["after"] == pytest.approx(2.5, abs=0.1)
+    assert 0.0 <= res["follow_s"] <= 2.0
 
 
 def test_time_warp_plays_the_same_motion_faster():

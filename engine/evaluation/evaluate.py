@@ -83,14 +83,15 @@ from dany.engine.evaluation.metrics import (
 from dany.engine.evaluation.metrics.beats import BAILANDO_FPS, BAILANDO_SIGMA, BAILANDO_SMOOTH
 from dany.engine.evaluation.metrics.couple import torso_distance
 from dany.engine.evaluation.metrics.smoothness import phase_acceleration
-from dany.engine.evaluation.musicality import NULL_SHIFTS, alignment_row, follow_time, step_rate
+from dany.engine.evaluation.musicality import NULL_SHIFTS, alignment_row, tempo_response
 from dany.engine.model.danymodel import DanyModel
 from dany.engine.model.lam import aligned_units
 from dany.engine.motion.take import Take
-from dany.engine.music.layout import BEAT
+from dany.engine.music.layout import BEAT, SAMPLE_RATE
 from dany.engine.runtime import offline
 from dany.engine.runtime.controls import Controls
 from dany.engine.runtime.stream import StreamEngine
+from dany.engine.runtime.tempo import ModelTime
 
 BASELINES = ("copy_lead", "mirror_lead", "nn_retrieval", "random_walk")
 ABLATIONS = ("no_dmtd", "no_dpgd")
@@ -577,28 +578,39 @@ def tempo_study(
     *,
     device: str = "cpu",
     lambdas: Sequence[float] = (0.0, 0.5),
+    audio: np.ndarray | None = None,
+    beats: np.ndarray | None = None,
 ) -> dict:
     """The partner's step rate before and after a tempo change in `music` (features) at change_s.
 
-    Per lambda, means over seeds of `musicality.follow_time`; the same partner without
-    music beside it, which shows what the lead alone does to the step rate.
+    Per lambda, `musicality.tempo_response` over the seeds; the same partner without music
+    beside it, which shows what the lead alone does to the step rate. With the music's
+    `audio` (SAMPLE_RATE) and `beats` (frames), also the partner on model time
+    (`runtime/tempo.py`, `dany generate --follow-tempo`), whose clock follows the beats.
     """
     cfg = cfg or EvalConfig()
     fps = model.cfg.fps
+    clock = None
+    if audio is not None and beats is not None:
+        clock = ModelTime(len(lead), beats, fps, model.cfg.unit_frames)
+        timed = (clock.lead(lead), clock.music(audio, SAMPLE_RATE))
     rows = []
     for lam in lambdas:
-        for heard in (True, False):
-            per_seed = []
+        for heard, on_clock in ((True, False), (False, False), (True, True)):
+            if on_clock and clock is None:
+                continue
+            partners = []
             for seed in range(cfg.seed, cfg.seed + cfg.samples):
                 engine = StreamEngine(
                     model, replace(cfg.controls, lam=lam), seed=seed, device=device, forecast=cfg.forecast
                 )
-                partner, _ = run_engine(engine, lead, music if heard else None)
-                per_seed.append(follow_time(step_rate(partner, fps), fps, change_s))
-            mean, _ = _summary(per_seed)
-            followed = sum(np.isfinite(r["follow_s"]) for r in per_seed)
-            rows.append({"lambda": lam, "music": heard, **mean, "followed": f"{followed}/{len(per_seed)}"})
-    return {"change_s": change_s, "rows": rows}
+                if on_clock:
+                    partners.append(clock.room(run_engine(engine, *timed)[0]))
+                else:
+                    partners.append(run_engine(engine, lead, music if heard else None)[0])
+            response = tempo_response(partners, fps, change_s)
+            rows.append({"lambda": lam, "music": heard, "clock": "model" if on_clock else "room", **response})
+    return {"change_s": change_s, "seeds": cfg.samples, "rows": rows}
 
 
 def find_run(results: dict, method: str, lam: float) -> dict | None:

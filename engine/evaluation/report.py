@@ -224,27 +224,28 @@ def music_table(results: dict) -> list[str]:
     if tempo:
         lines += [
             "",
-            f"Tempo following on {tempo['take']}: the music {tempo['rate']:g}x faster from "
-            f"{tempo['change_s']:.1f} s on, its beats moved with it. Step rate: motion beats per second over the trailing 2 s; "
-            "before: median over the 4 s before the change, after: from 4 s after it; follow: seconds "
-            "until the rate stays past half-way (seeds that got there).",
+            f"Tempo following on {tempo['take']} danced forwards, backwards and forwards again: the music "
+            f"{tempo['rate']:g}x faster from {tempo['change_s']:.1f} s on, its beats moved with it. Step "
+            f"rate: steps (a foot down after it rose 7 cm) per second over the trailing 2 s, the mean of "
+            f"{tempo['seeds']} seeds; before: its median over up to 12 s before the change, after: "
+            "from 4 s after it; follow: seconds until it stays past half-way. Clock: room, the engine as it "
+            "runs live; model, on a clock that follows the music's beats (`dany generate --follow-tempo`, "
+            "offline only).",
             "",
         ]
         trows = [
             [
                 f"{r['lambda']:g}",
                 "yes" if r["music"] else "no",
+                r["clock"],
                 _fmt(r["before"]),
                 _fmt(r["after"]),
                 _fmt(r["after"] / r["before"] if _number(r["before"]) and r["before"] else None),
                 _fmt(r["follow_s"]),
-                r["followed"],
             ]
             for r in tempo["rows"]
         ]
-        lines += _table(
-            ["lambda", "music", "steps/s before", "after", "ratio", "follow (s)", "followed"], trows
-        )
+        lines += _table(["lambda", "music", "clock", "steps/s before", "after", "ratio", "follow (s)"], trows)
     return lines + [""]
 
 

@@ -6,6 +6,18 @@ import numpy as np
 
 from dany.engine.motion.take import Take
 
+SLOWEST, FASTEST = 0.8, 1.25  # the rates the pairs are danced at in training (variants.TIME_WARPS)
+
+
+def resample_at(frames: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """Frames (T, ...) at fractional frame positions (N,), linearly between neighbours, clamped to the ends."""
+    frames = np.asarray(frames)
+    pos = np.clip(np.asarray(positions, dtype=np.float64), 0.0, len(frames) - 1)
+    i = np.minimum(np.floor(pos).astype(int), len(frames) - 1)
+    j = np.minimum(i + 1, len(frames) - 1)
+    w = (pos - i).reshape((-1,) + (1,) * (frames.ndim - 1))
+    return ((1 - w) * frames[i] + w * frames[j]).astype(frames.dtype, copy=False)
+
 
 def time_warp(frames: np.ndarray, rate: float) -> np.ndarray:
     """Frames (T, ...) played at `rate` (> 1: faster), resampled linearly to the same frame rate."""
@@ -13,11 +25,7 @@ def time_warp(frames: np.ndarray, rate: float) -> np.ndarray:
         raise ValueError(f"rate must be > 0, got {rate}")
     frames = np.asarray(frames)
     n = max(1, int(np.floor((len(frames) - 1) / rate)) + 1)
-    pos = np.arange(n) * rate
-    i = np.minimum(np.floor(pos).astype(int), len(frames) - 1)
-    j = np.minimum(i + 1, len(frames) - 1)
-    w = (pos - i).reshape((-1,) + (1,) * (frames.ndim - 1))
-    return ((1 - w) * frames[i] + w * frames[j]).astype(frames.dtype, copy=False)
+    return resample_at(frames, np.arange(n) * rate)
 
 
 def warp_take(take: Take, rate: float) -> Take:

@@ -8,7 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from dany.engine.model.danymodel import DanyModel
-from dany.engine.music.layout import BEAT
+from dany.engine.music.layout import BEAT, SAMPLE_RATE
+from dany.engine.runtime import tempo
 from dany.engine.runtime.controls import Controls
 from dany.engine.runtime.stream import StreamEngine, UnitResult
 
@@ -63,6 +64,28 @@ def generate(
         together=together,
     )
     return run_engine(engine, lead, music, progress=progress)
+
+
+def generate_in_tempo(
+    model: DanyModel,
+    lead: np.ndarray,
+    audio: np.ndarray,
+    beats: np.ndarray,
+    controls: Controls | None = None,
+    **kwargs,
+) -> tuple[np.ndarray, np.ndarray, list[UnitResult], tempo.ModelTime]:
+    """`generate` on model time (runtime/tempo.py): the partner's pace follows the music's tempo.
+
+    `audio` is the music at SAMPLE_RATE from the lead's first frame, `beats` its beats (room
+    frames at the model rate, e.g. the offline tracker's). The lead and the music go onto the
+    clock, the engine runs there as anywhere, and the partner (T, 24, 3) and its aligned flags
+    (T,) come back on the room's frames; the units' results and the clock are the model time's.
+    """
+    clock = tempo.ModelTime(len(lead), beats, model.cfg.fps, model.cfg.unit_frames)
+    partner, aligned, results = generate(
+        model, clock.lead(lead), clock.music(audio, SAMPLE_RATE), controls, **kwargs
+    )
+    return clock.room(partner), clock.flags(aligned), results, clock
 
 
 def run_engine(

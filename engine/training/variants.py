@@ -20,12 +20,12 @@ import numpy as np
 
 from dany.engine.errors import AudioError
 from dany.engine.motion.take import Take
-from dany.engine.motion.timewarp import warp_take
+from dany.engine.motion.timewarp import FASTEST, SLOWEST, warp_take
 from dany.engine.music.beatgrid import beat_grid, render_percussion
 from dany.engine.music.features import MusicConfig, load_audio, music_features
 from dany.engine.music.fitting import TrackBeats, fit_to_grid
 
-TIME_WARPS = (0.8, 0.9, 1.0, 1.12, 1.25)  # the same dance slower and faster
+TIME_WARPS = (SLOWEST, 0.9, 1.0, 1.12, FASTEST)  # the same dance slower and faster
 OVER_PERCUSSION = (False, True)  # each recording alone, and mixed over the percussion
 
 

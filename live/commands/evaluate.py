@@ -197,15 +197,17 @@ def _music_study(
     study["music"] = str(args.music) if args.music else "the takes' own"
     if args.music is not None and args.tempo_step != 1.0:
         from dany.engine.evaluation.evaluate import tempo_study
-        from dany.engine.evaluation.musicality import stepped_beats, tempo_stepped
+        from dany.engine.evaluation.musicality import stepped_beats, tempo_stepped, there_and_back
 
         take = max(takes, key=len)
-        change = len(take) / fps / 2
+        lead = there_and_back(take.lead)  # long enough for a step rate to settle either side
+        change = len(lead) / fps / 2
         stepped = tempo_stepped(audio, SAMPLE_RATE, change, args.tempo_step)
-        feats = music_features(stepped, MusicConfig(fps=int(round(fps))), n_frames=len(take))
+        feats = music_features(stepped, MusicConfig(fps=int(round(fps))), n_frames=len(lead))
         # the beats moved with the music, not the offline tracker's on the stepped audio
-        feats[:, BEAT] = beat_column(stepped_beats(reference, change * fps, args.tempo_step), len(take))
-        tempo = tempo_study(model, take.lead, feats, change, cfg, device=args.device)
+        moved = stepped_beats(reference, change * fps, args.tempo_step)
+        feats[:, BEAT] = beat_column(moved, len(lead))
+        tempo = tempo_study(model, lead, feats, change, cfg, device=args.device, audio=stepped, beats=moved)
         tempo.update(take=take.name, rate=args.tempo_step)
         study["tempo"] = tempo
     return study

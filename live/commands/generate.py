@@ -147,6 +147,12 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--percussion", action="store_true", help="use a percussion track on the lead's footwork beat"
     )
+    p.add_argument(
+        "--follow-tempo",
+        action="store_true",
+        help="with --music: dance on a clock that follows the music's tempo, so the partner steps faster "
+        "where the music speeds up (offline only: `dany live` keeps its pace)",
+    )
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     p.add_argument(
         "--out", type=Path, required=True, help="output .npz (lead, partner, aligned, fps, joint_names)"
@@ -161,6 +167,8 @@ def run(args: argparse.Namespace) -> int:
     controls = controls_from(args)
     lambdas = lambdas_from(args)
     check_seed(args.seed)
+    if args.follow_tempo and args.music is None:
+        raise UserError("--follow-tempo needs --music FILE: the clock follows that recording's beats")
     if args.out.suffix != ".npz":
         raise UserError(f"{args.out}: the output must be a .npz file")
     check_out_file(args.out)
@@ -186,23 +194,32 @@ def run(args: argparse.Namespace) -> int:
     if args.music or args.percussion:
         take.music = features_for(take, args.music)
     bar = tqdm(total=-(-len(take) // f), desc="generating", unit="unit", leave=False)
-    started = time.perf_counter()
-    partner, aligned, results = generate(
-        model,
-        take.lead,
-        take.music,
-        controls,
+
+    def progress(k: int, n: int) -> None:
+        bar.total = n  # on model time the clock sets how many units there are
+        bar.update(1)
+
+    options = dict(
         seed=args.seed,
         device=args.device,
         forecast=args.forecast,
         partners=args.partners,
         lambdas=lambdas,
-        progress=lambda k, n: bar.update(1),
+        progress=progress,
     )
+    started = time.perf_counter()
+    clock = None
+    if args.follow_tempo:
+        partner, aligned, results, clock = follow_tempo(model, take, args.music, controls, options)
+    else:
+        partner, aligned, results = generate(model, take.lead, take.music, controls, **options)
     bar.close()
     took = time.perf_counter() - started
     take.partner, take.aligned = partner, aligned
-    troupe = troupe_of(results, len(take))
+    if clock is None:
+        troupe = troupe_of(results, len(take))
+    elif (troupe := troupe_of(results, len(clock.positions))) is not None:
+        troupe.partners, troupe.aligned = clock.room(troupe.partners), clock.flags(troupe.aligned)
     extra = {}
     if troupe is not None:
         take.troupe, take.troupe_aligned = troupe.partners, troupe.aligned
@@ -215,9 +232,27 @@ def run(args: argparse.Namespace) -> int:
         errors = [r.forecast_error_mm for r in results if r.forecast_error_mm == r.forecast_error_mm]
         if errors:
             music += f", forecast (lead forecast error {sum(errors) / len(errors):.0f} mm)"
+    if clock is not None:
+        import numpy as np
+
+        rates = 1.0 / np.diff(clock.positions)
+        music += f", on a clock following the music's tempo ({rates.min():.2f}-{rates.max():.2f}x)"
     music += f", {guidance_text(model, controls)}"
     print(
         f"wrote {args.out}: {len(take)} frames ({take.duration:.1f} s) at {take.fps:g} fps, {music}, "
         f"{aligned.mean():.0%} aligned, {took:.2f} s ({take.duration / took:.0f}x real time)"
     )
     return 0
+
+
+def follow_tempo(model, take, music_file: Path, controls: Controls, options: dict):
+    """`generate_in_tempo` for a take and its music file: the clock follows the recording's beats
+    (librosa's offline tracker, as `recording_features` gives the file's beat column)."""
+    from dany.engine.music.features import load_audio
+    from dany.engine.music.layout import SAMPLE_RATE
+    from dany.engine.music.takemusic import offline_beats
+    from dany.engine.runtime.offline import generate_in_tempo
+
+    audio = load_audio(music_file, SAMPLE_RATE)
+    beats = offline_beats(audio, SAMPLE_RATE, model.cfg.fps)
+    return generate_in_tempo(model, take.lead, audio, beats, controls, **options)

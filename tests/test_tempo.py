@@ -1,0 +1,105 @@
+"""Model time: a clock that follows the music's tempo, and the engine run on it offline."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dany.engine.music.beatgrid import render_percussion
+from dany.engine.music.features import MusicConfig, music_features
+from dany.engine.music.layout import BEAT, SAMPLE_RATE
+from dany.engine.music.takemusic import beat_column
+from dany.engine.runtime import tempo
+from dany.engine.runtime.controls import Controls
+from dany.engine.runtime.offline import generate, generate_in_tempo
+
+FPS = 30.0
+UNIT = 8
+
+
+def beats_every(period: float, start: float, end: float) -> np.ndarray:
+    return np.arange(start, end, period)
+
+
+def stepped(before: float, after: float, change: float, end: float) -> np.ndarray:
+    """Beat frames every `before` frames until `change`, every `after` frames from there."""
+    head = beats_every(before, 5.0, change)
+    return np.concatenate([head, head[-1] + after * np.arange(1, int((end - head[-1]) / after) + 1)])
+
+
+def test_a_tempo_ratio_becomes_a_rate_the_pairs_were_trained_at():
+    assert tempo.folded(2.0) == pytest.approx(1.0)
+    assert tempo.folded(0.6) == pytest.approx(1.2)
+    assert tempo.rate_for(1.2) == pytest.approx(1.2)
+    assert tempo.rate_for(2.0) == 1.0  # double time: every other beat
+    assert tempo.rate_for(1.6) == pytest.approx(0.8)  # folded into the range
+    assert tempo.rate_for(1.45) == tempo.FASTEST  # folded it would slow down: held at the fastest
+    assert tempo.rate_for(0.7) == tempo.SLOWEST
+    assert tempo.rate_for(1.04) == 1.0  # within the band
+
+
+def test_a_steady_tempo_leaves_model_time_the_rooms():
+    beats = beats_every(16.0, 3.0, 900.0)
+    positions = tempo.model_clock(900, beats, FPS, UNIT)
+    assert len(positions) % UNIT == 0 and len(positions) >= 900
+    np.testing.assert_array_equal(positions[:900], np.arange(900.0))
+    # a drift within the band (3 % faster) is the same tempo
+    drift = stepped(16.0, 15.5, 450.0, 900.0)
+    np.testing.assert_array_equal(tempo.model_clock(900, drift, FPS, UNIT)[:900], np.arange(900.0))
+    # beats on whole frames (110 BPM: 16.36 frames, gaps of 16 and 17) and a beat missed are steady too
+    rounded = np.round(beats_every(30 * 60 / 110, 3.0, 900.0))
+    rounded = np.delete(rounded, 20)
+    np.testing.assert_array_equal(tempo.model_clock(900, rounded, FPS, UNIT)[:900], np.arange(900.0))
+
+
+def test_the_clock_follows_a_tempo_step_within_two_seconds():
+    change = 450.0
+    beats = stepped(16.0, 12.8, change, 1200.0)  # 1.25x faster from frame 450
+    positions = tempo.model_clock(1200, beats, FPS, UNIT)
+    step = np.diff(positions)
+    room = positions[:-1]
+    assert np.all(step[room < change] == 1.0)  # nothing moves before the change is heard
+    assert np.median(1.0 / step[room > change + 3 * FPS]) == pytest.approx(1.25, abs=1e-3)
+    half_way = room[(room > change) & (1.0 / step > 1.125)][0]
+    assert (half_way - change) / FPS < 2.0
+    # the room's frames map back onto the clock: 1.25 model frames a room frame after the step
+    back = tempo.room_positions(positions, 1200)
+    assert np.diff(back)[-100:] == pytest.approx(1.25, abs=1e-6)
+    # slower: 0.8x, and a tempo past the trained warps is held at them
+    slow = np.diff(tempo.model_clock(1200, stepped(16.0, 20.0, change, 1200.0), FPS, UNIT))
+    assert np.median(1.0 / slow[-200:]) == pytest.approx(0.8, abs=1e-3)
+    fast = np.diff(tempo.model_clock(1200, stepped(16.0, 11.0, change, 1200.0), FPS, UNIT))
+    assert np.median(1.0 / fast[-200:]) == pytest.approx(tempo.FASTEST, abs=1e-3)
+
+
+def test_the_music_is_heard_on_the_clock():
+    change = 300.0
+    beats = stepped(15.0, 12.0, change, 900.0)
+    positions = tempo.model_clock(900, beats, FPS, UNIT)
+    audio = render_percussion(beats / FPS, 900 / FPS, SAMPLE_RATE)
+    heard = tempo.audio_in_model_time(audio, SAMPLE_RATE, FPS, positions)
+    hop = SAMPLE_RATE / FPS
+    assert len(heard) == round(len(positions) * hop)
+    n = int(change * hop) - 2 * int(hop)
+    np.testing.assert_array_equal(heard[:n], audio[:n])  # the same audio before the change
+    model_beats = tempo.beats_in_model_time(beats, positions)
+    gaps = np.diff(model_beats)
+    # after the step the beats come at the piece's pace again on the model clock
+    assert np.median(gaps[-10:]) == pytest.approx(15.0, abs=0.05)
+    assert np.median(gaps[:10]) == pytest.approx(15.0)
+
+
+def test_generating_in_model_time_at_a_steady_tempo_is_generating(tiny_model):
+    n = 160  # 11 beats: the piece's tempo is known from the 9th
+    rng = np.random.default_rng(0)
+    lead = np.cumsum(rng.normal(0, 0.004, (n, 24, 3)), axis=0).astype(np.float32) + np.float32([0, 1, 0])
+    beats = beats_every(15.0, 2.0, n)
+    audio = render_percussion(beats / FPS, n / FPS, SAMPLE_RATE)
+    feats = music_features(audio, MusicConfig(fps=30), n_frames=n)
+    feats[:, BEAT] = beat_column(beats, n)
+    ctl = Controls(lam=0.5)
+    plain, aligned, _ = generate(tiny_model, lead, feats, ctl, seed=3, forecast=True)
+    timed, flags, _, clock = generate_in_tempo(tiny_model, lead, audio, beats, ctl, seed=3, forecast=True)
+    np.testing.assert_array_equal(clock.positions[:n], np.arange(float(n)))
+    np.testing.assert_allclose(timed, plain, atol=1e-5)
+    np.testing.assert_array_equal(flags, aligned)
