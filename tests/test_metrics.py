@@ -399,6 +399,20 @@ def test_acceleration_and_frame_jump_percentiles():
     assert np.isnan(frame_jump_p999(glide[:1])) and np.isnan(acceleration_p99(glide[:2]))
 
 
+def test_pelvis_jolt_sees_a_root_corrected_in_jumps():
+    from dany.engine.evaluation.metrics import pelvis_jolt_p95
+
+    t = np.arange(600)[:, None, None]
+    glide = REST[None] + 0.01 * t * np.array([1.0, 0.0, 0.0])  # 0.3 m/s along x, 30 fps
+    assert pelvis_jolt_p95(glide, 30.0) == pytest.approx(0.0, abs=1e-6)
+    bouncing = glide + 0.05 * np.sin(t / 5.0) * np.array([0.0, 1.0, 0.0])  # up and down: not on the floor
+    assert pelvis_jolt_p95(bouncing, 30.0) == pytest.approx(0.0, abs=1e-6)
+    # the same glide, but the root held still and caught up every 8th frame (as a placement that plants it)
+    held = REST[None] + 0.08 * (t // 8) * np.array([1.0, 0.0, 0.0])
+    assert pelvis_jolt_p95(held, 30.0) == pytest.approx(0.08 * 900)
+    assert np.isnan(pelvis_jolt_p95(glide[:2], 30.0))
+
+
 def test_torso_overlap_and_minimum_gap():
     lead = np.repeat(REST[None], 100, axis=0)
     close = lead + np.array([0.1, 0.0, 0.0])

@@ -78,6 +78,23 @@ def test_planted_feet_slide_no_more_than_the_real_partners(couple):
     assert foot_sliding_rate(world, FPS) <= 1.3 * real
 
 
+def test_the_placed_pelvis_does_not_jolt(couple):
+    """The real follower's own frames placed: planting, the pull and the decoded steps take turns
+    moving the root; without smoothing its pelvis jolt is 2.9x the real one (66.7 against 23.3),
+    smoothed 2.2x (52.4)."""
+    from dany.engine.evaluation.metrics import pelvis_jolt_p95
+    from dany.engine.motion.placement import FootPlanter
+
+    lead, partner = couple
+    frames = to_model(partner, FPS)
+    real = pelvis_jolt_p95(partner, FPS)
+    smoothed = pelvis_jolt_p95(Placer(Placement(), FPS)(frames, lead), FPS)
+    raw = Placer(Placement(), FPS)
+    raw.planter = FootPlanter(FPS, smoothing_s=0.0)
+    jolted = pelvis_jolt_p95(raw(frames, lead), FPS)
+    assert jolted > 2.5 * real and smoothed < 0.85 * jolted
+
+
 def test_the_partner_travels_with_its_own_steps(couple):
     lead, partner = couple
     world = Placer(Placement(), FPS)(to_model(partner, FPS), lead)

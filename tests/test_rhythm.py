@@ -183,7 +183,8 @@ def test_beats_sent_over_osc_replace_the_beat_column_while_they_come():
 @pytest.fixture(scope="module")
 def danced():
     """A held-out CMU lead danced by the shipped model to a 100 BPM click track (beats known) with 1 and
-    4 drafts per unit, 2 seeds (the few-step tiny model's drafts snap to the same codes whatever the noise)."""
+    4 drafts per unit, 6 seeds (the few-step tiny model's drafts snap to the same codes whatever the
+    noise; on 2 seeds the drafts' lift moved between 0.03 and 0.24 with the seeds, on 8 it is 0.23)."""
     model = DanyModel.load()
     take = cmu_take("take_03", 320)
     music = recording_features(clicks(100, 11.0), MusicConfig(fps=FPS), len(take))
@@ -191,7 +192,7 @@ def danced():
     out = {}
     for k in (1, 4):
         out[k] = [
-            generate(model, take.lead, music, Controls(lam=0.0, candidates=k), seed=s)[0] for s in (0, 1)
+            generate(model, take.lead, music, Controls(lam=0.0, candidates=k), seed=s)[0] for s in range(6)
         ]
     return out, beats
 

@@ -30,6 +30,7 @@ PARTNER_COLUMNS = (
     ("seam_ratio", "Seam ratio"),
     ("last_frame_ratio", "Last-frame ratio"),
     ("accel_p99", "Accel p99 (m/s²)"),
+    ("pelvis_jolt", "Pelvis jolt p95 (m/s²)"),
     ("jump_p999_m", "Jump p99.9 (m)"),
     ("foot_sliding", "Foot slide"),
     ("steps_per_s", "Steps/s"),

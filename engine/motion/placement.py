@@ -85,6 +85,19 @@ SWING_PULL_S = 0.25
 # x1.25: couple distance 0.440 / 0.540 statures (the real follower 0.523), FID_k 128.0 / 124.2,
 # FID_g 37.8 / 36.7, FID_cd 4.31 / 3.67, foot sliding 0.328 / 0.346, bearing 32.4 / 28.6 deg
 GOAL_STRETCH = 1.25
+# s: the pelvis's floor velocity is low-passed with this time constant. Planted, the root follows the
+# supporting foot; between supports, the decoded velocity; and the pull changes its gain when a foot
+# lands: the real follower's own frames placed so had a pelvis jolt (horizontal acceleration p95) of
+# 67-85 m/s^2 against its 23-24 (takes 03, 05, 10), 53-66 at 0.02 s, 42-51 at 0.03. Training takes
+# (05, 11, 02; 2 seeds; lambda 0.5), 0 / 0.02 / 0.03 / 0.05 / 0.1 s: FID_k 124.2 / 112.3 / 104.7 /
+# 101.4 / 107.5, FID_g 36.7 / 40.7 / 39.9 / 38.1 / 39.8, BAS 0.344 / 0.354 / 0.355 / 0.315 / 0.301,
+# FID_cd 3.67 / 3.47 / 3.59 / 3.62 / 3.80, foot sliding 0.346 / 0.351 / 0.359 / 0.391 / 0.405,
+# bearing 28.6 / 26.0 / 25.7 / 31.3 / 30.7 deg. 0.02 and 0.03 alike there. Smoothing costs the
+# drafts some of their hold on the beat (tests/test_rhythm.py's click track, 8 seeds, lift over the
+# null with 4 drafts over 1: 0.288 at 0, 0.279 at 0.01, 0.229 at 0.02, 0.238 at 0.03); on Vibe Ace
+# (held out, seeds 3-8, lambda 0.5) the lift over the null was 0.179 at 0, 0.176 at 0.02, 0.118 at
+# 0.03: so 0.02.
+ROOT_SMOOTHING_S = 0.02
 
 
 class HeadingFilter:
@@ -116,7 +129,10 @@ class FootPlanter:
     root follows from the foot); between supports the root travels with the decoded
     velocity. Either way a pull towards the target (the lead's position plus the
     learnt offset) keeps the couple together: slow while planted, faster in the air.
-    A torso closer to the lead's than ``min_gap`` is pushed straight out to it.
+    The root's step from frame to frame is then low-passed over ``smoothing_s``
+    (`ROOT_SMOOTHING_S`; the foot lock pins the feet afterwards), so switching between
+    these does not jolt the pelvis. A torso closer to the lead's than ``min_gap`` is
+    pushed straight out to it.
     """
 
     def __init__(
@@ -127,9 +143,12 @@ class FootPlanter:
         floor_window_s: float = FLOOR_WINDOW_S,
         planted_time_s: float = PLANTED_PULL_S,
         swing_time_s: float = SWING_PULL_S,
+        smoothing_s: float | None = None,
         feet: tuple[int, ...] = FEET,
     ) -> None:
         self.fps = fps
+        smoothing_s = ROOT_SMOOTHING_S if smoothing_s is None else smoothing_s
+        self.smooth_gain = _gain(smoothing_s, fps) if smoothing_s > 0 else 1.0
         self.contact_height, self.floor_window_s = contact_height, floor_window_s
         self.planted_gain = _gain(planted_time_s, fps)
         self.swing_gain = _gain(swing_time_s, fps)
@@ -144,6 +163,7 @@ class FootPlanter:
 
     def reset(self) -> None:
         self.root: np.ndarray | None = None
+        self.velocity: tuple[float, float] | None = None  # the pelvis's smoothed floor step (m a frame)
         self.torso: np.ndarray | None = None  # the torso's floor position (2,) after the last step
         self.support: int | None = None  # index into feet of the planted joint
         self.support_xz: np.ndarray | None = None
@@ -181,6 +201,16 @@ class FootPlanter:
             vx, vz = velocity(pose, self.fps).tolist()
             rx, rz = self.root[0] + c * vx + s * vz, self.root[1] - s * vx + c * vz
             rx, rz = rx + self.swing_gain * (gx - rx), rz + self.swing_gain * (gz - rz)
+        if self.root is not None and self.smooth_gain < 1.0:
+            vx, vz = rx - self.root[0], rz - self.root[1]
+            if self.velocity is not None:
+                k = self.smooth_gain
+                vx, vz = (
+                    self.velocity[0] + k * (vx - self.velocity[0]),
+                    self.velocity[1] + k * (vz - self.velocity[1]),
+                )
+            self.velocity = (vx, vz)
+            rx, rz = self.root[0] + vx, self.root[1] + vz
         bx = sum(p[j][0] for j in TORSO) / len(TORSO)
         bz = sum(p[j][2] for j in TORSO) / len(TORSO)
         torso = (c * bx + s * bz, -s * bx + c * bz)

@@ -46,6 +46,7 @@ from dany.engine.evaluation.metrics.smoothness import (
     acceleration_norms,
     acceleration_p99,
     frame_jump_p999,
+    pelvis_jolt_p95,
     phase_acceleration,
     seam_ratios,
 )
@@ -53,6 +54,7 @@ from dany.engine.evaluation.metrics.smoothness import (
 __all__ = [
     "acceleration_norms",
     "acceleration_p99",
+    "pelvis_jolt_p95",
     "aligned_position_error",
     "beat_align_score",
     "beat_echo_distance",

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from dany.engine.evaluation.metrics.features import frame_acceleration
+from dany.engine.motion.skeleton import PELVIS
 
 
 def acceleration_norms(joints: np.ndarray, fps: float = 60.0) -> np.ndarray:
@@ -57,6 +58,18 @@ def acceleration_p99(joints: np.ndarray, fps: float = 60.0, *, q: float = 99.0) 
     if len(joints) < 3:
         return float("nan")
     return float(np.percentile(acceleration_norms(joints, fps), q))
+
+
+def pelvis_jolt_p95(joints: np.ndarray, fps: float = 60.0, *, q: float = 95.0) -> float:
+    """The ``q`` percentile (m/s^2) of the pelvis's horizontal acceleration over frames; NaN under 3 frames.
+
+    Where a dancer stands is carried by the pelvis: a placement that corrects it in jumps shows
+    here before anywhere else (the CMU followers: 22-27 m/s^2 at 30 fps, the leads 14-25)."""
+    p = np.asarray(joints, np.float64)
+    if len(p) < 3:
+        return float("nan")
+    floor = frame_acceleration(p, fps)[:, PELVIS, [0, 2]]
+    return float(np.percentile(np.linalg.norm(floor, axis=-1), q))
 
 
 def frame_jump_p999(joints: np.ndarray, *, q: float = 99.9) -> float:
