@@ -70,6 +70,10 @@ def test_the_clock_follows_a_tempo_step_within_two_seconds():
     assert np.median(1.0 / slow[-200:]) == pytest.approx(0.8, abs=1e-3)
     fast = np.diff(tempo.model_clock(1200, stepped(16.0, 11.0, change, 1200.0), FPS, UNIT))
     assert np.median(1.0 / fast[-200:]) == pytest.approx(tempo.FASTEST, abs=1e-3)
+    # the music stops at frame 800: a few beats later the clock is the room's again
+    ended = tempo.model_clock(1200, beats[beats < 800], FPS, UNIT)
+    late = np.diff(ended)[ended[:-1] > 800 + tempo.QUIET_BEATS * 12.8 + 1.5 * FPS]  # and eased back
+    assert len(late) and late == pytest.approx(1.0, abs=1e-9)
 
 
 def test_the_music_is_heard_on_the_clock():

@@ -15,7 +15,7 @@ live): the piece's tempo is that of its first `REFERENCE_BEATS` beats, the tempo
 the last `NOW_BEATS` (`interval`: a line through them); their ratio is moved by octaves where that
 lands within the time warps the pairs were trained with (`SLOWEST`..`FASTEST`: a tempo twice
 as fast is stepped on every other beat), else held within them, read as 1 within `BAND`, and
-eased in over `EASE_S`.
+eased in over `EASE_S`; when the beats stop (`QUIET_BEATS`), the clock goes back to 1.
 
 `ModelTime` carries a lead, its music and the partner between the clocks; offline only
 (`offline.generate_in_tempo`, `dany generate --follow-tempo`): live, a unit is 8 of the room's frames, and a
@@ -35,6 +35,7 @@ NOW_BEATS = 6  # the tempo now: that of the last beats
 BAND = 0.06  # a tempo within 6 % of the piece's is the piece's
 EASE_S = 0.5  # the clock's rate moves to a new tempo over about this long
 ARRIVED = 0.002  # a rate this close to the one asked for is it
+QUIET_BEATS = 4  # no beat for this many beat intervals: the music has stopped, the clock goes back to 1
 
 
 def folded(ratio: float) -> float:
@@ -75,18 +76,22 @@ class TempoClock:
         self.rate = 1.0
         self.reference: float | None = None  # the piece's beat interval (frames)
 
-    def target(self, beats: np.ndarray) -> float:
-        """The rate the beats heard so far (sorted frames) ask for: the piece's interval over the newest."""
+    def target(self, beats: np.ndarray, now: float | None = None) -> float:
+        """The rate the beats heard so far (sorted frames) ask for at frame `now`: the piece's interval
+        over the newest; 1 once `QUIET_BEATS` intervals pass with no beat (the music stopped)."""
         beats = np.unique(np.asarray(beats, dtype=np.float64))
         if self.reference is None:
             if len(beats) < REFERENCE_BEATS:
                 return 1.0
             self.reference = interval(beats[:REFERENCE_BEATS])
-        return rate_for(self.reference / interval(beats[-NOW_BEATS:]))
+        newest = interval(beats[-NOW_BEATS:])
+        if now is not None and now - beats[-1] > QUIET_BEATS * newest:
+            return 1.0
+        return rate_for(self.reference / newest)
 
-    def step(self, beats: np.ndarray, span_s: float) -> float:
-        """The rate of a unit lasting about span_s that begins now, after the beats heard (frames)."""
-        target = self.target(beats)
+    def step(self, beats: np.ndarray, span_s: float, now: float | None = None) -> float:
+        """The rate of a unit lasting about span_s that begins at frame `now`, after the beats heard."""
+        target = self.target(beats, now)
         self.rate += (target - self.rate) * min(1.0, span_s / EASE_S)
         if abs(target - self.rate) < ARRIVED:
             self.rate = target  # back at 1, a model frame is a room frame again, exactly
@@ -104,7 +109,7 @@ def model_clock(frames: int, beats: np.ndarray, fps: float, unit: int) -> np.nda
     rates: list[float] = []
     at = 0.0
     while at <= frames - 1:
-        rate = clock.step(beats[beats <= at], unit / fps / clock.rate)
+        rate = clock.step(beats[beats <= at], unit / fps / clock.rate, at)
         starts.append(at)
         rates.append(rate)
         at += unit / rate
