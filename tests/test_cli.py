@@ -284,6 +284,10 @@ def test_generate_follows_the_tempo_of_a_music_file(tmp_path, model_file, capsys
     assert "on a clock following the music's tempo (1.00-1.00x)" in capsys.readouterr().out  # a steady loop
     take = read_npz(tmp_path / "out.npz")
     assert take.partner.shape == (150, 24, 3) and take.aligned.shape == (150,)
+    # a troupe comes back on the room's frames too
+    assert main([*args, "--partners", "2"]) == 0
+    take = read_npz(tmp_path / "out.npz")
+    assert take.troupe.shape == (150, 1, 24, 3) and take.troupe_aligned.shape == (150, 1)
 
 
 def test_generate_creates_one_missing_output_folder(tmp_path, model_file, capsys):
