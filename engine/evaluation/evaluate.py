@@ -593,26 +593,23 @@ def tempo_study(
     """
     cfg = cfg or EvalConfig()
     fps = model.cfg.fps
-    clock = None
+    runs = {(True, "room"): (lead, music), (False, "room"): (lead, None)}  # (heard, clock): the inputs
     if audio is not None and beats is not None:
         clock = ModelTime(len(lead), beats, fps, model.cfg.unit_frames)
-        timed = (clock.lead(lead), clock.music(audio, SAMPLE_RATE))
+        runs[True, "model"] = (clock.lead(lead), clock.music(audio, SAMPLE_RATE))
     rows = []
     for lam in lambdas:
-        for heard, on_clock in ((True, False), (False, False), (True, True)):
-            if on_clock and clock is None:
-                continue
+        for (heard, on), inputs in runs.items():
             partners = []
             for seed in range(cfg.seed, cfg.seed + cfg.samples):
                 engine = StreamEngine(
                     model, replace(cfg.controls, lam=lam), seed=seed, device=device, forecast=cfg.forecast
                 )
-                if on_clock:
-                    partners.append(clock.room(run_engine(engine, *timed)[0]))
-                else:
-                    partners.append(run_engine(engine, lead, music if heard else None)[0])
-            response = tempo_response(partners, fps, change_s)
-            rows.append({"lambda": lam, "music": heard, "clock": "model" if on_clock else "room", **response})
+                partner = run_engine(engine, *inputs)[0]
+                partners.append(clock.room(partner) if on == "model" else partner)
+            rows.append(
+                {"lambda": lam, "music": heard, "clock": on, **tempo_response(partners, fps, change_s)}
+            )
     return {"change_s": change_s, "seeds": cfg.samples, "rows": rows}
 
 

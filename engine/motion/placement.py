@@ -147,8 +147,7 @@ class FootPlanter:
         feet: tuple[int, ...] = FEET,
     ) -> None:
         self.fps = fps
-        smoothing_s = ROOT_SMOOTHING_S if smoothing_s is None else smoothing_s
-        self.smooth_gain = _gain(smoothing_s, fps) if smoothing_s > 0 else 1.0
+        self.smooth_gain = _gain(ROOT_SMOOTHING_S if smoothing_s is None else smoothing_s, fps)  # 0 s: 1, off
         self.contact_height, self.floor_window_s = contact_height, floor_window_s
         self.planted_gain = _gain(planted_time_s, fps)
         self.swing_gain = _gain(swing_time_s, fps)

@@ -13,7 +13,7 @@ def resample_at(frames: np.ndarray, positions: np.ndarray) -> np.ndarray:
     """Frames (T, ...) at fractional frame positions (N,), linearly between neighbours, clamped to the ends."""
     frames = np.asarray(frames)
     pos = np.clip(np.asarray(positions, dtype=np.float64), 0.0, len(frames) - 1)
-    i = np.minimum(np.floor(pos).astype(int), len(frames) - 1)
+    i = np.floor(pos).astype(int)
     j = np.minimum(i + 1, len(frames) - 1)
     w = (pos - i).reshape((-1,) + (1,) * (frames.ndim - 1))
     return ((1 - w) * frames[i] + w * frames[j]).astype(frames.dtype, copy=False)

@@ -42,10 +42,13 @@ def beat_column(beats: np.ndarray, n_frames: int) -> np.ndarray:
     return column
 
 
-def recording_features(audio: np.ndarray, config: MusicConfig, n_frames: int) -> np.ndarray:
-    """(n_frames, 419) features of a whole recording, its beat column from the offline tracker."""
+def recording_features(
+    audio: np.ndarray, config: MusicConfig, n_frames: int, beats: np.ndarray | None = None
+) -> np.ndarray:
+    """(n_frames, 419) features of a whole recording, its beat column from the offline tracker (or
+    its `beats`, frames, where the caller has them already: `offline_beats`)."""
     feats = music_features(audio, config, n_frames=n_frames)
-    feats[:, BEAT] = known_beats(audio, config, n_frames)
+    feats[:, BEAT] = known_beats(audio, config, n_frames) if beats is None else beat_column(beats, n_frames)
     return feats
 
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -129,10 +129,14 @@ def run_engine(
     return partner, aligned, results
 
 
-def troupe_of(results: list[UnitResult], frames: int) -> Troupe | None:
-    """The partners after the first of generated units, over `frames` frames; None for one partner."""
+def troupe_of(results: list[UnitResult], frames: int, clock: tempo.ModelTime | None = None) -> Troupe | None:
+    """The partners after the first of generated units, over `frames` frames; None for one partner.
+    With the `clock` they were made on (`generate_in_tempo`), brought back onto the room's frames."""
     if not results or not results[0].troupe:
         return None
+    if clock is not None:
+        troupe = troupe_of(results, len(clock.positions))
+        return replace(troupe, partners=clock.room(troupe.partners), aligned=clock.flags(troupe.aligned))
     f = len(results[0].partner)
     partners = np.concatenate([np.stack([m.partner for m in r.troupe], axis=1) for r in results])[:frames]
     aligned = np.concatenate([np.repeat([[m.aligned for m in r.troupe]], f, axis=0) for r in results])[

@@ -129,16 +129,6 @@ def room_positions(positions: np.ndarray, frames: int) -> np.ndarray:
     return np.interp(np.arange(frames, dtype=np.float64), ext, np.arange(len(ext), dtype=np.float64))
 
 
-def to_model_time(frames: np.ndarray, positions: np.ndarray) -> np.ndarray:
-    """Room frames (T, ...) on the model clock (M, ...), holding the last where the clock runs past them."""
-    return resample_at(frames, positions)
-
-
-def to_room_time(frames: np.ndarray, positions: np.ndarray, n_room: int) -> np.ndarray:
-    """Model frames (M, ...) back on the room's n_room frames."""
-    return resample_at(frames, room_positions(positions, n_room))
-
-
 def audio_in_model_time(audio: np.ndarray, sample_rate: int, fps: float, positions: np.ndarray) -> np.ndarray:
     """The audio as the models hear it on the clock: model frame m's hop is the room audio of its span
     (positions m to m + 1), played faster or slower (its pitch moves with it, its beats stay sharp)."""
@@ -162,13 +152,19 @@ class ModelTime:
     """A lead's model clock (from its music's beats, room frames) and the moves between the clocks."""
 
     def __init__(self, frames: int, beats: np.ndarray, fps: float, unit: int) -> None:
-        self.frames, self.fps = frames, fps
+        self.fps = fps
         self.beats = np.asarray(beats, dtype=np.float64)
         self.positions = model_clock(frames, self.beats, fps, unit)  # (M,) room positions of model frames
+        self.back = room_positions(self.positions, frames)  # (T,) model positions of the room's frames
+
+    @property
+    def rates(self) -> np.ndarray:
+        """The clock's rate (model frames per room frame) from each model frame to the next (M - 1,)."""
+        return 1.0 / np.diff(self.positions)
 
     def lead(self, lead: np.ndarray) -> np.ndarray:
-        """The lead's room frames (T, ...) on the model clock (M, ...)."""
-        return to_model_time(lead, self.positions)
+        """The lead's room frames (T, ...) on the model clock (M, ...), its last held where the clock runs past it."""
+        return resample_at(lead, self.positions)
 
     def music(self, audio: np.ndarray, sample_rate: int) -> np.ndarray:
         """The music's features (M, 419) as heard on the clock, its beat column the beats moved onto it."""
@@ -183,9 +179,9 @@ class ModelTime:
 
     def room(self, frames: np.ndarray) -> np.ndarray:
         """Model frames (M, ...) back on the room's frames (T, ...)."""
-        return to_room_time(frames, self.positions, self.frames)
+        return resample_at(frames, self.back)
 
     def flags(self, aligned: np.ndarray) -> np.ndarray:
-        """Per-frame flags on the model clock (M,) for the room's frames (T,): the nearest model frame's."""
-        nearest = np.round(room_positions(self.positions, self.frames)).astype(int)
+        """Per-frame flags on the model clock (M, ...) for the room's frames (T, ...): the nearest model frame's."""
+        nearest = np.round(self.back).astype(int)
         return np.asarray(aligned)[nearest.clip(0, len(aligned) - 1)]

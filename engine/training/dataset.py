@@ -14,7 +14,7 @@ from dany.engine.motion.files import find_takes, load_pair
 from dany.engine.motion.pose import to_model
 from dany.engine.motion.skeleton import mirror, rotate_y
 from dany.engine.motion.take import Take
-from dany.engine.motion.timewarp import time_warp
+from dany.engine.motion.timewarp import FASTEST, SLOWEST, time_warp
 
 
 def load_takes(folder: str | Path, fps: float) -> list[Take]:
@@ -43,7 +43,7 @@ class Augment:
     swap_roles: float = 0.5  # probability the follower becomes the lead
     mirror: float = 0.5  # probability of a left/right mirror image of both dancers
     rotate: bool = True  # a uniform rotation of the couple about the vertical axis
-    time_warp: tuple[float, float] = (0.8, 1.25)  # playback rate range, drawn log-uniformly
+    time_warp: tuple[float, float] = (SLOWEST, FASTEST)  # playback rate range, drawn log-uniformly
 
 
 NO_AUGMENT = Augment(swap_roles=0.0, mirror=0.0, rotate=False, time_warp=(1.0, 1.0))

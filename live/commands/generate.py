@@ -177,8 +177,10 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from dany.engine.motion.files import load_take, save_take, stature_notice
-    from dany.engine.music.takemusic import features_for
-    from dany.engine.runtime.offline import generate, troupe_of
+    from dany.engine.music.features import MusicConfig, load_audio
+    from dany.engine.music.layout import SAMPLE_RATE
+    from dany.engine.music.takemusic import features_for, offline_beats, recording_features
+    from dany.engine.runtime.offline import generate, generate_in_tempo, troupe_of
     from dany.engine.runtime.stream import guidance_text
 
     model = load_model(args)
@@ -191,7 +193,12 @@ def run(args: argparse.Namespace) -> int:
         )
     if (notice := stature_notice(take.lead)) is not None:
         warn("generate", f"{args.lead}: {notice}")
-    if args.music or args.percussion:
+    audio = None
+    if args.follow_tempo:  # the clock follows the file's beats, those of its beat column
+        audio = load_audio(args.music, SAMPLE_RATE)
+        beats = offline_beats(audio, SAMPLE_RATE, model.cfg.fps)
+        take.music = recording_features(audio, MusicConfig(fps=int(round(take.fps))), len(take), beats)
+    elif args.music or args.percussion:
         take.music = features_for(take, args.music)
     bar = tqdm(total=-(-len(take) // f), desc="generating", unit="unit", leave=False)
 
@@ -209,17 +216,16 @@ def run(args: argparse.Namespace) -> int:
     )
     started = time.perf_counter()
     clock = None
-    if args.follow_tempo:
-        partner, aligned, results, clock = follow_tempo(model, take, args.music, controls, options)
+    if audio is not None:
+        partner, aligned, results, clock = generate_in_tempo(
+            model, take.lead, audio, beats, controls, **options
+        )
     else:
         partner, aligned, results = generate(model, take.lead, take.music, controls, **options)
     bar.close()
     took = time.perf_counter() - started
     take.partner, take.aligned = partner, aligned
-    if clock is None:
-        troupe = troupe_of(results, len(take))
-    elif (troupe := troupe_of(results, len(clock.positions))) is not None:
-        troupe.partners, troupe.aligned = clock.room(troupe.partners), clock.flags(troupe.aligned)
+    troupe = troupe_of(results, len(take), clock)
     extra = {}
     if troupe is not None:
         take.troupe, take.troupe_aligned = troupe.partners, troupe.aligned
@@ -233,26 +239,12 @@ def run(args: argparse.Namespace) -> int:
         if errors:
             music += f", forecast (lead forecast error {sum(errors) / len(errors):.0f} mm)"
     if clock is not None:
-        import numpy as np
-
-        rates = 1.0 / np.diff(clock.positions)
-        music += f", on a clock following the music's tempo ({rates.min():.2f}-{rates.max():.2f}x)"
+        music += (
+            f", on a clock following the music's tempo ({clock.rates.min():.2f}-{clock.rates.max():.2f}x)"
+        )
     music += f", {guidance_text(model, controls)}"
     print(
         f"wrote {args.out}: {len(take)} frames ({take.duration:.1f} s) at {take.fps:g} fps, {music}, "
         f"{aligned.mean():.0%} aligned, {took:.2f} s ({take.duration / took:.0f}x real time)"
     )
     return 0
-
-
-def follow_tempo(model, take, music_file: Path, controls: Controls, options: dict):
-    """`generate_in_tempo` for a take and its music file: the clock follows the recording's beats
-    (librosa's offline tracker, as `recording_features` gives the file's beat column)."""
-    from dany.engine.music.features import load_audio
-    from dany.engine.music.layout import SAMPLE_RATE
-    from dany.engine.music.takemusic import offline_beats
-    from dany.engine.runtime.offline import generate_in_tempo
-
-    audio = load_audio(music_file, SAMPLE_RATE)
-    beats = offline_beats(audio, SAMPLE_RATE, model.cfg.fps)
-    return generate_in_tempo(model, take.lead, audio, beats, controls, **options)
