@@ -2,7 +2,10 @@
 
 `LeadStream` turns `LeadFrame`s arriving at any rate (24-120 Hz, jittery, with drops)
 into frames at exactly t0 + k / model_fps on the sender's clock, by linear interpolation
-between the two input frames that bracket each model time. Short gaps are bridged by
+between the two input frames that bracket each model time. With a `pace` (`dany live
+--follow-tempo`) the model frames run on the model clock instead: where a unit ends, pace says
+the next unit's rate r, and its frames follow 1 / (r * model_fps) apart (runtime/tempo.py's
+rule, as `model_clock` offline). Short gaps are bridged by
 that interpolation; a longer silence ends the segment ("stopped"), and the next frame
 starts a new one with a new time origin. Segments always end on a unit boundary: the
 last unit is completed by holding the last pose, so the engine can finish it.
@@ -38,6 +41,7 @@ from __future__ import annotations
 import collections
 import heapq
 import itertools
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -70,6 +74,7 @@ class ModelFrame:
     joints: np.ndarray  # (24, 3) float32
     segment: int  # increases after each stop or sender change
     held: bool = False  # the lead had stopped: the last pose, held to complete the unit
+    step: float = 0.0  # seconds from this frame to the next (1 / model_fps unless on a pace)
 
 
 @dataclass(frozen=True)
@@ -92,6 +97,13 @@ class _Segment:
     last: LeadFrame
     last_joints: np.ndarray  # (24, 3) float64
     k: int = 0  # next model frame within the segment
+    rate: float = 1.0  # the model clock's rate (pace) since frame `base_k`, at `base_at` s after t0
+    base_k: int = 0
+    base_at: float = 0.0
+
+    def at(self, fps: float) -> float:
+        """Lead seconds after t0 of model frame k."""
+        return self.base_at + (self.k - self.base_k) / (fps * self.rate)
 
     def counter_rate(self) -> float | None:
         """Frames per second of lead time, as this segment has counted them (None: too soon to say)."""
@@ -125,6 +137,7 @@ class LeadStream:
         reorder_s: float = 0.06,
         reorder_frames: int = 32,
         max_speed: float = MAX_SPEED_M_S,
+        pace: Callable[[float], float] | None = None,
     ) -> None:
         if model_fps <= 0:
             raise ValueError(f"model_fps must be positive, got {model_fps}")
@@ -143,6 +156,8 @@ class LeadStream:
         self.reorder_s = float(reorder_s)
         self.reorder_frames = reorder_frames
         self.max_speed = float(max_speed)
+        self.pace = pace  # lead time where a unit ends -> the next unit's rate (None: always 1)
+        self.rate = 1.0  # the rate pace gave last: a segment after a pause starts at it
         # accepted, stops, sender_changes, time_shifts, and the drop reasons of DROP_KEYS
         self.stats: collections.Counter[str] = collections.Counter()
         self._next_index = 0
@@ -317,8 +332,13 @@ class LeadStream:
         return kind
 
     def _emit(self, seg: _Segment, joints: np.ndarray, out: list[Output], held: bool = False) -> None:
-        t = seg.t0 + seg.k / self.model_fps + seg.shift
-        out.append(ModelFrame(self._next_index, t, joints.astype(np.float32), self._segment, held))
+        t = seg.t0 + seg.at(self.model_fps) + seg.shift
+        if self.pace is not None and (self._next_index + 1) % self.unit_frames == 0:
+            rate = self.rate = float(self.pace(t))  # a unit ends here: the next one's rate
+            if rate != seg.rate:
+                seg.base_at, seg.base_k, seg.rate = seg.at(self.model_fps), seg.k, rate
+        step = 1.0 / (self.model_fps * seg.rate)
+        out.append(ModelFrame(self._next_index, t, joints.astype(np.float32), self._segment, held, step))
         self._last_time = t
         self._next_index += 1
         seg.k += 1
@@ -354,7 +374,9 @@ class LeadStream:
         self._segment += 1
         self._shift = self._time_shift(frame, out)
         joints = frame.joints.astype(np.float64)
-        self._seg = _Segment(t0=frame.time, shift=self._shift, first=frame, last=frame, last_joints=joints)
+        self._seg = _Segment(
+            t0=frame.time, shift=self._shift, first=frame, last=frame, last_joints=joints, rate=self.rate
+        )
         self._steps.clear()
         self._note_clock(self._seg, frame)
         self.stats["accepted"] += 1
@@ -369,8 +391,8 @@ class LeadStream:
         assert seg is not None
         joints = frame.joints.astype(np.float64)
         span = frame.time - seg.last.time
-        while seg.t0 + seg.k / self.model_fps <= frame.time + _EPS:
-            w = min(max((seg.t0 + seg.k / self.model_fps - seg.last.time) / span, 0.0), 1.0)
+        while seg.t0 + seg.at(self.model_fps) <= frame.time + _EPS:
+            w = min(max((seg.t0 + seg.at(self.model_fps) - seg.last.time) / span, 0.0), 1.0)
             self._emit(seg, seg.last_joints + w * (joints - seg.last_joints), out)
         self._steps.append(frame.frame - seg.last.frame)
         seg.last, seg.last_joints = frame, joints
@@ -493,6 +515,7 @@ class LeadUnit:
     joints: np.ndarray  # (f, 24, 3) float32
     held: np.ndarray  # (f,) bool, frames holding the last pose after the lead stopped
     segment: int
+    step_after: float = 0.0  # seconds from its last frame to the next unit's first (its pace's)
 
 
 class UnitAssembler:
@@ -521,4 +544,5 @@ class UnitAssembler:
             joints=np.stack([f.joints for f in fs]),
             held=np.array([f.held for f in fs], dtype=bool),
             segment=fs[0].segment,
+            step_after=fs[-1].step,
         )

@@ -62,9 +62,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from dany.engine.music.features import MusicConfig, StreamingMusicFeatures
-from dany.engine.music.layout import BEAT, SAMPLE_RATE
+from dany.engine.music.layout import BEAT, SAMPLE_RATE, TEMPOGRAM_FRAMES
 from dany.engine.runtime.controls import LIVE_KNOBS
 from dany.engine.runtime.stream import StreamEngine
+from dany.engine.runtime.tempo import RoomFrames, TempoFollower, Varispeed
 from dany.engine.runtime.unit import Member, UnitResult
 from dany.live.idle import IdleFiller
 from dany.live.lead_stream import LeadStream, LeadUnit, ModelFrame, Notice, UnitAssembler
@@ -88,6 +89,12 @@ class MusicAligner:
 
     `beats`: beats heard over OSC (`BeatBox`, arrival times on `clock`), which replace the
     beat column while they come.
+
+    `follow_tempo`: the models hear the music on the model clock (runtime/tempo.py): the audio
+    goes through a `Varispeed` at the rate of the unit in progress, each feature row knows the
+    span of the room's audio it came from, the beats (of whichever source rules the beat column)
+    are heard at their room frames by a `TempoFollower`, and `pace` gives the lead stream the
+    next unit's rate. Without it the rate stays 1 and the audio passes as it is.
     """
 
     def __init__(
@@ -99,6 +106,7 @@ class MusicAligner:
         *,
         beats: BeatBox | None = None,
         clock: Callable[[], float] = time.monotonic,
+        follow_tempo: bool = False,
     ) -> None:
         self.source = source
         self.beats, self.clock = beats, clock
@@ -113,11 +121,21 @@ class MusicAligner:
             self._resampler = soxr.ResampleStream(int(source.sample_rate), SAMPLE_RATE, 1, dtype="float32")
         silence = StreamingMusicFeatures(self.config).push(np.zeros(unit_frames * self.config.hop))
         self.silence = silence[-1]  # (419,)
+        self._known = self._file_beats(source)
         self._capacity = history_units * unit_frames
         self._history = np.repeat(self.silence[None], self._capacity, axis=0)
+        self.varispeed = Varispeed()
+        self.follower = TempoFollower() if follow_tempo else None
+        self.rate = 1.0  # the model clock's rate for the unit in progress (1 unless following)
+        # Following a live input, its beats are tracked on the room's audio as well: heard on the
+        # clock, a tracker would hear its own rate (1.25x faster music slowed back to where it began).
+        self._room_features = (
+            StreamingMusicFeatures(self.config) if follow_tempo and self._known is None else None
+        )
+        self._tracked: collections.deque[int] = collections.deque(maxlen=64)  # their room frames
+        self._fresh = 0  # feature rows pulled since `units` last gave any
         self.silent_units = 0  # units that got silence because no audio had arrived
         self.silent_units_last = False  # the last units given were silence
-        self._known = self._file_beats(source)
 
     def _file_beats(self, source) -> tuple[np.ndarray, bool] | None:
         """A music file's beats (frame -> beat? over one play of the file, and whether it loops):
@@ -138,17 +156,51 @@ class MusicAligner:
         samples = self.source.read_available()
         if self._resampler is not None and len(samples):
             samples = self._resampler.resample_chunk(samples)
+        tracked = np.zeros(0)
+        if self._room_features is not None and len(samples):  # a live input's beats, at the room's pace
+            heard = self._room_features.push(samples)
+            tracked = self._room_features.frames_out - len(heard) + np.flatnonzero(heard[:, BEAT] > 0.5)
+            self._tracked.extend(tracked.tolist())
+        if len(samples):
+            samples = self.varispeed.push(samples, self.rate)
         rows = (
             self.features.push(samples) if len(samples) else np.zeros((0, self.silence.shape[0]), np.float32)
         )
-        if self._known is not None and len(rows):
-            rows[:, BEAT] = self._known_at(
-                np.arange(self.features.frames_out - len(rows), self.features.frames_out)
-            )
+        out = self.features.frames_out
+        spans = self.room_frames(np.arange(out - len(rows), out + 1))  # each row's span of the room's frames
+        if len(rows) and self._known is not None:
+            rows[:, BEAT] = self._beats_in(spans[:-1], spans[1:], self._known_at)
+        elif len(rows) and self._room_features is not None:  # the beats moved onto the clock, as offline
+            rows[:, BEAT] = self._beats_in(spans[:-1], spans[1:], lambda at: np.isin(at, self._tracked))
         if self.beats is not None:
             self._stamp_heard(rows)
+        if self.follower is not None:
+            self._hear(rows, spans, tracked)
         self._append(rows)
+        self._fresh += len(rows)
         return len(rows)
+
+    def room_frames(self, rows: np.ndarray) -> np.ndarray:
+        """The room's frame (of the audio taken, fractional) where each feature row (model frame) begins;
+        rows not heard yet at the rate of the unit in progress."""
+        hop = float(self.config.hop)
+        rows = np.asarray(rows, dtype=np.float64)
+        done = float(self.varispeed.model_out)
+        heard = self.varispeed.room_at(np.minimum(rows * hop, done)) / hop
+        return heard + np.maximum(rows * hop - done, 0.0) / hop / self.rate
+
+    @property
+    def room_now(self) -> float:
+        """The room's frame the audio taken so far has reached."""
+        return self.varispeed.room_in / float(self.config.hop)
+
+    def pace(self, _lead_time: float | None = None) -> float:
+        """The lead stream's pace (a unit ends): the audio so far heard at the ending unit's rate, then
+        the next unit's rate from the beats heard by now (1 when not following)."""
+        self._pull()
+        if self.follower is not None:
+            self.rate = self.follower.next_rate(self.room_now, self.config.fps, self.unit_frames)
+        return self.rate
 
     def _stamp_heard(self, rows: np.ndarray) -> None:
         """While OSC beats come, the new rows' beat column is theirs: each beat heard since the last
@@ -160,7 +212,7 @@ class MusicAligner:
         now = self.clock()
         if not len(rows) or now - self.beats.last > HEARD_BEATS_HOLD_S:
             return
-        fps = self.config.fps
+        fps = self.config.fps * self.rate  # rows a second of the room's time
         start = now - len(rows) / fps
         rows[:, BEAT] = 0.0
         for t in heard:  # all heard after the previous pull: a late one goes in the first row
@@ -182,11 +234,12 @@ class MusicAligner:
                 return float(60.0 / np.median(gaps))
         if self._known is not None:
             known, loop = self._known
-            at = self.features.frames_out % len(known) if loop else self.features.frames_out
+            now = int(self.room_now)
+            at = now % len(known) if loop else now
             recent = np.flatnonzero(known[max(0, at - int(KNOWN_TEMPO_S * self.config.fps)) : at])
             if len(recent) >= 3:
                 return float(60.0 * self.config.fps / np.median(np.diff(recent)))
-        return self.features.tempo_bpm
+        return (self._room_features or self.features).tempo_bpm
 
     def beats_ahead(self, n: int) -> list[np.ndarray | None]:
         """For each of the n units `units` just gave, oldest first, the beat column (8,) of the
@@ -195,14 +248,47 @@ class MusicAligner:
         if self._known is None or self.beats_heard or self.silent_units_last:
             return [None] * n
         f = self.unit_frames
-        return [self._known_at(self.features.frames_out - (n - 1 - i) * f + np.arange(f)) for i in range(n)]
+        out = []
+        for i in range(n):
+            spans = self.room_frames(self.features.frames_out - (n - 1 - i) * f + np.arange(f + 1))
+            out.append(self._beats_in(spans[:-1], spans[1:], self._known_at))
+        return out
 
     def _known_at(self, at: np.ndarray) -> np.ndarray:
-        """A music file's beat column (float32, 1: a beat) at feature frames `at` of the play (its
-        loops, if it loops; no beat past its end)."""
+        """Whether a music file has a beat at the room's frames `at` of the play (its loops, if it
+        loops; no beat past its end), (n,) bool."""
         known, loop = self._known
-        at = at % len(known) if loop else at
-        return np.where(at < len(known), known[np.minimum(at, len(known) - 1)], False).astype(np.float32)
+        at = np.asarray(at, dtype=np.int64)
+        if loop:
+            return known[at % len(known)]
+        return np.where(at < len(known), known[np.minimum(at, len(known) - 1)], False)
+
+    @staticmethod
+    def _beats_in(
+        starts: np.ndarray, ends: np.ndarray, is_beat: Callable[[np.ndarray], np.ndarray]
+    ) -> np.ndarray:
+        """The beat column (float32, 1: a beat) of rows spanning the room's frames [start, end): a beat
+        where any whole frame in the span `is_beat` (a frame to a row at the room's pace)."""
+        lo = np.ceil(np.asarray(starts) - 1e-9).astype(np.int64)
+        hi = np.maximum(np.ceil(np.asarray(ends) - 1e-9).astype(np.int64), lo)
+        col = np.zeros(len(lo), np.float32)
+        for i, (a, b) in enumerate(zip(lo, hi, strict=True)):
+            col[i] = float(np.any(is_beat(np.arange(a, b))))
+        return col
+
+    def _hear(self, rows: np.ndarray, spans: np.ndarray, tracked: np.ndarray) -> None:
+        """The tempo follower hears the new beats at their room frames: OSC beats where they rule (the
+        rows they marked), else a file's or the live input's own."""
+        if self.beats_heard:
+            self.follower.hear(spans[:-1][rows[:, BEAT] > 0.5])
+        elif self._known is not None and len(rows):
+            at = np.arange(int(np.ceil(spans[0] - 1e-9)), int(np.ceil(spans[-1] - 1e-9)))
+            self.follower.hear(at[self._known_at(at)])
+        elif self._room_features.frames_out >= TEMPOGRAM_FRAMES:
+            # before its tempogram has heard a whole window the tracker's beats are not yet the
+            # music's (on Vibe Ace its first beats come 1.2x too fast, and the clock took them as the
+            # piece's tempo)
+            self.follower.hear(tracked)
 
     def _append(self, rows: np.ndarray) -> None:
         self._history = np.concatenate([self._history, rows])[-self._capacity :]
@@ -210,7 +296,8 @@ class MusicAligner:
     def units(self, n: int) -> np.ndarray:
         """Music (n, 8, 419) for the n units that just completed, oldest first."""
         f = self.unit_frames
-        self.silent_units_last = self._pull() == 0
+        self._pull()
+        self.silent_units_last, self._fresh = self._fresh == 0, 0
         if self.silent_units_last:
             self.silent_units += n
             self._append(np.repeat(self.silence[None], n * f, axis=0))
@@ -257,7 +344,10 @@ class LiveSession:
         skip_late: bool = True,
         warmup: bool = True,
         clock: Callable[[], float] = time.monotonic,
+        follow_tempo: bool = False,
     ) -> None:
+        if follow_tempo and audio is None:
+            raise ValueError("following the tempo needs music (a file or a sound card)")
         self.engine = engine
         self.inputs = inputs
         self.sender = sender
@@ -268,13 +358,18 @@ class LiveSession:
         self.clock = clock
         cfg = engine.cfg
         self.unit_frames = cfg.unit_frames
-        self.stream = LeadStream(cfg.fps, cfg.unit_frames, max_gap=max_gap)
         self.assembler = UnitAssembler(cfg.unit_frames)
         self.music = (
-            MusicAligner(audio, cfg.fps, cfg.unit_frames, beats=inputs.beats, clock=clock)
+            MusicAligner(
+                audio, cfg.fps, cfg.unit_frames, beats=inputs.beats, clock=clock, follow_tempo=follow_tempo
+            )
             if audio is not None
             else None
         )
+        pace = self.music.pace if follow_tempo else None
+        self.stream = LeadStream(cfg.fps, cfg.unit_frames, max_gap=max_gap, pace=pace)
+        # on the model clock the lead's units are 6-10 of the room's frames: recorded on the room's
+        self._room = RoomFrames(cfg.fps) if follow_tempo else None
         self.stats = SessionStats()
         self.last: UnitResult | None = None  # the newest unit, for whoever wants a look
         self._last_partners: list[np.ndarray] | None = None  # each partner's last (24, 3), held when skipped
@@ -502,12 +597,12 @@ class LiveSession:
         if self.engine.opening is not None:  # the first unit, made the lagged way
             self._emit(replace(self.engine.opening, **fields, **here))
             self.engine.opening = None
-        f, fps = self.unit_frames, self.engine.cfg.fps
-        # Sent and shown with the lead it was forecast from; recorded with its own lead once in.
+        f = self.unit_frames
+        # Sent and shown with the lead it was forecast from, timed at the next unit's pace; recorded
+        # with its own lead once in.
+        ahead_times = unit.times[-1] + unit.step_after * np.arange(1, f + 1)
         record = replace(
-            result,
-            **fields,
-            **{**here, "index": index + 1, "frames": frames + f, "times": unit.times + f / fps},
+            result, **fields, **{**here, "index": index + 1, "frames": frames + f, "times": ahead_times}
         )
         return self._emit(record, ahead=True)
 
@@ -535,6 +630,16 @@ class LiveSession:
     def tempo_bpm(self) -> float:
         """The tempo of the beats the partner steps on (`MusicAligner.tempo_bpm`); NaN without music."""
         return self.music.tempo_bpm if self.music is not None else math.nan
+
+    @property
+    def following(self) -> bool:
+        """True when the partner dances on a clock following the music's tempo (`--follow-tempo`)."""
+        return self._room is not None
+
+    @property
+    def pace(self) -> float:
+        """The model clock's rate now (model frames per room frame; 1 unless following the tempo)."""
+        return self.music.rate if self.music is not None else 1.0
 
     def _held(self, unit: LeadUnit, music: np.ndarray | None, mode: str) -> UnitResult:
         """The partner holding its last pose for a unit that was not computed."""
@@ -610,7 +715,7 @@ class LiveSession:
 
     def _record(self, record: UnitResult) -> None:
         if self.recorder is not None:
-            self.recorder.add(record)
+            self.recorder.add(record if self._room is None else self._in_room(record))
             self.recorder.set_stats(self.input_stats())
 
     # ---- numbers --------------------------------------------------------------------------
@@ -633,6 +738,26 @@ class LiveSession:
             "notices": dict(self.stats.notices),
             "silent_music_units": 0 if self.music is None else self.music.silent_units,
         }
+
+    def _in_room(self, record: UnitResult) -> UnitResult:
+        """A unit on the model clock as the room's frames that fall in its span (6-10 of them)."""
+        linear = {"lead": record.lead, "partner": record.partner}
+        linear.update({f"troupe{i}": m.partner for i, m in enumerate(record.troupe)})
+        nearest = {"held": record.held}
+        if record.music is not None:
+            nearest["music"] = record.music
+        times, frames, out = self._room.take(record.times, linear, nearest)
+        troupe = tuple(replace(m, partner=out[f"troupe{i}"]) for i, m in enumerate(record.troupe))
+        return replace(
+            record,
+            lead=out["lead"],
+            partner=out["partner"],
+            troupe=troupe,
+            times=times,
+            frames=frames,
+            held=out["held"],
+            music=out.get("music"),
+        )
 
 
 def _placed(ahead: UnitResult, settled: UnitResult | None) -> UnitResult:

@@ -234,3 +234,33 @@ def test_a_looped_take_jumps_in_place_without_shifting_the_partner_time():
     assert {f.segment for f in fs} == {0} and not any(f.held for f in fs)
     np.testing.assert_allclose(times, np.arange(len(fs)) / MODEL_FPS, atol=1e-9)
     assert len(fs) == 150  # 5 s at 30 fps: no frame lost to the jumps
+
+
+def test_on_a_pace_each_unit_is_timed_at_its_rate_as_the_offline_model_clock():
+    """`dany live --follow-tempo`: where a unit ends the pace gives the next unit's rate; its frames
+    follow 1 / (rate * fps) apart, interpolated from the lead, at the times offline generation puts
+    its model frames (tempo.model_clock) for the same beats heard."""
+    from dany.engine.runtime import tempo
+
+    beats = np.concatenate([np.arange(5.0, 300.0, 16.0), 293.0 + 12.8 * np.arange(1, 40)])  # 1.25x at 300
+    follower, heard = tempo.TempoFollower(), [0]
+
+    def pace(t: float) -> float:  # the offline rule: the beats by the room frame where the unit ended
+        upto = int(np.searchsorted(beats, t * MODEL_FPS + 1e-9, side="right"))
+        follower.hear(beats[heard[0] : upto])
+        heard[0] = upto
+        return follower.next_rate(t * MODEL_FPS, MODEL_FPS, F)
+
+    stream = LeadStream(MODEL_FPS, F, pace=pace)
+    out = frames_of(feed(stream, [lead(i, i / 60.0) for i in range(60 * 22)]))  # a 60 Hz rig, 22 s
+    expected = tempo.model_clock(22 * 30, beats, MODEL_FPS, F) / MODEL_FPS
+    times = np.array([f.time for f in out])
+    n = min(len(times), len(expected))
+    assert n > 700 and times[:n] == pytest.approx(expected[:n], abs=1e-9)
+    for f in out[::37]:
+        np.testing.assert_allclose(f.joints, linear_pose(f.time), atol=2e-6)
+    steps = np.diff(times)
+    assert steps[times[:-1] < 9.0] == pytest.approx(1 / MODEL_FPS)  # the clock is the room's before
+    assert 1 / (MODEL_FPS * steps[-1]) == pytest.approx(1.25, abs=1e-3)
+    made = units(out)
+    assert made[-1].step_after == pytest.approx(1 / (1.25 * MODEL_FPS), abs=1e-5)

@@ -626,3 +626,73 @@ def test_live_view_without_a_display_is_one_line(tiny_model_path):
     done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
     assert done.returncode == 2
     assert "dany live: error: cannot open a window" in done.stderr and "Traceback" not in done.stderr
+
+
+# ---- following the tempo live (--follow-tempo) ----------------------------------------------
+
+
+def _dance_to_osc_beats(model, lead, n, beat_frames, follow, tmp_path=None):
+    """A session fed frame by frame at 30 Hz, a sound card hearing noise and a beat clock over OSC."""
+    now = [0.0]
+    engine = StreamEngine(model, Controls(), seed=0)
+    handler = InputHandler(clock=lambda: now[0])
+    audio = _FakeAudio(24000)
+    recorder = Recorder(tmp_path / "tempo.npz", FPS).start() if tmp_path is not None else None
+    session = LiveSession(
+        engine,
+        handler,
+        audio=audio,
+        recorder=recorder,
+        warmup=False,
+        clock=lambda: now[0],
+        follow_tempo=follow,
+    )
+    noise = np.random.default_rng(3).normal(0, 0.05, n * 800 + 800).astype(np.float32)
+    beat, out, paces = OscMessageBuilder(BEAT_ADDRESS).build().dgram, [], []
+    for k in range(n):
+        now[0] = k / FPS
+        if k in beat_frames:
+            handler.handle(beat, ("127.0.0.1", 9100))
+        handler.frames.put(LeadFrame(k, k / FPS, lead[k], arrival=now[0]))
+        audio.pending.append(noise[k * 800 : (k + 1) * 800])
+        out += session.tick(now[0])
+        paces.append(session.pace)
+    out += session.finish()
+    if recorder is not None:
+        recorder.close()
+    return out, np.array(paces)
+
+
+def test_following_a_steady_beat_clock_changes_nothing(model, lead):
+    n, beats = 24 * F, set(range(5, 24 * F, 16))
+    followed, paces = _dance_to_osc_beats(model, lead, n, beats, True)
+    plain, _ = _dance_to_osc_beats(model, lead, n, beats, False)
+    assert (paces == 1.0).all()
+    np.testing.assert_array_equal(
+        np.concatenate([r.partner for r in followed]), np.concatenate([r.partner for r in plain])
+    )
+
+
+def test_the_partner_follows_a_beat_clock_that_speeds_up_and_records_on_the_rooms_frames(
+    model, lead, tmp_path
+):
+    """OSC beats at 112.5 BPM, 1.25x faster from 12 s: within 2 s the clock runs at 1.25 (units of 6-7
+    of the room's frames, sent 1/37.5 s apart), and the recording holds the room's frames 1/30 s
+    apart, its lead the lead that came."""
+    n, change = 20 * 30, 12 * 30
+    beats = {*range(5, change, 16), *(int(round(x)) for x in np.arange(change + 1, 20 * 30, 12.8))}
+    lead = np.concatenate([lead, lead[::-1]])  # the take danced forwards and backwards: 20 s
+    out, paces = _dance_to_osc_beats(model, lead, n, beats, True, tmp_path)
+    assert (paces[:change] == 1.0).all()
+    assert paces[change + 2 * 30 :].min() > 1.2 and paces[-1] == pytest.approx(1.25, abs=0.01)
+    late = [r for r in out if r.times is not None and r.times[0] > 16.0 and r.mode != "waiting"]
+    assert late and all(1 / (FPS * np.diff(r.times)) == pytest.approx(1.25, abs=0.015) for r in late)
+    data = np.load(tmp_path / "tempo.npz")
+    assert np.diff(data["time"]) == pytest.approx(1 / FPS, abs=1e-9)
+    assert abs(len(data["lead"]) - n) <= 2 * F
+    frames = np.round(data["time"] * FPS).astype(int)
+    inside = frames < n
+    # the lead that came, resampled onto the clock and back (both linear: within a few mm but where the
+    # capture itself jumps between frames)
+    error = np.linalg.norm(data["lead"][inside] - lead[frames[inside]], axis=-1).mean(axis=-1)
+    assert np.median(error) < 0.005 and np.percentile(error, 95) < 0.02

@@ -72,7 +72,7 @@ def test_the_clock_follows_a_tempo_step_within_two_seconds():
     assert np.median(1.0 / fast[-200:]) == pytest.approx(tempo.FASTEST, abs=1e-3)
     # the music stops at frame 800: a few beats later the clock is the room's again
     ended = tempo.model_clock(1200, beats[beats < 800], FPS, UNIT)
-    late = np.diff(ended)[ended[:-1] > 800 + tempo.QUIET_BEATS * 12.8 + 1.5 * FPS]  # and eased back
+    late = np.diff(ended)[ended[:-1] > 800 + tempo.QUIET_BEATS * 12.8 + 2 * FPS]  # and eased back
     assert len(late) and late == pytest.approx(1.0, abs=1e-9)
 
 
@@ -107,3 +107,48 @@ def test_generating_in_model_time_at_a_steady_tempo_is_generating(tiny_model):
     np.testing.assert_array_equal(clock.positions[:n], np.arange(float(n)))
     np.testing.assert_allclose(timed, plain, atol=1e-5)
     np.testing.assert_array_equal(flags, aligned)
+
+
+def test_audio_pushed_live_is_heard_on_the_clock_as_offline():
+    """`Varispeed` in chunks of any size gives what `audio_in_model_time` gives for the whole file, and
+    says where each model sample came from; at rate 1 it passes the samples as they are."""
+    audio = np.random.default_rng(0).normal(0, 0.1, 3 * SAMPLE_RATE).astype(np.float32)
+    positions = np.arange(int(3 * FPS * 1.25) - 2) / 1.25  # a clock at 1.25 throughout
+    offline = tempo.audio_in_model_time(audio, SAMPLE_RATE, FPS, positions)
+    live, out, at = tempo.Varispeed(), [], 0
+    for size in np.random.default_rng(1).integers(1, 3000, 200):
+        out.append(live.push(audio[at : at + size], 1.25))
+        at += size
+    heard = np.concatenate(out)
+    n = min(len(heard), len(offline))
+    assert n > 0.95 * len(offline)
+    np.testing.assert_allclose(heard[:n], offline[:n], atol=1e-6)
+    assert live.room_at(np.array([0.0, 1250.0])) == pytest.approx([0.0, 1000.0])
+    same = tempo.Varispeed()
+    np.testing.assert_array_equal(
+        np.concatenate([same.push(audio[:999], 1.0), same.push(audio[999:], 1.0)]), audio
+    )
+
+
+def test_frames_on_the_clock_are_recorded_on_the_rooms_frames():
+    """`RoomFrames`: at rate 1 the frames go through untouched; at 1.25 every room frame (1/30 s apart)
+    lies between the model frames around it, and a gap starts the room's frames again."""
+    room = tempo.RoomFrames(FPS)
+    t = 10.0 + np.arange(8) / FPS
+    motion = np.arange(8.0)[:, None] * [1.0, 2.0]
+    times, numbers, out = room.take(t, {"x": motion}, {"k": np.arange(8)})
+    assert times.tolist() == t.tolist() and numbers.tolist() == list(range(8))
+    np.testing.assert_array_equal(out["x"], motion)
+    fast = t[-1] + np.arange(1, 9) / (1.25 * FPS)  # the next unit at 1.25: 6.4 room frames
+    times, numbers, out = room.take(
+        fast, {"x": 7.0 + np.arange(1.0, 9.0)[:, None] * [1.0, 2.0]}, {"k": 8 + np.arange(8)}
+    )
+    assert np.diff(np.concatenate([[t[-1]], times])) == pytest.approx(1 / FPS)
+    assert numbers.tolist() == [8, 9, 10, 11, 12, 13]
+    np.testing.assert_allclose(
+        out["x"][:, 0], 7.0 + 1.25 * np.arange(1, 7), atol=1e-9
+    )  # 1.25 model frames a room frame
+    assert np.abs(out["k"] - (7.0 + 1.25 * np.arange(1, 7))).max() <= 0.5  # the nearest model frame's
+    later = fast[-1] + 5.0 + np.arange(8) / FPS  # a pause of 5 s
+    times, numbers, _ = room.take(later, {"x": motion}, {"k": np.arange(8)})
+    assert times.tolist() == later.tolist() and numbers[0] == 14

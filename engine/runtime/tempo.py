@@ -24,6 +24,7 @@ clock at another rate needs units of 7 to 10 room frames (docs/design.md, Tempo)
 
 from __future__ import annotations
 
+import collections
 import math
 
 import numpy as np
@@ -98,23 +99,58 @@ class TempoClock:
         return self.rate
 
 
+class TempoFollower:
+    """The clock's rate unit by unit, from the beats as they are heard: offline (`model_clock`) and
+    live (`dany live --follow-tempo`) alike. Holds what the rule reads (the first
+    `REFERENCE_BEATS` beats and the newest `NOW_BEATS`), so an hour of beats costs nothing."""
+
+    def __init__(self) -> None:
+        self.clock = TempoClock()
+        self._first: list[float] = []
+        self._recent: collections.deque[float] = collections.deque(maxlen=NOW_BEATS)
+
+    @property
+    def rate(self) -> float:
+        """The rate of the unit begun last (1 before any)."""
+        return self.clock.rate
+
+    def hear(self, beats) -> None:
+        """Beats (room frames), each heard once, oldest first."""
+        for beat in np.asarray(beats, dtype=np.float64).reshape(-1):
+            if len(self._first) < REFERENCE_BEATS:
+                self._first.append(float(beat))
+            self._recent.append(float(beat))
+
+    def next_rate(self, now: float, fps: float, unit: int) -> float:
+        """The rate of the unit after the room frame `now` (where the unit before it ended)."""
+        beats = np.asarray(self._first + list(self._recent), dtype=np.float64)
+        return self.clock.step(beats, unit / fps / self.clock.rate, now)
+
+
 def model_clock(frames: int, beats: np.ndarray, fps: float, unit: int) -> np.ndarray:
     """Room-frame positions (M,) of the model frames covering `frames` room frames (M whole units).
 
-    Unit by unit, each at the rate the clock has when it begins, from the beats (room
-    frames) heard before it."""
+    Unit by unit: each unit's rate is set where the unit before it ended, from the beats (room
+    frames) heard by then, and spaces its frames from there on (the first unit's from frame 0);
+    the live lead stream times its frames by the same rule (`live/lead_stream.py`, `pace`)."""
     beats = np.sort(np.asarray(beats, dtype=np.float64))
-    clock = TempoClock()
-    starts: list[float] = []
-    rates: list[float] = []
-    at = 0.0
-    while at <= frames - 1:
-        rate = clock.step(beats[beats <= at], unit / fps / clock.rate, at)
-        starts.append(at)
-        rates.append(rate)
-        at += unit / rate
+    follower = TempoFollower()
+    parts: list[np.ndarray] = []
     steps = np.arange(unit, dtype=np.float64)
-    return np.concatenate([s + steps / r for s, r in zip(starts, rates, strict=True)])
+    last: float | None = None  # the room position of the previous unit's last frame
+    heard = 0
+    while True:
+        now = 0.0 if last is None else last
+        upto = int(np.searchsorted(beats, now, side="right"))
+        follower.hear(beats[heard:upto])
+        heard = upto
+        rate = follower.next_rate(now, fps, unit)
+        start = 0.0 if last is None else last + 1.0 / rate
+        if start > frames - 1:
+            break
+        parts.append(start + steps / rate)
+        last = float(parts[-1][-1])
+    return np.concatenate(parts)
 
 
 def _extended(positions: np.ndarray) -> np.ndarray:
@@ -185,3 +221,113 @@ class ModelTime:
         """Per-frame flags on the model clock (M, ...) for the room's frames (T, ...): the nearest model frame's."""
         nearest = np.round(self.back).astype(int)
         return np.asarray(aligned)[nearest.clip(0, len(aligned) - 1)]
+
+
+class Varispeed:
+    """Audio as the models hear it on the clock, pushed as it comes (live `audio_in_model_time`):
+    at rate r each room sample lasts r model samples, so the music plays 1/r as fast and its
+    pitch moves with it. `room_at` says where in the room's audio each model sample came from."""
+
+    MARKS = 256  # the rate changes remembered (one per pull), for `room_at`
+
+    def __init__(self) -> None:
+        self._tail = np.zeros(0, np.float32)  # room samples from `_base` on, not yet passed
+        self._base = 0  # room index of _tail[0]
+        self._pos = 0.0  # room position of the next model sample
+        self.model_out = 0  # model samples given
+        # (first model sample, its room position, rate) of each push, for room_at
+        self._marks: collections.deque[tuple[int, float, float]] = collections.deque(maxlen=self.MARKS)
+
+    @property
+    def room_in(self) -> int:
+        """Room samples taken so far."""
+        return self._base + len(self._tail)
+
+    def push(self, samples: np.ndarray, rate: float) -> np.ndarray:
+        """Room samples in (n,); the model samples they complete at `rate`, float32."""
+        samples = np.asarray(samples, dtype=np.float32).reshape(-1)
+        if rate == 1.0 and not len(self._tail) and self._pos == self._base:
+            self._mark(1.0)  # at the room's pace the audio passes as it is
+            self._base += len(samples)
+            self._pos = float(self._base)
+            self.model_out += len(samples)
+            return samples
+        buf = np.concatenate([self._tail, samples])
+        end = self._base + len(buf) - 1  # the newest room sample: model samples up to it can be made
+        n = int(np.floor((end - self._pos) * rate + 1e-9)) + 1 if end >= self._pos else 0
+        self._mark(rate)
+        at = self._pos + np.arange(n, dtype=np.float64) / rate - self._base
+        out = np.interp(at, np.arange(len(buf), dtype=np.float64), buf).astype(np.float32)
+        self._pos += n / rate
+        self.model_out += n
+        keep = min(int(np.floor(self._pos)), self._base + len(buf)) - self._base
+        self._tail, self._base = buf[keep:], self._base + keep
+        return out
+
+    def _mark(self, rate: float) -> None:
+        if not self._marks or self._marks[-1][2] != rate:
+            self._marks.append((self.model_out, self._pos, rate))
+
+    def room_at(self, model: np.ndarray) -> np.ndarray:
+        """Room positions (samples) of model samples (any shape; those before the marks kept, from the oldest)."""
+        model = np.asarray(model, dtype=np.float64)
+        if not self._marks:
+            return model.copy()
+        starts = np.array([m[0] for m in self._marks], dtype=np.float64)
+        i = np.clip(np.searchsorted(starts, model, side="right") - 1, 0, len(starts) - 1)
+        first, pos, rate = (np.array([m[k] for m in self._marks], dtype=np.float64)[i] for k in range(3))
+        return pos + (model - first) / rate
+
+
+class RoomFrames:
+    """Frames on the model clock (at their lead times) -> the room's frames, one every 1/fps: what a
+    recording made live on model time holds, so it plays back at the pace it was danced.
+
+    Each call takes the next frames (in time order) and gives the room's frames since the last
+    call's: linearly between the model frames around them (`linear`), the nearest model frame's
+    for the rest. A room frame within `SNAP_S` of a model frame is that frame exactly, so at rate 1
+    nothing changes; a gap of over `GAP_S` starts the room's frames again at the next model frame."""
+
+    SNAP_S = 1e-6
+    GAP_S = 0.1
+
+    def __init__(self, fps: float) -> None:
+        self.fps = float(fps)
+        self._anchor: float | None = None  # the room's frame n lies at anchor + n / fps
+        self._next = 0  # the next room frame's n
+        self.given = 0  # room frames given so far: their numbers count on across gaps
+        self._last: tuple[float, dict[str, np.ndarray]] | None = None  # the last model frame given
+
+    def take(
+        self, times: np.ndarray, linear: dict[str, np.ndarray], nearest: dict[str, np.ndarray]
+    ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        """(times (n,), room frame numbers (n,), arrays (n, ...)) of the room's frames up to times[-1];
+        the arrays' keys the same at every call."""
+        times = np.asarray(times, dtype=np.float64)
+        arrays = {**linear, **nearest}
+        if self._last is not None and not 0 < times[0] - self._last[0] <= self.GAP_S:
+            self._last = None  # a gap or the time base changed: the room's frames start again here
+        if self._last is None:
+            self._anchor, self._next = float(times[0]), 0
+            src_t, src = times, arrays
+        else:
+            src_t = np.concatenate([[self._last[0]], times])
+            src = {k: np.concatenate([self._last[1][k][None], v]) for k, v in arrays.items()}
+        self._last = (float(times[-1]), {k: v[-1] for k, v in arrays.items()})
+        grid = []
+        while self._anchor + self._next / self.fps <= times[-1] + self.SNAP_S:
+            grid.append(self._next)
+            self._next += 1
+        grid = np.asarray(grid, dtype=np.int64)
+        numbers = self.given + np.arange(len(grid), dtype=np.int64)
+        self.given += len(grid)
+        want = self._anchor + grid / self.fps
+        j = np.clip(np.searchsorted(src_t, want - self.SNAP_S), 0, len(src_t) - 1)
+        snapped = np.abs(src_t[j] - want) <= self.SNAP_S
+        want = np.where(snapped, src_t[j], want)
+        place = np.interp(want, src_t, np.arange(len(src_t), dtype=np.float64))
+        place = np.where(snapped, j, place)
+        out = {k: resample_at(src[k], place) for k in linear}
+        near = np.round(place).astype(int)
+        out.update({k: src[k][near] for k in nearest})
+        return want, numbers, out

@@ -151,7 +151,7 @@ def configure(p: argparse.ArgumentParser) -> None:
         "--follow-tempo",
         action="store_true",
         help="with --music: dance on a clock that follows the music's tempo, so the partner steps faster "
-        "where the music speeds up (offline only: `dany live` keeps its pace)",
+        "where the music speeds up (as `dany live --follow-tempo`)",
     )
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     p.add_argument(

@@ -129,6 +129,12 @@ def configure(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--music", type=Path, metavar="FILE", help="play this file through the audio path instead")
     p.add_argument("--play", action="store_true", help="with --music: also play it to the speakers")
+    p.add_argument(
+        "--follow-tempo",
+        action="store_true",
+        help="dance on a clock that follows the music's tempo (OSC beats, the file's or the sound card's): "
+        "the partner steps faster where the music speeds up; its frames go out 24-38 a second",
+    )
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     p.add_argument("--record", type=Path, metavar="OUT.npz", help="record the session (appended every 2 s)")
     p.add_argument(
@@ -203,6 +209,10 @@ def resolve_settings(args: argparse.Namespace) -> argparse.Namespace:
 
 
 def _check(args: argparse.Namespace) -> tuple[tuple[str, int], list[tuple[str, int]], frozenset[str] | None]:
+    if args.follow_tempo and _lead_only(args):
+        raise UserError(
+            "--follow-tempo needs music to follow: --music FILE or a sound card, not --audio none"
+        )
     try:
         listen = parse_address(args.osc_in, listen=True)
     except ValueError as exc:
@@ -329,12 +339,16 @@ def _device_rate(device: str | None) -> int:
         return FALLBACK_DEVICE_RATE
 
 
+def _lead_only(args: argparse.Namespace) -> bool:
+    """True when the session was asked for no music at all (`--audio none` and no --music)."""
+    return args.music is None and args.audio is not None and args.audio.strip().lower() == "none"
+
+
 def _open_audio(args: argparse.Namespace):
     from dany.engine.music.layout import SAMPLE_RATE
     from dany.live.audio import open_audio
 
-    lead_only = args.music is None and args.audio is not None and args.audio.strip().lower() == "none"
-    rate = SAMPLE_RATE if args.music is not None or lead_only else _device_rate(args.audio)
+    rate = SAMPLE_RATE if args.music is not None or _lead_only(args) else _device_rate(args.audio)
     source, note = open_audio(args.audio, args.music, rate, play=args.play)
     if note is not None:
         print(f"live: {note}", file=sys.stderr)
@@ -357,6 +371,7 @@ class _Status:
         if self.session.music is not None:
             lead += f" | music {tempo:.0f} BPM" if math.isfinite(tempo) else " | music: no pulse yet"
             lead += " (OSC beats)" if self.session.music.beats_heard else ""
+            lead += f", pace {self.session.pace:.2f}x" if self.session.following else ""
         elif self.session.inputs.stats.snapshot()["accepted"].get("beat"):
             lead += f" | {BEAT_ADDRESS} ignored: no music input (--music FILE or a sound card)"
         return (
@@ -496,6 +511,8 @@ def run(args: argparse.Namespace) -> int:
 
             viewer = ViewerProcess(fps, unit_frames, on_lambda=on_lambda).start()
         audio = _open_audio(args)
+        if args.follow_tempo and audio is None:
+            print("live: --follow-tempo: no music input, so the partner keeps its own pace", file=sys.stderr)
         session = LiveSession(
             engine,
             receiver.handler,
@@ -503,6 +520,7 @@ def run(args: argparse.Namespace) -> int:
             audio=audio,
             recorder=recorder,
             observers=[viewer.show] if viewer is not None else [],
+            follow_tempo=bool(args.follow_tempo) and audio is not None,
         )
         sender.start()
         session.start()
