@@ -30,6 +30,7 @@ from dany.live.addresses import BEAT_ADDRESS, LEAD_ADDRESS
 from dany.live.cli import build_parser
 from dany.live.commands.generate import controls_from, lambdas_from
 from dany.live.commands.live import resolve_settings
+from dany.live.commands.live import run as run_live
 from dany.live.osc_in import Control, InputHandler, LeadFrame
 from dany.live.osc_out import encode_joints
 from dany.live.recorder import Recorder
@@ -365,6 +366,10 @@ def test_toml_settings_and_flags_override_them(tmp_path):
     cfg.write_text('steps = "many"\n')
     with pytest.raises(UserError, match="steps"):
         parse("--config", str(cfg))
+    cfg.write_text("follow_tempo = true\n")
+    assert parse("--config", str(cfg)).follow_tempo is True and not parse().follow_tempo
+    with pytest.raises(UserError, match="--follow-tempo needs music to follow"):
+        run_live(parse("--follow-tempo", "--audio", "none"))
 
 
 # ---- (a), (d) the real processes on loopback ---------------------------------------------

@@ -501,3 +501,29 @@ def test_a_troupe_is_seen_along_the_lead_to_its_middle_not_from_the_side():
     assert side_yaw(lead, left) == pytest.approx(np.arctan2(0.7, -0.4), abs=1e-3)
     # two spread left and right: seen along the line to their middle, so neither hides the other
     assert side_yaw(lead, left, right[None]) == pytest.approx(0.0, abs=1e-3)
+
+
+def test_the_live_window_plays_a_unit_at_the_pace_of_its_own_frames():
+    """`dany live --view --follow-tempo`: a unit on a clock at 1.25 (frames 1/37.5 s apart) is drawn at
+    that pace, so the window keeps up with units that come every 0.21 s; at 1 at the model rate."""
+    from dany.engine.runtime.unit import UnitResult
+    from dany.viewer.unit_view import UnitView
+
+    now = [0.0]
+    view = UnitView(30.0, 8, clock=lambda: now[0])
+    poses = np.arange(8, dtype=np.float32)[:, None, None] * np.ones((8, 24, 3), np.float32)
+    for rate, expected in ((1.0, 3), (1.25, 4)):
+        times = 5.0 + np.arange(8) / (30.0 * rate)
+        view.show(
+            UnitResult(
+                index=0,
+                aligned=False,
+                compute_ms=1.0,
+                partner=poses,
+                lead=poses,
+                frames=np.arange(8),
+                times=times,
+            )
+        )
+        now[0] += 0.125  # 3.75 frames at 30 fps, 4.7 at 37.5
+        assert view.latest().frame == expected

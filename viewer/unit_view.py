@@ -31,10 +31,11 @@ class UnitView(LiveSource):
             return ViewState(note="waiting for the lead")
         record, shown = unit
         elapsed = self.clock() - shown
-        j = min(max(int(elapsed * self.fps), 0), self.unit_frames - 1)
+        fps = self.fps * _pace(record, self.fps)  # on the model clock (--follow-tempo) its own frames' rate
+        j = min(max(int(elapsed * fps), 0), self.unit_frames - 1)
         # Lagged: lead frame j arrived about (7 - j) frames before the unit was ready; a
         # forecast unit is ready about a frame before its lead frame 0 arrives.
-        ahead = (j + 1) / self.fps if record.forecast else -(self.unit_frames - 1 - j) / self.fps
+        ahead = (j + 1) / fps if record.forecast else -(self.unit_frames - 1 - j) / fps
         latency = 1000.0 * (elapsed - ahead)
         return ViewState(
             lead=record.lead[j],
@@ -49,3 +50,12 @@ class UnitView(LiveSource):
             forecast_error_mm=record.forecast_error_mm if math.isfinite(record.forecast_error_mm) else None,
             note="" if record.mode == "full" else record.mode,
         )
+
+
+def _pace(record: UnitResult, fps: float) -> float:
+    """The unit's frames per model-rate frame: 1, or the model clock's rate (`dany live --follow-tempo`)."""
+    times = record.times
+    if times is None or len(times) < 2 or not times[-1] > times[0]:
+        return 1.0
+    pace = (len(times) - 1) / (fps * float(times[-1] - times[0]))
+    return 1.0 if abs(pace - 1.0) < 1e-6 else pace

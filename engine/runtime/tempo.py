@@ -17,9 +17,11 @@ lands within the time warps the pairs were trained with (`SLOWEST`..`FASTEST`: a
 as fast is stepped on every other beat), else held within them, read as 1 within `BAND`, and
 eased in over `EASE_S`; when the beats stop (`QUIET_BEATS`), the clock goes back to 1.
 
-`ModelTime` carries a lead, its music and the partner between the clocks; offline only
-(`offline.generate_in_tempo`, `dany generate --follow-tempo`): live, a unit is 8 of the room's frames, and a
-clock at another rate needs units of 7 to 10 room frames (docs/design.md, Tempo).
+`ModelTime` carries a whole lead, its music and the partner between the clocks offline
+(`offline.generate_in_tempo`, `dany generate --follow-tempo`). Live (`dany live --follow-tempo`) the
+same rule (`TempoFollower`) times the lead stream's model frames unit by unit, so a unit is 6 to 10
+of the room's frames; `Varispeed` plays the audio onto the clock as it comes, and `RoomFrames`
+brings the units back onto the room's frames for the recording (docs/design.md, Tempo).
 """
 
 from __future__ import annotations

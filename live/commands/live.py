@@ -513,6 +513,12 @@ def run(args: argparse.Namespace) -> int:
         audio = _open_audio(args)
         if args.follow_tempo and audio is None:
             print("live: --follow-tempo: no music input, so the partner keeps its own pace", file=sys.stderr)
+        elif args.follow_tempo and args.music is None:
+            print(
+                "live: --follow-tempo on the sound card's own beats: on real recordings they wander and "
+                "follow a step in 6-8 s; beats sent to /music/beat are followed within 2 s (docs/design.md, Tempo)",
+                file=sys.stderr,
+            )
         session = LiveSession(
             engine,
             receiver.handler,
