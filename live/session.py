@@ -41,6 +41,13 @@ last pose (held); observers (the viewer) see it at once, with the lead unit it w
 forecast from. A unit that was forecast is never sent again: when it comes up skipped
 it is only recorded.
 
+Following the tempo (`follow_tempo`, `dany live --follow-tempo`; docs/design.md, Tempo). The lead
+stream times its model frames on the model clock: where a unit ends it asks `MusicAligner.pace`
+for the next unit's rate (the audio heard so far, the beats at their room frames, the offline
+rule of runtime/tempo.py), so a unit spans 6.4-10 of the room's frames; the music is heard on the
+clock (`Varispeed`), the engine runs unchanged, the sender sends the frames at their own times,
+and the recorder gets them back on the room's frames (`RoomFrames`).
+
 When the lead stops sending, `LeadStream.poll` ends the segment: the unit in progress is
 completed by holding the lead's last pose and computed; then, while the lead rests,
 "waiting" units keep the partner going at the model rate, settling into a stand
@@ -366,8 +373,9 @@ class LiveSession:
             if audio is not None
             else None
         )
-        pace = self.music.pace if follow_tempo else None
-        self.stream = LeadStream(cfg.fps, cfg.unit_frames, max_gap=max_gap, pace=pace)
+        self.stream = LeadStream(
+            cfg.fps, cfg.unit_frames, max_gap=max_gap, pace=self._pace if follow_tempo else None
+        )
         # on the model clock the lead's units are 6-10 of the room's frames: recorded on the room's
         self._room = RoomFrames(cfg.fps) if follow_tempo else None
         self.stats = SessionStats()
@@ -630,6 +638,16 @@ class LiveSession:
     def tempo_bpm(self) -> float:
         """The tempo of the beats the partner steps on (`MusicAligner.tempo_bpm`); NaN without music."""
         return self.music.tempo_bpm if self.music is not None else math.nan
+
+    def _pace(self, lead_time: float) -> float:
+        """The next unit's rate for the lead stream; the rate in use if working it out fails (the show goes on)."""
+        try:
+            return self.music.pace(lead_time)
+        except Exception:
+            self.stats.errors += 1
+            if self.stats.errors <= LOGGED_ERRORS:
+                log.exception("following the tempo failed; the clock keeps its rate")
+            return self.music.rate
 
     @property
     def following(self) -> bool:

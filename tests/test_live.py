@@ -701,3 +701,28 @@ def test_the_partner_follows_a_beat_clock_that_speeds_up_and_records_on_the_room
     # capture itself jumps between frames)
     error = np.linalg.norm(data["lead"][inside] - lead[frames[inside]], axis=-1).mean(axis=-1)
     assert np.median(error) < 0.005 and np.percentile(error, 95) < 0.02
+
+
+def test_a_tempo_clock_that_fails_keeps_its_rate_and_the_dance_goes_on(model, lead):
+    now = [0.0]
+    handler = InputHandler(clock=lambda: now[0])
+    session = LiveSession(
+        StreamEngine(model, Controls(), seed=0),
+        handler,
+        audio=_FakeAudio(24000),
+        warmup=False,
+        clock=lambda: now[0],
+        follow_tempo=True,
+    )
+
+    def broken(_lead_time):
+        raise RuntimeError("a broken beat source")
+
+    session.music.pace = broken
+    out = []
+    for k in range(6 * F):
+        now[0] = k / FPS
+        handler.frames.put(LeadFrame(k, k / FPS, lead[k], arrival=now[0]))
+        out += session.tick(now[0])
+    assert len(out) >= 5 and session.pace == 1.0 and session.stats.errors >= 5
+    assert all(np.isfinite(r.partner).all() for r in out)

@@ -303,12 +303,13 @@ class RoomFrames:
     def take(
         self, times: np.ndarray, linear: dict[str, np.ndarray], nearest: dict[str, np.ndarray]
     ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
-        """(times (n,), room frame numbers (n,), arrays (n, ...)) of the room's frames up to times[-1];
-        the arrays' keys the same at every call."""
+        """(times (n,), room frame numbers (n,), arrays (n, ...)) of the room's frames up to times[-1]."""
         times = np.asarray(times, dtype=np.float64)
         arrays = {**linear, **nearest}
-        if self._last is not None and not 0 < times[0] - self._last[0] <= self.GAP_S:
-            self._last = None  # a gap or the time base changed: the room's frames start again here
+        if self._last is not None and (
+            not 0 < times[0] - self._last[0] <= self.GAP_S or self._last[1].keys() != arrays.keys()
+        ):
+            self._last = None  # a gap, the time base or what is carried changed: start again here
         if self._last is None:
             self._anchor, self._next = float(times[0]), 0
             src_t, src = times, arrays
