@@ -288,7 +288,7 @@ class MusicAligner:
         rows they marked), else a file's or the live input's own."""
         if self.beats_heard:
             self.follower.hear(spans[:-1][rows[:, BEAT] > 0.5])
-        elif self._known is not None and len(rows):
+        elif self._known is not None:
             at = np.arange(int(np.ceil(spans[0] - 1e-9)), int(np.ceil(spans[-1] - 1e-9)))
             self.follower.hear(at[self._known_at(at)])
         elif self._room_features.frames_out >= TEMPOGRAM_FRAMES:
@@ -418,8 +418,13 @@ class LiveSession:
             self.ready.set()
             while not self._stop.is_set():
                 self.inputs.frames.wait(POLL_S)
-                self.tick()
-        except Exception:  # tick guards each unit; this is a bug in the wiring itself
+                try:
+                    self.tick()
+                except Exception:  # tick guards each unit; this is a bug in the wiring, and the show goes on
+                    self.stats.errors += 1
+                    if self.stats.errors <= LOGGED_ERRORS:
+                        log.exception("the engine thread's pass failed; it goes on")
+        except Exception:
             log.exception("engine thread failed")
         finally:
             self.ready.set()

@@ -22,6 +22,7 @@ from pythonosc.osc_message_builder import OscMessageBuilder
 from dany.engine.errors import UserError
 from dany.engine.model.danymodel import DanyModel
 from dany.engine.motion.files import load_take
+from dany.engine.music.beatgrid import render_percussion
 from dany.engine.music.features import MusicConfig, music_features
 from dany.engine.runtime.controls import Controls
 from dany.engine.runtime.offline import generate
@@ -726,3 +727,44 @@ def test_a_tempo_clock_that_fails_keeps_its_rate_and_the_dance_goes_on(model, le
         out += session.tick(now[0])
     assert len(out) >= 5 and session.pace == 1.0 and session.stats.errors >= 5
     assert all(np.isfinite(r.partner).all() for r in out)
+
+
+def test_following_a_files_beats_goes_on_when_no_audio_comes():
+    """A music file's beats rule the clock; a pull with no new audio (the file ended, a rest) hears
+    nothing new and the clock keeps its rate (this once stopped the engine thread)."""
+
+    class FileSource(_FakeAudio):
+        loop = False
+
+        def __init__(self) -> None:
+            super().__init__(24000)
+            self.samples = render_percussion(np.arange(0.3, 20.0, 0.5), 20.0, 24000).astype(np.float32)
+
+    source = FileSource()
+    aligner = MusicAligner(source, FPS, F, follow_tempo=True)
+    hop = 24000 // 30
+    for u in range(60):
+        source.pending = [source.samples[u * F * hop : (u + 1) * F * hop]]
+        aligner.pace()
+        aligner.units(1)
+    assert aligner.rate == 1.0
+    assert aligner.units(1).shape == (1, F, 419) and aligner.pace() == 1.0  # nothing came
+
+
+def test_a_pass_of_the_engine_thread_that_fails_is_counted_and_the_thread_goes_on(model):
+    session, handler = make_session(model)
+    calls = []
+
+    def failing_tick(now=None):
+        calls.append(now)
+        if len(calls) <= 2:
+            raise RuntimeError("a bug in the wiring")
+        return []
+
+    session.tick = failing_tick
+    session.start()
+    deadline = time.monotonic() + 10.0
+    while len(calls) < 4 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert session.running and session.stats.errors == 2
+    session.stop()
