@@ -271,6 +271,11 @@ def _device_arg(device: str | None) -> int | str | None:
     return int(device) if device.strip().isdigit() else device
 
 
+def playback_note(source: FileAudioSource) -> str | None:
+    """One line on a started music file whose playback failed (it is fed on silently); None when fine."""
+    return None if source.note is None else f"audio: {source.note}; feeding the music silently"
+
+
 def open_audio(
     device: str | None,
     music_file: Path | None,
@@ -278,8 +283,12 @@ def open_audio(
     *,
     play: bool = False,
     capacity_s: float = DEFAULT_CAPACITY_S,
+    start_file: bool = True,
 ) -> tuple[AudioSource | None, str | None]:
     """Open and start the audio source: (source, None), or (None, one line on why there is none).
+
+    `start_file` False: a music file is opened (read, checked) but not started; its `start()`
+    begins the feeding (and playing), and its `note` then says what went wrong with playback.
 
     `music_file` wins over `device`; device 'none' means lead-only. A file that cannot be
     read is the user's mistake and raises AudioError; a missing sound card or PortAudio
@@ -287,8 +296,10 @@ def open_audio(
     leaves the source running silently and comes back as the note.
     """
     if music_file is not None:
-        source = FileAudioSource(music_file, sample_rate, play=play, capacity_s=capacity_s).start()
-        return source, None if source.note is None else f"audio: {source.note}; feeding the music silently"
+        source = FileAudioSource(music_file, sample_rate, play=play, capacity_s=capacity_s)
+        if start_file:
+            source.start()
+        return source, playback_note(source)
     if device is not None and device.strip().lower() == "none":
         return None, "audio: none; lead-only guidance"
     sd, reason = load_sounddevice()

@@ -180,3 +180,20 @@ def test_audio_input_with_a_fake_stream(monkeypatch):
     assert note is None and opened["device"] == 2 and opened["channels"] == 1
     assert source.read_available().tolist() == [1.0] * 32
     source.close()
+
+
+def test_a_music_file_opened_for_a_show_waits_to_be_started(click_file):
+    """`dany live --music FILE` opens the file before the engine warms up and starts it once the
+    partner can dance, so the track plays from its beginning (it used to lose the warm-up's seconds)."""
+    source, note = open_audio(None, click_file, SR, start_file=False)
+    try:
+        time.sleep(0.2)
+        assert note is None and len(source.read_available()) == 0 and not source.finished
+        source.start()
+        deadline = time.monotonic() + 3.0
+        while not source.finished and time.monotonic() < deadline:
+            time.sleep(0.02)
+        got = source.read_available()
+        assert np.flatnonzero(got > 0.5).tolist() == [0, 1000]  # from its first sample
+    finally:
+        source.close()

@@ -768,3 +768,56 @@ def test_a_pass_of_the_engine_thread_that_fails_is_counted_and_the_thread_goes_o
         time.sleep(0.01)
     assert session.running and session.stats.errors == 2
     session.stop()
+
+
+def test_live_follow_tempo_on_loopback_sends_faster_frames_and_records_the_rooms(
+    tiny_model_path, lead, tmp_path
+):
+    """`dany live --follow-tempo --music FILE` as a process: beats over OSC at 150 BPM, 1.25x faster
+    from 5 s; after the change the partner's frames go out about 37.5 a second (each at its time), the
+    session runs to its end, and the recording holds the room's frames 1/30 s apart."""
+    import soundfile
+
+    music, record, rx = tmp_path / "beat.wav", tmp_path / "tempo.npz", Receiver()
+    beats = np.concatenate([np.arange(0.2, 5.0, 0.4), 4.6 + 0.32 * np.arange(1, 20)])
+    soundfile.write(music, render_percussion(beats, 11.0, 24000), 24000)
+    port_in = free_port()
+    live = LiveProcess(
+        port_in,
+        rx.port,
+        "--checkpoint",
+        str(tiny_model_path),
+        "--music",
+        str(music),
+        "--follow-tempo",
+        "--record",
+        str(record),
+    )
+    lead = np.concatenate([lead, lead[::-1]])
+    beat = OscMessageBuilder(BEAT_ADDRESS).build().dgram
+    try:
+        live.wait_ready()
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            start, b = time.monotonic(), 0
+            for k in range(int(9.5 * FPS)):
+                t = k / FPS
+                while b < len(beats) and beats[b] <= t:
+                    s.sendto(beat, ("127.0.0.1", port_in))
+                    b += 1
+                time.sleep(max(0.0, start + t - time.monotonic()))
+                s.sendto(lead_dgram(k, t, lead[k]), ("127.0.0.1", port_in))
+        time.sleep(1.0)
+        live.proc.send_signal(signal.SIGINT)
+        assert live.proc.wait(30) == 0, live.output
+    finally:
+        live.proc.kill()
+        rx.close()
+    assert "engine thread" not in live.output, live.output
+    check_sent_stream(rx)
+    times = np.array([p[1] for p in rx.partner])
+    late = times[(times > 7.5) & (times < 9.0)]
+    assert 1 / np.median(np.diff(late)) == pytest.approx(37.5, abs=1.5)
+    early = times[(times > 1.0) & (times < 4.5)]
+    assert 1 / np.median(np.diff(early)) == pytest.approx(30.0, abs=0.1)
+    with np.load(record) as f:
+        assert np.diff(f["time"]) == pytest.approx(1 / FPS, abs=1e-9)

@@ -349,10 +349,21 @@ def _open_audio(args: argparse.Namespace):
     from dany.live.audio import open_audio
 
     rate = SAMPLE_RATE if args.music is not None or _lead_only(args) else _device_rate(args.audio)
-    source, note = open_audio(args.audio, args.music, rate, play=args.play)
+    # a file starts once the engine is warm (`_start_music`), so the show's track plays from its start
+    source, note = open_audio(args.audio, args.music, rate, play=args.play, start_file=False)
     if note is not None:
         print(f"live: {note}", file=sys.stderr)
     return source
+
+
+def _start_music(source) -> None:
+    """Start a music file's feeding (and playing) now that the partner can dance to it."""
+    from dany.live.audio import FileAudioSource, playback_note
+
+    if isinstance(source, FileAudioSource):
+        note = playback_note(source.start())
+        if note is not None:
+            print(f"live: {note}", file=sys.stderr)
 
 
 class _Status:
@@ -531,6 +542,7 @@ def run(args: argparse.Namespace) -> int:
         sender.start()
         session.start()
         session.ready.wait(60.0)
+        _start_music(audio)
         receiver.start()
         if webcam is not None:
             webcam.start()
