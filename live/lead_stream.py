@@ -32,8 +32,8 @@ segments, and when a new segment's clock starts behind the times already sent (a
 restarted sender counting from zero), its times are shifted by a constant so they
 continue where the real time has got to ("time_shift", reported).
 
-Pure and deterministic: time comes only from the frames (and `poll(now)`; the rates, from `pace`); it is owned by
-one thread (the engine's) and not locked.
+Pure and deterministic: time comes only from the frames (and `poll(now)`; the rates, from
+`pace`); it is owned by one thread (the engine's) and not locked.
 """
 
 from __future__ import annotations
