@@ -73,8 +73,8 @@ class ModelFrame:
     time: float  # the instant in the lead's time base (the lead's clock, shifted after it went back)
     joints: np.ndarray  # (24, 3) float32
     segment: int  # increases after each stop or sender change
+    step: float  # seconds from this frame to the next (1 / model_fps unless on a pace)
     held: bool = False  # the lead had stopped: the last pose, held to complete the unit
-    step: float = 0.0  # seconds from this frame to the next (1 / model_fps unless on a pace)
 
 
 @dataclass(frozen=True)
@@ -338,7 +338,7 @@ class LeadStream:
             if rate != seg.rate:
                 seg.base_at, seg.base_k, seg.rate = seg.at(self.model_fps), seg.k, rate
         step = 1.0 / (self.model_fps * seg.rate)
-        out.append(ModelFrame(self._next_index, t, joints.astype(np.float32), self._segment, held, step))
+        out.append(ModelFrame(self._next_index, t, joints.astype(np.float32), self._segment, step, held))
         self._last_time = t
         self._next_index += 1
         seg.k += 1
@@ -515,7 +515,7 @@ class LeadUnit:
     joints: np.ndarray  # (f, 24, 3) float32
     held: np.ndarray  # (f,) bool, frames holding the last pose after the lead stopped
     segment: int
-    step_after: float = 0.0  # seconds from its last frame to the next unit's first (its pace's)
+    step_after: float  # seconds from its last frame to the next unit's first (its pace's)
 
 
 class UnitAssembler:

@@ -246,7 +246,7 @@ class MusicAligner:
             recent = np.flatnonzero(known[max(0, at - int(KNOWN_TEMPO_S * self.config.fps)) : at])
             if len(recent) >= 3:
                 return float(60.0 * self.config.fps / np.median(np.diff(recent)))
-        return (self._room_features or self.features).tempo_bpm
+        return (self.features if self._room_features is None else self._room_features).tempo_bpm
 
     def beats_ahead(self, n: int) -> list[np.ndarray | None]:
         """For each of the n units `units` just gave, oldest first, the beat column (8,) of the

@@ -111,11 +111,6 @@ class TempoFollower:
         self._first: list[float] = []
         self._recent: collections.deque[float] = collections.deque(maxlen=NOW_BEATS)
 
-    @property
-    def rate(self) -> float:
-        """The rate of the unit begun last (1 before any)."""
-        return self.clock.rate
-
     def hear(self, beats) -> None:
         """Beats (room frames), each heard once, oldest first."""
         for beat in np.asarray(beats, dtype=np.float64).reshape(-1):
@@ -317,19 +312,16 @@ class RoomFrames:
             src_t = np.concatenate([[self._last[0]], times])
             src = {k: np.concatenate([self._last[1][k][None], v]) for k, v in arrays.items()}
         self._last = (float(times[-1]), {k: v[-1] for k, v in arrays.items()})
-        grid = []
-        while self._anchor + self._next / self.fps <= times[-1] + self.SNAP_S:
-            grid.append(self._next)
-            self._next += 1
-        grid = np.asarray(grid, dtype=np.int64)
+        stop = int(np.floor((times[-1] + self.SNAP_S - self._anchor) * self.fps)) + 1
+        grid = np.arange(self._next, max(stop, self._next), dtype=np.int64)
+        self._next += len(grid)
         numbers = self.given + np.arange(len(grid), dtype=np.int64)
         self.given += len(grid)
         want = self._anchor + grid / self.fps
         j = np.clip(np.searchsorted(src_t, want - self.SNAP_S), 0, len(src_t) - 1)
         snapped = np.abs(src_t[j] - want) <= self.SNAP_S
         want = np.where(snapped, src_t[j], want)
-        place = np.interp(want, src_t, np.arange(len(src_t), dtype=np.float64))
-        place = np.where(snapped, j, place)
+        place = np.interp(want, src_t, np.arange(len(src_t), dtype=np.float64))  # a snapped one: j exactly
         out = {k: resample_at(src[k], place) for k in linear}
         near = np.round(place).astype(int)
         out.update({k: src[k][near] for k in nearest})
