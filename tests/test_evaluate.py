@@ -256,3 +256,21 @@ def test_music_study_scores_the_tracker_over_the_recording_and_a_tempo_step(
     assert tracker["f1"] > 0.8  # a steady kick: the streaming beats are librosa's once it has locked
     assert tracker["stepped"]["rate"] == 1.25 and 0.0 <= tracker["stepped"]["f1"] <= 1.0
     assert "Played 1.25x faster from its middle" in (out / "report.md").read_text()
+
+
+def test_mfid_halves_of_a_partner_that_ignores_lambda_do_not_move_with_lambda(tiny_model):
+    # The real follower dances the same whatever lambda asks; only the mask changes. Under one
+    # lambda phase its lead half on take_03 went 10.7 -> 24.1 from lambda 0.5 to 0.6 on the
+    # shipped model's masks, which copy the same moments of the take every time; over the
+    # seeds' phases each moment is copied about as often, and the halves stay put.
+    from dany.engine.evaluation.evaluate import evaluate
+
+    take = cmu_take("take_03", 600)
+    cfg = EvalConfig(lambdas=(0.2, 0.5, 0.6, 0.8), samples=16, methods=("real_partner",))
+    results = evaluate(tiny_model, [take], [], cfg)
+    halves = [find_run(results, "real_partner", lam)["metrics"] for lam in (0.2, 0.5, 0.6, 0.8)]
+    lead = np.array([h["mfid_lead"] for h in halves])
+    assert np.ptp(lead) < 0.15 * lead.mean()
+    assert all(h["mfid_partner"] == pytest.approx(0.0, abs=1e-6) for h in halves)
+    mfids = [h["mfid"] for h in halves]
+    assert mfids == sorted(mfids)  # more frames copied, more frames judged against the lead

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from dany.engine.model.lam import LambdaSchedule, aligned_units
+from dany.engine.model.lam import LambdaSchedule, aligned_units, seed_phase
 
 
 @pytest.mark.parametrize("lam", [0.0, 0.2, 0.25, 0.5, 0.6, 0.8, 1.0])
@@ -45,3 +45,25 @@ def test_stream_share_follows_lambda_changes():
 def test_rejects_out_of_range_lambda():
     with pytest.raises(ValueError):
         LambdaSchedule().next(1.5)
+
+
+def test_a_phase_moves_the_aligned_units_and_keeps_their_share():
+    base = aligned_units(40, 0.6)
+    shifted = aligned_units(40, 0.6, phase=0.5)
+    assert (base != shifted).any()
+    assert abs(int(shifted.sum()) - 24) <= 1
+    schedule = LambdaSchedule(0.5)
+    first = [schedule.next(0.6) for _ in range(40)]
+    schedule.reset()
+    assert [schedule.next(0.6) for _ in range(40)] == first == shifted.tolist()
+    with pytest.raises(ValueError):
+        LambdaSchedule(1.0)
+
+
+def test_the_seeds_phases_copy_every_unit_as_often():
+    # one phase copies the same units every time; the seeds' phases copy each unit in about lambda
+    # of the seeds, so the moments copied at one lambda are not a fixed part of a take
+    for lam in (0.2, 0.5, 0.6, 0.8):
+        share = np.mean([aligned_units(40, lam, phase=seed_phase(s)) for s in range(20)], axis=0)
+        assert np.abs(share - lam).max() <= 0.1, lam
+    assert seed_phase(0) == 0.0

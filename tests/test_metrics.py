@@ -228,6 +228,16 @@ def test_mfid_uses_aligned_frames_for_lead_and_the_rest_for_partner():
     assert mfid(swapped, lead, partner, aligned, feature="unit_kinetic", unit=UNIT).mfid > 1.0
 
 
+def test_mfid_weighs_its_halves_by_their_frames():
+    lead, partner = dance(480, seed=6, amplitude=0.15), dance(480, seed=7, amplitude=0.05)
+    aligned = (np.arange(480) // 8) % 4 != 0  # three units in four copy the lead
+    generated = np.where(aligned[:, None, None], lead, dance(480, seed=11, amplitude=0.1))
+    result = mfid(generated, lead, partner, aligned, unit=UNIT)
+    assert result.fid_lead == pytest.approx(0.0, abs=1e-6) and result.fid_partner > 1.0
+    assert (result.n_lead, result.n_partner) == (360, 120)
+    assert result.mfid == pytest.approx(0.25 * result.fid_partner, rel=1e-6)
+
+
 def test_mfid_with_one_empty_half_is_the_other_half():
     lead, partner = dance(160, seed=8), dance(160, seed=9)
     result = mfid([lead], [lead], [partner], [np.ones(160, bool)], unit=UNIT)

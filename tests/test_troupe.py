@@ -147,6 +147,7 @@ def test_live_troupe_sends_records_holds_and_rests_every_partner(model, take, tm
 def test_evaluation_batches_seeds_and_lambdas_into_solos_that_equal_single_runs(model, take):
     from dany.engine.evaluation.baselines import AblationEngine
     from dany.engine.evaluation.evaluate import EvalConfig, Runner
+    from dany.engine.model.lam import aligned_units, seed_phase
     from dany.engine.runtime.offline import run_engine
 
     cfg = EvalConfig(lambdas=(0.0, 1.0), samples=2, methods=("dany", "no_dpgd"))
@@ -154,13 +155,16 @@ def test_evaluation_batches_seeds_and_lambdas_into_solos_that_equal_single_runs(
     for method, lam, seed in (("dany", 0.0, 1), ("dany", 0.6, 0), ("no_dpgd", 0.6, 1), ("dany", 0.3, 5)):
         ((partner, aligned),) = runner.run(method, lam, seed)
         controls = Controls(lam=lam)
+        phase = [seed_phase(seed)]  # each seed copies the lead under its own lambda phase
         if method == "dany":
-            engine = StreamEngine(model, controls, seed=seed)
+            engine = StreamEngine(model, controls, seed=seed, phases=phase)
         else:
-            engine = AblationEngine(model, controls, without="dpgd", seed=seed)
+            engine = AblationEngine(model, controls, without="dpgd", seed=seed, phases=phase)
         solo, solo_aligned, _ = run_engine(engine, take.lead, take.music)
         np.testing.assert_allclose(partner, solo, atol=1e-4)
         np.testing.assert_array_equal(aligned, solo_aligned)
+        units = aligned_units(-(-len(take.lead) // 8), lam, phase=phase[0])
+        np.testing.assert_array_equal(aligned, np.repeat(units, 8)[: len(aligned)])
     # one batch per method: every (lambda, seed) of the grid, plus the one asked off it
     assert {k for k in runner._cache if k[0] == "dany"} >= {
         ("dany", x, s) for x in (0.0, 0.5, 0.6, 1.0) for s in (0, 1)

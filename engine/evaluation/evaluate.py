@@ -2,7 +2,9 @@
 
 A *method* turns a held-out take into partner sequences (one per seed); each
 (method, lambda) is scored per seed on the set of held-out takes and the scores
-are averaged over seeds; GenDiv compares the seeds. The dict this returns is what
+are averaged over seeds; GenDiv compares the seeds, and MFID pools them. Each seed
+copies the lead under its own lambda phase (`lam.seed_phase`), so that a lambda's
+aligned units are not the same moments of a take in every seed. The dict this returns is what
 `dany evaluate` writes as metrics.json and what `engine.report` tabulates.
 
 Definitions (all at the model frame rate, on whole takes cut to `max_frames`):
@@ -16,6 +18,9 @@ Definitions (all at the model frame rate, on whole takes cut to `max_frames`):
 - MFID: `engine.metrics.mfid` on heading-normalised poses (``canonical_pose``), so the
   partner facing the lead does not count as a difference. Its lead half compares
   with the lead *as an aligned partner copies it* (`engine.baselines.lead_target`).
+  The seeds' frames are pooled, each seed under its lambda phase (a method whose
+  partner does not depend on lambda is masked under every seed's phase); the two
+  halves are weighted by their frames, as the paper's sums over frame indices are.
 - GenDiv: `gen_div` of the seeds' kinetic features per window, normalised like FID_k;
   0 for deterministic methods.
 - BAS: `beat_align_score` against the music features' beat column.
@@ -46,6 +51,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
+from dany.engine.evaluation import SAMPLES
 from dany.engine.evaluation.baselines import (
     AblationEngine,
     NearestNeighbour,
@@ -86,7 +92,7 @@ from dany.engine.evaluation.metrics.couple import torso_distance
 from dany.engine.evaluation.metrics.smoothness import phase_acceleration
 from dany.engine.evaluation.musicality import NULL_SHIFTS, alignment_row, tempo_response
 from dany.engine.model.danymodel import DanyModel
-from dany.engine.model.lam import aligned_units
+from dany.engine.model.lam import aligned_units, seed_phase
 from dany.engine.motion.take import Take
 from dany.engine.music.layout import BEAT, SAMPLE_RATE
 from dany.engine.runtime import offline
@@ -143,7 +149,7 @@ class EvalConfig:
     """What to run: lambdas, seeds, methods and the sampler settings."""
 
     lambdas: tuple[float, ...] = (0.0, 0.2, 0.5, 0.6, 0.8, 1.0)
-    samples: int = 3  # seeds per stochastic method (GenDiv needs 2 or more)
+    samples: int = SAMPLES  # seeds per stochastic method (GenDiv needs 2 or more)
     methods: tuple[str, ...] = METHODS
     controls: Controls = field(default_factory=Controls)
     table_lambda: float = 0.5  # the paper's Table 3
@@ -180,9 +186,10 @@ Partners = list[tuple[np.ndarray, np.ndarray]]  # per take: (partner (T,24,3), a
 Progress = Callable[[int, int, str], None]
 
 
-def _schedule_mask(n_frames: int, lam: float, unit: int) -> np.ndarray:
-    """Per-frame aligned flags of the stream's lambda rule (what an engine run would mark)."""
-    return np.repeat(aligned_units(-(-n_frames // unit), lam), unit)[:n_frames]
+def _schedule_mask(n_frames: int, lam: float, unit: int, seed: int) -> np.ndarray:
+    """Per-frame aligned flags of the stream's lambda rule under the seed's phase (what an engine
+    run would mark)."""
+    return np.repeat(aligned_units(-(-n_frames // unit), lam, phase=seed_phase(seed)), unit)[:n_frames]
 
 
 class Runner:
@@ -214,10 +221,16 @@ class Runner:
             key = (method, seed)
             if key not in self._cache:
                 self._cache[key] = [self._free(method, take, seed) for take in self.takes]
-            return [(p, _schedule_mask(len(p), lam, self.unit)) for p in self._cache[key]]
+            return [(p, _schedule_mask(len(p), lam, self.unit, seed)) for p in self._cache[key]]
         if (method, lam, seed) not in self._cache:
             self._batch(method, lam, seed)
         return self._cache[(method, lam, seed)]
+
+    def masked(self, method: str, lam: float, partners: Partners) -> list[Partners]:
+        """A deterministic method's one partner under the lambda phase of every seed a stochastic
+        method would run (its partner does not depend on the mask)."""
+        seeds = [self.cfg.seed + i for i in range(self.cfg.samples)]
+        return [[(p, _schedule_mask(len(p), lam, self.unit, s)) for p, _ in partners] for s in seeds]
 
     def _batch(self, method: str, lam: float, seed: int) -> None:
         """Every (lambda, seed) of a model method at once, per take: the stream engine's partners
@@ -229,6 +242,7 @@ class Runner:
             "partners": len(pairs),
             "lambdas": [x for x, _ in pairs],
             "seeds": [s for _, s in pairs],
+            "phases": [seed_phase(s) for _, s in pairs],
             "together": False,
             "device": self.device,
             "forecast": self.cfg.forecast,
@@ -339,10 +353,6 @@ class Scorer:
         gens = [p for p, _ in partners]
         masks = [m for _, m in partners]
         out: dict[str, float] = {}
-        m = mfid(
-            gens, self.targets, self.partners, masks, feature="canonical_pose", fps=self.fps, unit=self.unit
-        )
-        out.update(mfid=m.mfid, mfid_lead=m.fid_lead, mfid_partner=m.fid_partner)
         out.update(self.sequence_metrics(gens))
         out["bas"] = _nanmean(
             [beat_align_score(g, b, self.fps) for g, b in zip(gens, self.beats, strict=True)]
@@ -395,6 +405,22 @@ class Scorer:
             "torso_distance_bins": PROFILE_BINS.tolist(),
             "torso_distance_share": (counts / max(1, counts.sum())).tolist(),
         }
+
+    def mfid(self, samples: Sequence[Partners]) -> dict[str, float]:
+        """MFID and its halves over every sample's frames pooled (each sample under its own mask)."""
+        gens = [g for partners in samples for g, _ in partners]
+        masks = [m for partners in samples for _, m in partners]
+        n = len(samples)
+        m = mfid(
+            gens,
+            self.targets * n,
+            self.partners * n,
+            masks,
+            feature="canonical_pose",
+            fps=self.fps,
+            unit=self.unit,
+        )
+        return {"mfid": m.mfid, "mfid_lead": m.fid_lead, "mfid_partner": m.fid_partner}
 
     def gen_div(self, samples: Sequence[Partners]) -> float:
         """GenDiv over seeds: per window, the seeds' kinetic features (scaled as FID_k); 0 for one seed."""
@@ -479,6 +505,9 @@ def evaluate(
     for (method, lam), samples in outputs.items():
         mean, std = _summary([scorer.score(s) for s in samples])
         mean["gen_div"], std["gen_div"] = scorer.gen_div(samples), 0.0
+        masked = samples if method not in DETERMINISTIC else runner.masked(method, lam, samples[0])
+        for key, value in scorer.mfid(masked).items():
+            mean[key], std[key] = value, 0.0
         runs.append(
             {
                 "method": method,

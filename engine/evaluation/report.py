@@ -163,7 +163,9 @@ def settings_text(results: dict) -> list[str]:
             else "FID_k/FID_g/Div/GenDiv use one feature vector per whole take (few samples: rough); "
         )
         + "zero-spread real dimensions are scaled by the median std.",
-        f"{s['samples']} seeds per stochastic method; metrics are means over seeds, GenDiv compares seeds. "
+        f"{s['samples']} seeds per stochastic method; metrics are means over seeds, GenDiv compares "
+        "seeds, MFID pools them (each seed copies the lead under its own lambda phase; its halves weigh "
+        "as their frames). "
         f"Sampler: alpha {c['alpha']:g}, chi {c['chi']:g}, {c['steps']} DMTD steps, {c['dpgd_steps']} DPGD "
         f"steps, strength {c['strength']:g}"
         + (

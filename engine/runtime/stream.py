@@ -68,10 +68,10 @@ class Dancer:
     """One partner's own part of the stream: its noise, lambda and lambda phase, its codes so far,
     and the join of its decoded units."""
 
-    def __init__(self, seed: int, lam: float | None, window_units: int) -> None:
+    def __init__(self, seed: int, lam: float | None, window_units: int, phase: float = 0.0) -> None:
         self.lam = lam  # None: the controls' lambda
         self.gen = torch.Generator(device="cpu").manual_seed(seed)
-        self.schedule = LambdaSchedule()
+        self.schedule = LambdaSchedule(phase)
         self.tokens: deque[torch.Tensor] = deque(maxlen=window_units)  # (2, C) normalised, per unit
         self.vectors: deque[torch.Tensor] = deque(maxlen=window_units)  # (2, C) code vectors
         self.aligned: deque[bool] = deque(maxlen=window_units)
@@ -117,7 +117,7 @@ class StreamEngine:
 
     A troupe (partners > 1) shares the lead's encoding and the music, and every model
     pass runs all partners as one batch; each partner keeps its own seed (seed + i, or
-    `seeds`), lambda and history, so partner i of a troupe dances what it would dance alone
+    `seeds`), lambda, lambda phase (`phases`, 0 unless given) and history, so partner i of a troupe dances what it would dance alone
     (with one draft per unit: of several, the one kept depends on where the partner stands).
     Together, the partners are placed in slots around the lead and kept apart; with
     `together=False` each is placed as if it danced alone (batched solos, for evaluation).
@@ -137,6 +137,7 @@ class StreamEngine:
         partners: int = 1,
         lambdas: Sequence[float] | None = None,
         seeds: Sequence[int] | None = None,
+        phases: Sequence[float] | None = None,
         together: bool = True,
         traced: bool = False,
     ) -> None:
@@ -147,6 +148,8 @@ class StreamEngine:
             raise ValueError(f"partners must lie in 1..{MAX_PARTNERS} (together), got {partners}")
         if seeds is not None and len(seeds) != partners:
             raise ValueError(f"give one seed per partner ({partners}), got {len(seeds)}")
+        if phases is not None and len(phases) != partners:
+            raise ValueError(f"give one lambda phase per partner ({partners}), got {len(phases)}")
         if lambdas is not None:
             lambdas = [float(x) for x in lambdas]
             if len(lambdas) not in (1, partners):
@@ -157,6 +160,7 @@ class StreamEngine:
         self.forecaster = forecaster
         self.partners, self.lambdas, self.together = partners, lambdas, together
         self.seeds = [int(x) for x in seeds] if seeds is not None else [seed + i for i in range(partners)]
+        self.phases = [float(x) for x in phases] if phases is not None else [0.0] * partners
         self.batch_guidance = batch_guidance  # False: one forward per condition variant (benchmarks)
         self.model = model.eval().to(device)
         self.kernels = Kernels(self.model, traced=traced)  # traced: graphs for full windows (kernels.py)
@@ -197,7 +201,7 @@ class StreamEngine:
         f = self.cfg.unit_frames
         self.index = 0
         lams = self.lambdas or [None] * self.partners
-        self.dancers = [Dancer(self.seeds[i], lams[i], w) for i in range(self.partners)]
+        self.dancers = [Dancer(self.seeds[i], lams[i], w, self.phases[i]) for i in range(self.partners)]
         self.lead_gen = torch.Generator(device="cpu").manual_seed(self.seed)  # the dpgd forecaster's
         self.lead_frames: deque[np.ndarray] = deque(maxlen=w * f + 1)  # +1: the oldest frame's step
         self._recorded: deque[tuple[np.ndarray, torch.Tensor, np.ndarray]] = deque()  # `encode_ahead`

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from dany.engine.errors import UserError
+from dany.engine.evaluation import SAMPLES
 from dany.live.commands.common import check_out_dir, check_seed
 from dany.live.commands.generate import add_forecast_option, add_model_options, controls_from, load_model
 
@@ -41,7 +42,13 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--lambdas", default="0,0.2,0.5,0.6,0.8,1", help="lambda study values (default %(default)s)"
     )
-    p.add_argument("--samples", type=int, default=3, help="seeds per stochastic method (default 3)")
+    p.add_argument(
+        "--samples",
+        type=int,
+        default=SAMPLES,
+        help="seeds per stochastic method, each copying the lead under its own lambda phase (default "
+        "%(default)s; MFID needs 6 or more to be steady)",
+    )
     p.add_argument(
         "--music",
         type=Path,

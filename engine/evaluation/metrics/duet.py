@@ -80,8 +80,13 @@ def mfid(
     unit: int,
     normalize: bool = True,
 ) -> MfidResult:
-    """The paper's MFID = 1/2 (FID(gen, lead | N_l) + FID(gen, partner | N_p)).
+    """The paper's MFID = 1/2 (FID(gen, lead | N_l) + FID(gen, partner | N_p)), its sums over the
+    frame indices of N_l and N_p taken as the two halves weighted by their samples:
 
+        MFID = (|N_l| FID(gen, lead | N_l) + |N_p| FID(gen, partner | N_p)) / (|N_l| + |N_p|)
+
+    (the 1/2 of the paper where the halves are equal, lambda 0.5; "as lambda increases, the
+    number of non-similar postures decreases, resulting in a decrease in the MFID").
     N_l are the aligned samples, N_p the others, pooled over all takes. A sample is:
     - ``pose``: one frame's root-relative joints (72-d), the model's own representation;
     - ``canonical_pose``: the same turned to face +z, so facing the lead does not count;
@@ -119,11 +124,12 @@ def mfid(
 
     fid_lead = half(pooled["gen_l"], pooled["lead_l"])
     fid_partner = half(pooled["gen_p"], pooled["partner_p"])
-    halves = [v for v in (fid_lead, fid_partner) if not np.isnan(v)]
+    sized = [(fid_lead, len(pooled["gen_l"])), (fid_partner, len(pooled["gen_p"]))]
+    halves = [(v, n) for v, n in sized if not np.isnan(v)]
     if not halves:
         raise ValueError("MFID needs at least 2 samples in the aligned or the non-aligned set")
     return MfidResult(
-        mfid=float(np.mean(halves)),
+        mfid=float(sum(v * n for v, n in halves) / sum(n for _, n in halves)),
         fid_lead=fid_lead,
         fid_partner=fid_partner,
         n_lead=len(pooled["gen_l"]),
