@@ -5,6 +5,7 @@ from conftest import TINY_MODEL, tiny_pipeline
 
 from dany.engine.model.danymodel import DanyModel
 from dany.engine.model.diffusion import cosine_alphas_cumprod
+from dany.engine.motion.pose import to_model
 from dany.engine.training.codepool import CodeWindows
 from dany.engine.training.dataset import Augment, PairWindows
 from dany.engine.training.diffusion_stage import dmtd_step, dpgd_step, fit_statistics
@@ -51,6 +52,23 @@ def test_a_few_steps_lower_every_loss(tiny_data):
 
         before, after = _improves(part.parameters(), loss)
         assert after < 0.7 * before, (name, before, after)
+
+
+def test_the_partner_side_holds_the_followers_unless_roles_are_swapped(tiny_data):
+    torch.manual_seed(0)
+    model = DanyModel(TINY_MODEL)
+    model.vqvae.eval()
+    fit_statistics(model, tiny_data.train)
+    takes = [t for t in tiny_data.train if len(t) >= TINY_MODEL.window_units * TINY_MODEL.unit_frames]
+    follow = CodeWindows(model, takes, TINY_MODEL.window_units)
+    both = CodeWindows(model, takes, TINY_MODEL.window_units, swap_roles=True)
+    assert len(follow.items) == 2 * len(takes) and len(both.items) == 4 * len(takes)  # x mirror (x swap)
+    followers = [model.encode(to_model(t.partner[: len(t) // 8 * 8], t.fps)[None]) for t in takes]
+    partner_codes = {tuple(model.vqvae.codes(z)[0].flatten().tolist()) for z in followers}
+    unmirrored = [follow.items[2 * i][1] for i in range(len(takes))]
+    assert {tuple(c.flatten().tolist()) for c in unmirrored} == partner_codes
+    leads_as_partners = [both.items[4 * i + 2][1] for i in range(len(takes))]  # swapped, not mirrored
+    assert not {tuple(c.flatten().tolist()) for c in leads_as_partners} & partner_codes
 
 
 def test_pipeline_writes_resumable_checkpoints(tmp_path, tiny_data):

@@ -1,6 +1,6 @@
 """Training windows of codes, encoded once per augmented take instead of once per step.
 
-Augmentations (role swap, mirror) are applied to whole takes and each variant is
+Augmentations (mirror, and role swap if asked) are applied to whole takes and each variant is
 encoded with the frozen VQ-VAE up front; a training window is then a slice of
 codes, so the diffusion stages pay nothing for the VQ-VAE. Model frames are in the
 dancer's own heading frame, so rotating the couple would change nothing. Takes that
@@ -23,7 +23,10 @@ from dany.engine.motion.take import Take
 
 class CodeWindows(torch.utils.data.Dataset):
     """Random windows of `window_units` units: lead codes (as an aligned partner copies them),
-    partner codes, and music per unit. Items: lead (N,2,C), partner (N,2,C), music (N,F,D)."""
+    partner codes, and music per unit. Items: lead (N,2,C), partner (N,2,C), music (N,F,D).
+
+    With `swap_roles` each take is also seen the other way round, its follower as the lead; without,
+    the partner side holds only the takes' partners (docs/design.md, "Whose partner it learns")."""
 
     def __init__(
         self,
@@ -33,6 +36,7 @@ class CodeWindows(torch.utils.data.Dataset):
         *,
         samples_per_epoch: int = 4096,
         seed: int = 0,
+        swap_roles: bool = False,
     ) -> None:
         f = model.cfg.unit_frames
         self.window_units = window_units
@@ -46,7 +50,7 @@ class CodeWindows(torch.utils.data.Dataset):
                 music = None
                 if take.music is not None:
                     music = torch.from_numpy(take.music[:n].reshape(n // f, f, -1).astype(np.float32))
-                for swap in (False, True):
+                for swap in (False, True) if swap_roles else (False,):
                     lead, partner = (take.partner, take.lead) if swap else (take.lead, take.partner)
                     for mirrored in (False, True):
                         key = (id(take.lead), swap, mirrored)

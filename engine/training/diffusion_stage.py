@@ -103,13 +103,15 @@ def train_part(
     *,
     kind: str,
     resume: bool = True,
+    swap_roles: bool = False,
 ) -> dict[str, float]:
     """Train `model`'s `part` ("dpgd", "dmtd", "guided") in place on code windows of `takes` with
-    `loss`, every other part frozen, checkpointing the whole model as `kind`."""
+    `loss`, every other part frozen, checkpointing the whole model as `kind` (`swap_roles`:
+    `CodeWindows`)."""
     for name, p in model.named_parameters():
         p.requires_grad_(name.startswith(part + "."))
     model.vqvae.eval()
-    data = CodeWindows(model, takes, model.cfg.window_units)
+    data = CodeWindows(model, takes, model.cfg.window_units, swap_roles=swap_roles)
     return fit(
         model,
         loss,
@@ -131,10 +133,13 @@ def train_stage(
     checkpoint: Path,
     *,
     resume: bool = True,
+    swap_roles: bool = False,
 ) -> dict[str, float]:
     """Train the "dpgd" or "dmtd" part of model in place; other parts stay frozen."""
     if stage not in ("dpgd", "dmtd"):
         raise ValueError(f"unknown stage {stage!r}")
     abar = cosine_alphas_cumprod()
     step = dpgd_step(model, abar) if stage == "dpgd" else dmtd_step(model, abar)
-    return train_part(model, stage, step, takes, train, checkpoint, kind=stage, resume=resume)
+    return train_part(
+        model, stage, step, takes, train, checkpoint, kind=stage, resume=resume, swap_roles=swap_roles
+    )

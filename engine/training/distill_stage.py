@@ -79,9 +79,12 @@ def train_distill(
     *,
     strength: float,
     resume: bool = True,
+    swap_roles: bool = False,
 ) -> dict[str, float]:
     """Train `model.guided` in place against `model.dmtd` (frozen), checkpointing the whole model."""
     if model.guided is None:
         raise ValueError("the model has no guided DMTD to distil (its config's `distilled` is None)")
     step = distill_step(model, cosine_alphas_cumprod(), schedule_timesteps(strength))
-    return train_part(model, "guided", step, takes, train, checkpoint, kind=KIND, resume=resume)
+    return train_part(
+        model, "guided", step, takes, train, checkpoint, kind=KIND, resume=resume, swap_roles=swap_roles
+    )

@@ -42,6 +42,9 @@ class PipelineConfig:
     dpgd: TrainConfig = field(default_factory=lambda: TrainConfig(steps=6000, batch_size=64, lr=3e-4))
     dmtd: TrainConfig = field(default_factory=lambda: TrainConfig(steps=12000, batch_size=64, lr=3e-4))
     distill: TrainConfig = field(default_factory=lambda: TrainConfig(steps=8000, batch_size=64, lr=2e-4))
+    # the diffusion stages also learn the takes with the roles swapped (the follower as the lead); off
+    # since 2026-12-24, so the partner is a follower (docs/design.md, "Whose partner it learns")
+    swap_roles: bool = False
 
 
 @dataclass
@@ -105,9 +108,18 @@ def run_stage(
             run_dir / "distill.pt",
             strength=KNOB["strength"].default,
             resume=resume,
+            swap_roles=cfg.swap_roles,
         )
     elif stage in ("dpgd", "dmtd"):
-        train_stage(model, stage, takes, getattr(cfg, stage), run_dir / f"{stage}.pt", resume=resume)
+        train_stage(
+            model,
+            stage,
+            takes,
+            getattr(cfg, stage),
+            run_dir / f"{stage}.pt",
+            resume=resume,
+            swap_roles=cfg.swap_roles,
+        )
     if distributed.is_main():
         (run_dir / f"{stage}.seconds").write_text(f"{time.time() - started:.0f}\n")
     return model.eval()

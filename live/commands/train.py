@@ -50,6 +50,12 @@ def configure(p: argparse.ArgumentParser) -> None:
         help="folder of recordings fitted to the takes' footwork beats for training (default %(default)s; "
         "a missing folder: percussion only)",
     )
+    p.add_argument(
+        "--swap-roles",
+        action="store_true",
+        help="the diffusion stages also learn each take with its roles swapped, the follower as the lead "
+        "(the recipe before 2026-12-24: the partner then stands and moves like a lead as often as a follower)",
+    )
     p.add_argument("--fresh", action="store_true", help="start over instead of resuming from checkpoints")
     p.add_argument(
         "--from",
@@ -72,14 +78,16 @@ def _config(args: argparse.Namespace, start=None):
         model = {"default": ModelConfig, "paper": lambda: PAPER_CONFIG, "tiny": _tiny}[args.size]()
     if args.fps:
         model = dataclasses.replace(model, fps=args.fps)
-    cfg = PipelineConfig(model=model)
+    cfg = PipelineConfig(model=model, swap_roles=args.swap_roles)
     changes = {}
     if args.steps:
         changes["steps"] = args.steps
     if args.batch_size:
         changes["batch_size"] = args.batch_size
     if changes:
-        cfg = PipelineConfig(model, *(replace(getattr(cfg, s), **changes) for s in STAGES))
+        cfg = PipelineConfig(
+            model, *(replace(getattr(cfg, s), **changes) for s in STAGES), swap_roles=args.swap_roles
+        )
     return cfg
 
 
