@@ -117,8 +117,9 @@ class StreamEngine:
 
     A troupe (partners > 1) shares the lead's encoding and the music, and every model
     pass runs all partners as one batch; each partner keeps its own seed (seed + i, or
-    `seeds`), lambda, lambda phase (`phases`, 0 unless given) and history, so partner i of a troupe dances what it would dance alone
-    (with one draft per unit: of several, the one kept depends on where the partner stands).
+    `seeds`), lambda, lambda phase (`phases`, 0 unless given) and history, so partner i of a
+    troupe dances what it would dance alone (with one draft per unit: of several, the one kept
+    depends on where the partner stands).
     Together, the partners are placed in slots around the lead and kept apart; with
     `together=False` each is placed as if it danced alone (batched solos, for evaluation).
     """
