@@ -421,9 +421,7 @@ class LiveSession:
                 try:
                     self.tick()
                 except Exception:  # tick guards each unit; this is a bug in the wiring, and the show goes on
-                    self.stats.errors += 1
-                    if self.stats.errors <= LOGGED_ERRORS:
-                        log.exception("the engine thread's pass failed; it goes on")
+                    self._failed("the engine thread's pass failed; it goes on")
         except Exception:
             log.exception("engine thread failed")
         finally:
@@ -587,9 +585,7 @@ class LiveSession:
         try:
             result = self.engine.step(unit.joints, music, beats_ahead)
         except Exception:
-            self.stats.errors += 1
-            if self.stats.errors <= LOGGED_ERRORS:
-                log.exception("unit %d failed; holding the partner's pose", unit.index)
+            self._failed("unit %d failed; holding the partner's pose", unit.index)
             return self._held(unit, music, "error")
         # A unit made afresh (after a reset), or the unit made ahead given back as this unit's partner
         # (forecasting has stopped), goes out and is recorded in place of the one sent ahead.
@@ -649,10 +645,14 @@ class LiveSession:
         try:
             return self.music.pace(lead_time)
         except Exception:
-            self.stats.errors += 1
-            if self.stats.errors <= LOGGED_ERRORS:
-                log.exception("following the tempo failed; the clock keeps its rate")
+            self._failed("following the tempo failed; the clock keeps its rate")
             return self.music.rate
+
+    def _failed(self, message: str, *args) -> None:
+        """Count an error the session survives; log the first few with their traceback."""
+        self.stats.errors += 1
+        if self.stats.errors <= LOGGED_ERRORS:
+            log.exception(message, *args)
 
     @property
     def following(self) -> bool:

@@ -207,30 +207,28 @@ class Runner:
         self.unit = model.cfg.unit_frames
         self._nn = NearestNeighbour.fit(train, self.unit) if "nn_retrieval" in cfg.methods else None
         self._walk_codes = used_codes(model, train) if "random_walk" in cfg.methods else None
-        self._cache: dict[tuple, list] = {}  # (method, seed) or (method, lambda, seed) -> partners
+        self._cache: dict[tuple, list] = {}  # (method[, seed]) or (method, lambda, seed) -> partners
         self.partner_s = 0.0  # seconds of partner motion the model methods generated
         self.generation_s = 0.0  # and the wall time it took
 
+    @property
+    def all_seeds(self) -> list[int]:
+        """The seeds a stochastic method runs (each under its own lambda phase)."""
+        return [self.cfg.seed + i for i in range(self.cfg.samples)]
+
     def seeds(self, method: str) -> list[int]:
-        n = 1 if method in DETERMINISTIC else self.cfg.samples
-        return [self.cfg.seed + i for i in range(n)]
+        return self.all_seeds[:1] if method in DETERMINISTIC else self.all_seeds
 
     def run(self, method: str, lam: float, seed: int) -> Partners:
         """Partners and aligned masks for every held-out take."""
         if method in LAMBDA_FREE:
-            key = (method, seed)
+            key = (method,) if method in DETERMINISTIC else (method, seed)  # the seed: only its mask
             if key not in self._cache:
                 self._cache[key] = [self._free(method, take, seed) for take in self.takes]
             return [(p, _schedule_mask(len(p), lam, self.unit, seed)) for p in self._cache[key]]
         if (method, lam, seed) not in self._cache:
             self._batch(method, lam, seed)
         return self._cache[(method, lam, seed)]
-
-    def masked(self, method: str, lam: float, partners: Partners) -> list[Partners]:
-        """A deterministic method's one partner under the lambda phase of every seed a stochastic
-        method would run (its partner does not depend on the mask)."""
-        seeds = [self.cfg.seed + i for i in range(self.cfg.samples)]
-        return [[(p, _schedule_mask(len(p), lam, self.unit, s)) for p, _ in partners] for s in seeds]
 
     def _batch(self, method: str, lam: float, seed: int) -> None:
         """Every (lambda, seed) of a model method at once, per take: the stream engine's partners
@@ -505,7 +503,9 @@ def evaluate(
     for (method, lam), samples in outputs.items():
         mean, std = _summary([scorer.score(s) for s in samples])
         mean["gen_div"], std["gen_div"] = scorer.gen_div(samples), 0.0
-        masked = samples if method not in DETERMINISTIC else runner.masked(method, lam, samples[0])
+        masked = samples
+        if method in DETERMINISTIC:  # its one partner under every seed's phase (it ignores the mask)
+            masked = [runner.run(method, lam, s) for s in runner.all_seeds]
         for key, value in scorer.mfid(masked).items():
             mean[key], std[key] = value, 0.0
         runs.append(

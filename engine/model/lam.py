@@ -51,13 +51,13 @@ class LambdaSchedule:
         self.units = 0
 
 
+_GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+
+
 def seed_phase(seed: int) -> float:
     """The lambda phase `dany evaluate` gives a seed: seed 0 the engine's own (0), and any run of
     seeds spread evenly over [0, 1) (the golden-ratio sequence)."""
-    return math.fmod(seed * _GOLDEN, 1.0) if seed >= 0 else 0.0
-
-
-_GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+    return (seed * _GOLDEN) % 1.0
 
 
 def _check(lam: float) -> None:

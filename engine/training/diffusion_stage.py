@@ -102,8 +102,8 @@ def train_part(
     checkpoint: Path,
     *,
     kind: str,
+    swap_roles: bool,
     resume: bool = True,
-    swap_roles: bool = False,
 ) -> dict[str, float]:
     """Train `model`'s `part` ("dpgd", "dmtd", "guided") in place on code windows of `takes` with
     `loss`, every other part frozen, checkpointing the whole model as `kind` (`swap_roles`:
@@ -132,8 +132,8 @@ def train_stage(
     train: TrainConfig,
     checkpoint: Path,
     *,
+    swap_roles: bool,
     resume: bool = True,
-    swap_roles: bool = False,
 ) -> dict[str, float]:
     """Train the "dpgd" or "dmtd" part of model in place; other parts stay frozen."""
     if stage not in ("dpgd", "dmtd"):

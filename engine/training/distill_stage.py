@@ -78,8 +78,8 @@ def train_distill(
     checkpoint: Path,
     *,
     strength: float,
+    swap_roles: bool,
     resume: bool = True,
-    swap_roles: bool = False,
 ) -> dict[str, float]:
     """Train `model.guided` in place against `model.dmtd` (frozen), checkpointing the whole model."""
     if model.guided is None:

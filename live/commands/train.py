@@ -85,9 +85,7 @@ def _config(args: argparse.Namespace, start=None):
     if args.batch_size:
         changes["batch_size"] = args.batch_size
     if changes:
-        cfg = PipelineConfig(
-            model, *(replace(getattr(cfg, s), **changes) for s in STAGES), swap_roles=args.swap_roles
-        )
+        cfg = dataclasses.replace(cfg, **{s: replace(getattr(cfg, s), **changes) for s in STAGES})
     return cfg
 
 
