@@ -5,7 +5,6 @@ from conftest import TINY_MODEL, tiny_pipeline
 
 from dany.engine.model.danymodel import DanyModel
 from dany.engine.model.diffusion import cosine_alphas_cumprod
-from dany.engine.motion.pose import to_model
 from dany.engine.training.codepool import CodeWindows
 from dany.engine.training.dataset import Augment, PairWindows
 from dany.engine.training.diffusion_stage import dmtd_step, dpgd_step, fit_statistics
@@ -63,8 +62,8 @@ def test_the_partner_side_holds_the_followers_unless_roles_are_swapped(tiny_data
     follow = CodeWindows(model, takes, TINY_MODEL.window_units)
     both = CodeWindows(model, takes, TINY_MODEL.window_units, swap_roles=True)
     assert len(follow.items) == 2 * len(takes) and len(both.items) == 4 * len(takes)  # x mirror (x swap)
-    followers = [model.encode(to_model(t.partner[: len(t) // 8 * 8], t.fps)[None]) for t in takes]
-    partner_codes = {tuple(model.vqvae.codes(z)[0].flatten().tolist()) for z in followers}
+    followers = model.dancer_codes(takes)[1::2]  # (lead, partner) per take
+    partner_codes = {tuple(model.vqvae.codes(z[None])[0].flatten().tolist()) for z in followers}
     unmirrored = [follow.items[2 * i][1] for i in range(len(takes))]
     assert {tuple(c.flatten().tolist()) for c in unmirrored} == partner_codes
     leads_as_partners = [both.items[4 * i + 2][1] for i in range(len(takes))]  # swapped, not mirrored
