@@ -101,7 +101,9 @@ class MusicAligner:
     goes through a `Varispeed` at the rate of the unit in progress, each feature row knows the
     span of the room's audio it came from, the beats (of whichever source rules the beat column)
     are heard at their room frames by a `TempoFollower`, and `pace` gives the lead stream the
-    next unit's rate. Without it the rate stays 1 and the audio passes as it is.
+    next unit's rate; once the clock settles at a new tempo, the features hear what came since
+    the tempo moved again at it (`StreamingMusicFeatures.retime`, as offline `ModelTime.music`).
+    Without it the rate stays 1 and the audio passes as it is.
     """
 
     def __init__(
@@ -134,6 +136,8 @@ class MusicAligner:
         self.varispeed = Varispeed()
         self.follower = TempoFollower() if follow_tempo else None
         self.rate = 1.0  # the model clock's rate for the unit in progress (1 unless following)
+        # the room's frame each onset the features' tempogram reads was heard at (`features.retime`)
+        self._onset_rooms = np.full(TEMPOGRAM_FRAMES - 1, -np.inf)
         # Following a live input, its beats are tracked on the room's audio as well: heard on the
         # clock, a tracker would hear its own rate (1.25x faster music slowed back to where it began).
         self._room_features = (
@@ -183,6 +187,7 @@ class MusicAligner:
             self._stamp_heard(rows)
         if self.follower is not None:
             self._hear(rows, spans, tracked)
+            self._onset_rooms = np.concatenate([self._onset_rooms, spans[:-1]])[len(spans) - 1 :]
         self._append(rows)
         self._fresh += len(rows)
         return len(rows)
@@ -207,6 +212,8 @@ class MusicAligner:
         self._pull()
         if self.follower is not None:
             self.rate = self.follower.next_rate(self.room_now, self.config.fps, self.unit_frames)
+            if self.follower.retime is not None:  # settled at a new tempo: hear since it began again
+                self._onset_rooms = self.features.retime(self._onset_rooms, *self.follower.retime)
         return self.rate
 
     def _stamp_heard(self, rows: np.ndarray) -> None:

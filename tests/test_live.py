@@ -751,6 +751,33 @@ def test_following_a_files_beats_goes_on_when_no_audio_comes():
     assert aligner.units(1).shape == (1, F, 419) and aligner.pace() == 1.0  # nothing came
 
 
+def test_a_tempo_step_is_heard_again_at_the_clocks_rate_once_it_settles():
+    """Following OSC beats that step 1.25x faster, the features hear what came since the step again
+    at the clock's new rate once it settles (`features.retime`), as offline `ModelTime.music`: the
+    onsets their tempogram reads then lie 1/1.25 of a room frame apart from the step on, where the
+    clock easing in had heard them 1/1.0-1/1.2 apart."""
+    from dany.live.osc_in import BeatBox
+
+    fps, hop, change = 30, 800, 10.0
+    sent = np.concatenate([np.arange(0.2, change, 60 / 110), change + 48 / 110 * np.arange(0, 20)])
+    sent = np.unique(sent[sent < 16.0])
+    audio = render_percussion(sent, 16.0, 24000).astype(np.float32)
+    source, beats, now = _FakeAudio(24000), BeatBox(), [0.0]
+    aligner = MusicAligner(source, FPS, F, beats=beats, clock=lambda: now[0], follow_tempo=True)
+    paces = []
+    for u in range(int(15.5 * fps) // F):
+        start, now[0] = u * F / fps, (u + 1) * F / fps
+        for t in sent[(sent >= start) & (sent < now[0])]:
+            beats.put(t)
+        source.pending = [audio[u * F * hop : (u + 1) * F * hop]]
+        paces.append(aligner.pace())
+        aligner.units(1)
+    assert paces[-1] == pytest.approx(1.25, abs=0.03)
+    rooms = aligner._onset_rooms
+    since_step = rooms[rooms > change * fps + 2]
+    assert len(since_step) > 100 and np.diff(since_step) == pytest.approx(1 / paces[-1], abs=0.02)
+
+
 def test_a_pass_of_the_engine_thread_that_fails_is_counted_and_the_thread_goes_on(model):
     session, handler = make_session(model)
     calls = []

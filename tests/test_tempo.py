@@ -7,7 +7,7 @@ import pytest
 
 from dany.engine.music.beatgrid import render_percussion
 from dany.engine.music.features import MusicConfig, music_features
-from dany.engine.music.layout import BEAT, SAMPLE_RATE
+from dany.engine.music.layout import BEAT, SAMPLE_RATE, TEMPOGRAM
 from dany.engine.music.takemusic import beat_column
 from dany.engine.runtime import tempo
 from dany.engine.runtime.controls import Controls
@@ -152,3 +152,72 @@ def test_frames_on_the_clock_are_recorded_on_the_rooms_frames():
     later = fast[-1] + 5.0 + np.arange(8) / FPS  # a pause of 5 s
     times, numbers, _ = room.take(later, {"x": motion}, {"k": np.arange(8)})
     assert times.tolist() == later.tolist() and numbers[0] == 14
+
+
+def percussion_step(change: float = 600.0, frames: int = 1500) -> tuple[np.ndarray, np.ndarray]:
+    """Beats (whole room frames) at 110 BPM, 1.25x faster from `change`, and their percussion."""
+    period = 60 * FPS / 110
+    head = np.arange(5.0, change, period)
+    after = head[-1] + period / 1.25 * np.arange(1, int((frames - head[-1]) / (period / 1.25)) + 1)
+    beats = np.round(np.concatenate([head, after]))
+    return beats, render_percussion(beats / FPS, frames / FPS + 1, SAMPLE_RATE)
+
+
+def test_once_the_clock_settles_what_was_heard_since_the_step_is_heard_again_at_its_rate():
+    """The clock takes about 2 s to reach a new tempo; meanwhile the models hear the music faster
+    (a burst), which the tempogram's 12.8 s window would carry for as long (the partner nearly stopped
+    stepping 5-9 s after such a step). Settled, the clock hears the frames since the step again at
+    its rate: the tempogram the models read then is the steady one's again, sooner."""
+    change = 600.0
+    beats, audio = percussion_step(change)
+    clock = tempo.ModelTime(1500, beats, FPS, UNIT)
+    assert len(clock.moves) == 1  # one step, heard again once
+    move = clock.moves[0]
+    assert change - 20 <= move.since <= change and move.rate == pytest.approx(1.25, abs=0.03)
+    assert clock.positions[move.frame] - change < 4 * FPS
+    heard_again = clock.music(audio, SAMPLE_RATE)[:, TEMPOGRAM]
+    clock.moves = []
+    as_heard = clock.music(audio, SAMPLE_RATE)[:, TEMPOGRAM]
+    np.testing.assert_array_equal(heard_again[: move.frame], as_heard[: move.frame])  # nothing given changed
+    steady = as_heard[clock.model_frame(change - 30)]
+    late = range(clock.model_frame(change + 5 * FPS), clock.model_frame(change + 9 * FPS))
+    alike = [np.corrcoef(heard_again[m], steady)[0, 1] for m in late]
+    before = [np.corrcoef(as_heard[m], steady)[0, 1] for m in late]
+    assert np.mean(alike) > np.mean(before) + 0.05
+
+
+def test_a_steady_or_drifting_tempo_and_a_missed_beat_are_never_heard_again():
+    for beats in (
+        np.delete(np.round(beats_every(30 * 60 / 110, 3.0, 900.0)), 20),
+        stepped(16.0, 15.5, 450.0, 900.0),
+    ):
+        assert tempo.ModelTime(900, beats, FPS, UNIT).moves == []
+    follower = tempo.TempoFollower()
+    follower.hear([5.0, 21.0, 37.0, 69.0, 85.0])  # the beat at 53 missed
+    follower.hear([97.8, 110.6])  # 1.25x faster from 85
+    assert follower._since == 85.0
+
+
+def test_onsets_heard_again_at_a_new_rate_lie_further_apart():
+    """`StreamingMusicFeatures.retime`: a beat heard 12.8 frames apart on a clock at 1 comes 16 apart
+    heard again at 1.25, the newest onset kept newest; what was heard before `since` stays."""
+    from dany.engine.music.features import StreamingMusicFeatures
+    from dany.engine.music.layout import TEMPOGRAM_FRAMES
+
+    def period(onsets: np.ndarray) -> int:  # the beat's lag (12-24 frames) in the newest onsets
+        x = onsets[-160:] - onsets[-160:].mean()
+        return 12 + int(np.argmax([np.dot(x[lag:], x[:-lag]) for lag in range(12, 25)]))
+
+    audio = render_percussion(np.arange(3.0, 600.0, 12.8) / FPS, 20.0, SAMPLE_RATE)
+    stream = StreamingMusicFeatures(MusicConfig(fps=30))
+    stream.push(audio[: 600 * 800])
+    rooms = np.arange(600 - TEMPOGRAM_FRAMES + 1, 600, dtype=np.float64)  # where each onset was heard
+    heard = stream._onsets.copy()
+    assert period(heard) == 13
+    again = stream.retime(rooms, 400.0, 1.25)
+    assert period(stream._onsets) == 16
+    assert again[-1] == rooms[-1] and np.diff(again[-100:]) == pytest.approx(0.8)
+    assert stream._onsets[-1] == heard[-1]
+    old = rooms < 400.0  # heard before the step: kept, moved older by what the stretch added
+    kept = stream._onsets[: int(np.sum(again < 400.0))]
+    np.testing.assert_array_equal(kept, heard[old][len(heard[old]) - len(kept) :])

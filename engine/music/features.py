@@ -248,6 +248,33 @@ class StreamingMusicFeatures:
         )
         return out.astype(np.float32)
 
+    def retime(self, rooms: np.ndarray, since: float, rate: float) -> np.ndarray:
+        """Hear again, as if heard at `rate`, the onsets heard since the room's frame `since`.
+
+        `rooms` (TEMPOGRAM_FRAMES - 1,): the room's frame each trailing onset strength (oldest first)
+        was heard at, on a model clock (runtime/tempo.py); they are read again (linearly between
+        them) on a grid of `rate` frames per room frame ending at the newest, so the tempogram made
+        from them from now on shows the tempo the models hear on the clock now, not the burst they
+        heard while it caught up (docs/design.md, Tempo). Returns the room's frames of the trailing
+        onsets after it. The frames already given are not touched."""
+        rooms = np.asarray(rooms, dtype=np.float64)
+        if rooms.shape != self._onsets.shape:
+            raise ValueError(f"rooms must be ({len(self._onsets)},), got {rooms.shape}")
+        keep = rooms < since
+        if keep.all() or rate <= 0:
+            return rooms
+        heard_rooms, heard = rooms[~keep], self._onsets[~keep]
+        count = int(np.floor((rooms[-1] - max(since, heard_rooms[0])) * rate + 1e-9)) + 1
+        again = rooms[-1] - np.arange(count - 1, -1, -1, dtype=np.float64) / rate
+        onsets = np.concatenate([self._onsets[keep], np.interp(again, heard_rooms, heard)])
+        rooms = np.concatenate([rooms[keep], again])
+        size = len(self._onsets)
+        if len(onsets) < size:  # squeezed: nothing older is left to fill with
+            onsets = np.concatenate([np.zeros(size - len(onsets)), onsets])
+            rooms = np.concatenate([np.full(size - len(rooms), -np.inf), rooms])
+        self._onsets = onsets[-size:]
+        return rooms[-size:]
+
     def _is_onset(self, window: np.ndarray) -> bool:
         """Causal peak pick on the trailing onset strengths `window` (384,), newest last."""
         x = window[-1]

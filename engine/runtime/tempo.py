@@ -15,7 +15,10 @@ live): the piece's tempo is that of its first `REFERENCE_BEATS` beats, the tempo
 the last `NOW_BEATS` (`interval`: a line through them); their ratio is moved by octaves where that
 lands within the time warps the pairs were trained with (`SLOWEST`..`FASTEST`: a tempo twice
 as fast is stepped on every other beat), else held within them, read as 1 within `BAND`, and
-eased in over `EASE_S`; when the beats stop (`QUIET_BEATS`), the clock goes back to 1.
+eased in over `EASE_S`; when the beats stop (`QUIET_BEATS`), the clock goes back to 1. Once the
+clock settles at a new tempo, what the models heard since the tempo moved is heard again at the
+new rate (`TempoFollower.retime`, `StreamingMusicFeatures.retime`): else the tempogram would carry
+the faster music heard while the clock caught up for its whole 12.8 s window.
 
 `ModelTime` carries a whole lead, its music and the partner between the clocks offline
 (`offline.generate_in_tempo`, `dany generate --follow-tempo`). Live (`dany live --follow-tempo`) the
@@ -28,6 +31,7 @@ from __future__ import annotations
 
 import collections
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -39,6 +43,9 @@ BAND = 0.06  # a tempo within 6 % of the piece's is the piece's
 EASE_S = 0.5  # the clock's rate moves to a new tempo over about this long
 ARRIVED = 0.002  # a rate this close to the one asked for is it
 QUIET_BEATS = 4  # no beat for this many beat intervals: the music has stopped, the clock goes back to 1
+SAME_GAP = 0.12  # a gap within this of the median of the tempo's last 3 is of it (whole frames: 6 % off)
+REHEAR_MOVE = 0.03  # the clock settled this far from the rate last heard at: hear again (`retime`)
+SETTLED = 0.01  # the clock is settled within this of the rate the beats ask for
 
 
 def folded(ratio: float) -> float:
@@ -77,6 +84,7 @@ class TempoClock:
 
     def __init__(self) -> None:
         self.rate = 1.0
+        self.aim = 1.0  # the rate the beats asked for at the last step
         self.reference: float | None = None  # the piece's beat interval (frames)
 
     def target(self, beats: np.ndarray, now: float | None = None) -> float:
@@ -94,7 +102,7 @@ class TempoClock:
 
     def step(self, beats: np.ndarray, span_s: float, now: float | None = None) -> float:
         """The rate of a unit lasting about span_s that begins at frame `now`, after the beats heard."""
-        target = self.target(beats, now)
+        target = self.aim = self.target(beats, now)
         self.rate += (target - self.rate) * min(1.0, span_s / EASE_S)
         if abs(target - self.rate) < ARRIVED:
             self.rate = target  # back at 1, a model frame is a room frame again, exactly
@@ -110,18 +118,39 @@ class TempoFollower:
         self.clock = TempoClock()
         self._first: list[float] = []
         self._recent: collections.deque[float] = collections.deque(maxlen=NOW_BEATS)
+        # the newest tempo's last gaps (frames): against their median one late beat is no new tempo
+        self._gaps: collections.deque[float] = collections.deque(maxlen=3)
+        self._since: float | None = None  # where the newest run of like gaps began
+        self._heard_at = 1.0  # the rate what was heard was last heard again at
+        self.retime: tuple[float, float] | None = None  # (since, rate) of the last `next_rate`
 
     def hear(self, beats) -> None:
         """Beats (room frames), each heard once, oldest first."""
         for beat in np.asarray(beats, dtype=np.float64).reshape(-1):
             if len(self._first) < REFERENCE_BEATS:
                 self._first.append(float(beat))
+            if self._recent:
+                gap = float(beat) - self._recent[-1]
+                ratio = gap / float(np.median(self._gaps)) if self._gaps else 0.0
+                missed = round(ratio) >= 2 and abs(ratio / round(ratio) - 1.0) <= SAME_GAP
+                if abs(ratio - 1.0) <= SAME_GAP:  # the same tempo, drifting
+                    self._gaps.append(gap)
+                elif not missed:  # a new tempo, from the beat before this one
+                    self._since = self._recent[-1]
+                    self._gaps.clear()
+                    self._gaps.append(gap)
             self._recent.append(float(beat))
 
     def next_rate(self, now: float, fps: float, unit: int) -> float:
-        """The rate of the unit after the room frame `now` (where the unit before it ended)."""
+        """The rate of the unit after the room frame `now` (where the unit before it ended); `retime`
+        says whether what was heard should be heard again at it."""
         beats = np.asarray(self._first + list(self._recent), dtype=np.float64)
-        return self.clock.step(beats, unit / fps / self.clock.rate, now)
+        rate = self.clock.step(beats, unit / fps / self.clock.rate, now)
+        self.retime = None
+        moved = abs(math.log(rate / self._heard_at)) > math.log1p(REHEAR_MOVE)
+        if moved and self._since is not None and abs(self.clock.aim / rate - 1.0) <= SETTLED:
+            self.retime, self._heard_at = (self._since, rate), rate
+        return rate
 
 
 def model_clock(frames: int, beats: np.ndarray, fps: float, unit: int) -> np.ndarray:
@@ -130,9 +159,16 @@ def model_clock(frames: int, beats: np.ndarray, fps: float, unit: int) -> np.nda
     Unit by unit: each unit's rate is set where the unit before it ended, from the beats (room
     frames) heard by then, and spaces its frames from there on (the first unit's from frame 0);
     the live lead stream times its frames by the same rule (`live/lead_stream.py`, `pace`)."""
+    return clock_units(frames, beats, fps, unit)[0]
+
+
+def clock_units(frames: int, beats: np.ndarray, fps: float, unit: int) -> tuple[np.ndarray, list[Retime]]:
+    """`model_clock`'s positions, and the units at whose start what was heard is heard again at the
+    clock's new rate (`TempoFollower.retime`)."""
     beats = np.sort(np.asarray(beats, dtype=np.float64))
     follower = TempoFollower()
     parts: list[np.ndarray] = []
+    moves: list[Retime] = []
     steps = np.arange(unit, dtype=np.float64)
     last: float | None = None  # the room position of the previous unit's last frame
     heard = 0
@@ -145,9 +181,22 @@ def model_clock(frames: int, beats: np.ndarray, fps: float, unit: int) -> np.nda
         start = 0.0 if last is None else last + 1.0 / rate
         if start > frames - 1:
             break
+        if follower.retime is not None:
+            moves.append(Retime(len(parts) * unit, *follower.retime))
         parts.append(start + steps / rate)
         last = float(parts[-1][-1])
-    return np.concatenate(parts)
+    return np.concatenate(parts), moves
+
+
+@dataclass(frozen=True)
+class Retime:
+    """At model frame `frame` (a unit's first) the clock had settled at a new `rate`, the music's
+    tempo having moved at room frame `since`: what the models heard since then is heard again at
+    the new rate (`StreamingMusicFeatures.retime`)."""
+
+    frame: int
+    since: float
+    rate: float
 
 
 def _extended(positions: np.ndarray) -> np.ndarray:
@@ -187,7 +236,9 @@ class ModelTime:
     def __init__(self, frames: int, beats: np.ndarray, fps: float, unit: int) -> None:
         self.fps = fps
         self.beats = np.asarray(beats, dtype=np.float64)
-        self.positions = model_clock(frames, self.beats, fps, unit)  # (M,) room positions of model frames
+        self.unit = unit
+        # (M,) room positions of model frames, and where the rate moved
+        self.positions, self.moves = clock_units(frames, self.beats, fps, unit)
         self.back = room_positions(self.positions, frames)  # (T,) model positions of the room's frames
 
     @property
@@ -201,14 +252,38 @@ class ModelTime:
 
     def music(self, audio: np.ndarray, sample_rate: int) -> np.ndarray:
         """The music's features (M, 419) as heard on the clock, its beat column the beats moved onto it."""
-        from dany.engine.music.features import MusicConfig, music_features  # librosa: only when asked
-        from dany.engine.music.layout import BEAT
+        from dany.engine.music.features import (  # librosa: only when asked
+            MusicConfig,
+            StreamingMusicFeatures,
+            music_features,
+        )
+        from dany.engine.music.layout import BEAT, TEMPOGRAM_FRAMES
         from dany.engine.music.takemusic import beat_column
 
         heard = audio_in_model_time(audio, sample_rate, self.fps, self.positions)
-        music = music_features(heard, MusicConfig(fps=int(round(self.fps))), n_frames=len(self.positions))
+        config = MusicConfig(fps=int(round(self.fps)))
+        if not self.moves:
+            music = music_features(heard, config, n_frames=len(self.positions))
+        else:  # unit by unit, as live, so what was heard can be re-timed where the rate moves
+            stream, hop = StreamingMusicFeatures(config), config.hop
+            heard = np.concatenate(
+                [heard, np.zeros(max(0, len(self.positions) * hop - len(heard)), np.float32)]
+            )
+            moves = {m.frame: m for m in self.moves}
+            rooms = np.full(TEMPOGRAM_FRAMES - 1, -np.inf)  # where each onset the tempogram reads was heard
+            parts = []
+            for first in range(0, len(self.positions), self.unit):
+                if first in moves:
+                    rooms = stream.retime(rooms, moves[first].since, moves[first].rate)
+                parts.append(stream.push(heard[first * hop : (first + self.unit) * hop]))
+                rooms = np.concatenate([rooms, self.positions[first : first + self.unit]])[-len(rooms) :]
+            music = np.concatenate(parts)[: len(self.positions)]
         music[:, BEAT] = beat_column(beats_in_model_time(self.beats, self.positions), len(self.positions))
         return music
+
+    def model_frame(self, room: float) -> int:
+        """The first model frame at or after the room frame `room`."""
+        return int(np.searchsorted(self.positions, room - 1e-9))
 
     def room(self, frames: np.ndarray) -> np.ndarray:
         """Model frames (M, ...) back on the room's frames (T, ...)."""
