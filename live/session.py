@@ -136,8 +136,6 @@ class MusicAligner:
         self.varispeed = Varispeed()
         self.follower = TempoFollower() if follow_tempo else None
         self.rate = 1.0  # the model clock's rate for the unit in progress (1 unless following)
-        # the room's frame each onset the features' tempogram reads was heard at (`features.retime`)
-        self._onset_rooms = np.full(TEMPOGRAM_FRAMES - 1, -np.inf)
         # Following a live input, its beats are tracked on the room's audio as well: heard on the
         # clock, a tracker would hear its own rate (1.25x faster music slowed back to where it began).
         self._room_features = (
@@ -187,7 +185,7 @@ class MusicAligner:
             self._stamp_heard(rows)
         if self.follower is not None:
             self._hear(rows, spans, tracked)
-            self._onset_rooms = np.concatenate([self._onset_rooms, spans[:-1]])[len(spans) - 1 :]
+            self.features.heard_at(spans[:-1])  # what `retime` reads the onsets again by
         self._append(rows)
         self._fresh += len(rows)
         return len(rows)
@@ -213,7 +211,7 @@ class MusicAligner:
         if self.follower is not None:
             self.rate = self.follower.next_rate(self.room_now, self.config.fps, self.unit_frames)
             if self.follower.retime is not None:  # settled at a new tempo: hear since it began again
-                self._onset_rooms = self.features.retime(self._onset_rooms, *self.follower.retime)
+                self.features.retime(*self.follower.retime)
         return self.rate
 
     def _stamp_heard(self, rows: np.ndarray) -> None:

@@ -773,7 +773,7 @@ def test_a_tempo_step_is_heard_again_at_the_clocks_rate_once_it_settles():
         paces.append(aligner.pace())
         aligner.units(1)
     assert paces[-1] == pytest.approx(1.25, abs=0.03)
-    rooms = aligner._onset_rooms
+    rooms = aligner.features.onset_rooms
     since_step = rooms[rooms > change * fps + 2]
     assert len(since_step) > 100 and np.diff(since_step) == pytest.approx(1 / paces[-1], abs=0.02)
 

@@ -179,8 +179,9 @@ def test_once_the_clock_settles_what_was_heard_since_the_step_is_heard_again_at_
     clock.moves = []
     as_heard = clock.music(audio, SAMPLE_RATE)[:, TEMPOGRAM]
     np.testing.assert_array_equal(heard_again[: move.frame], as_heard[: move.frame])  # nothing given changed
-    steady = as_heard[clock.model_frame(change - 30)]
-    late = range(clock.model_frame(change + 5 * FPS), clock.model_frame(change + 9 * FPS))
+    at = np.searchsorted(clock.positions, [change - 30, change + 5 * FPS, change + 9 * FPS])  # model frames
+    steady = as_heard[at[0]]
+    late = range(at[1], at[2])
     alike = [np.corrcoef(heard_again[m], steady)[0, 1] for m in late]
     before = [np.corrcoef(as_heard[m], steady)[0, 1] for m in late]
     assert np.mean(alike) > np.mean(before) + 0.05
@@ -212,9 +213,11 @@ def test_onsets_heard_again_at_a_new_rate_lie_further_apart():
     stream = StreamingMusicFeatures(MusicConfig(fps=30))
     stream.push(audio[: 600 * 800])
     rooms = np.arange(600 - TEMPOGRAM_FRAMES + 1, 600, dtype=np.float64)  # where each onset was heard
+    stream.heard_at(rooms)
     heard = stream._onsets.copy()
     assert period(heard) == 13
-    again = stream.retime(rooms, 400.0, 1.25)
+    stream.retime(400.0, 1.25)
+    again = stream.onset_rooms
     assert period(stream._onsets) == 16
     assert again[-1] == rooms[-1] and np.diff(again[-100:]) == pytest.approx(0.8)
     assert stream._onsets[-1] == heard[-1]

@@ -187,6 +187,9 @@ class StreamingMusicFeatures:
         self._audio = np.zeros(c.n_fft - c.hop)  # the zeros before the stream's first sample
         self._prev_logmel: np.ndarray | None = None
         self._onsets = np.zeros(TEMPOGRAM_FRAMES - 1)  # trailing onset strengths
+        self._rooms = np.full(
+            TEMPOGRAM_FRAMES - 1, -np.inf
+        )  # the room's frame each was heard at (`heard_at`)
         self._frame = 0  # index of the next frame to emit
         self._last_peak = -(10**9)
         self._beats.reset()
@@ -232,6 +235,7 @@ class StreamingMusicFeatures:
 
         history = np.concatenate([self._onsets, onset])  # (383 + k,)
         self._onsets = history[k:]
+        self._rooms = np.concatenate([self._rooms, np.full(k, -np.inf)])[k:]  # not known until told
         windows = np.lib.stride_tricks.sliding_window_view(history, TEMPOGRAM_FRAMES)  # (k, 384)
         tempogram = librosa.autocorrelate(windows * self._tg_window, axis=-1)
         tempogram = librosa.util.normalize(tempogram, norm=np.inf, axis=-1)  # (k, 384)
@@ -248,32 +252,39 @@ class StreamingMusicFeatures:
         )
         return out.astype(np.float32)
 
-    def retime(self, rooms: np.ndarray, since: float, rate: float) -> np.ndarray:
+    @property
+    def onset_rooms(self) -> np.ndarray:
+        """The room's frame each trailing onset strength (oldest first) was heard at; -inf where not told."""
+        return self._rooms.copy()
+
+    def heard_at(self, rooms: np.ndarray) -> None:
+        """The room's frames (k,) the newest k frames pushed were heard at, on a model clock
+        (runtime/tempo.py): what `retime` reads them again by."""
+        rooms = np.asarray(rooms, dtype=np.float64).reshape(-1)
+        if len(rooms):
+            self._rooms[-len(rooms) :] = rooms[-len(self._rooms) :]
+
+    def retime(self, since: float, rate: float) -> None:
         """Hear again, as if heard at `rate`, the onsets heard since the room's frame `since`.
 
-        `rooms` (TEMPOGRAM_FRAMES - 1,): the room's frame each trailing onset strength (oldest first)
-        was heard at, on a model clock (runtime/tempo.py); they are read again (linearly between
-        them) on a grid of `rate` frames per room frame ending at the newest, so the tempogram made
-        from them from now on shows the tempo the models hear on the clock now, not the burst they
-        heard while it caught up (docs/design.md, Tempo). Returns the room's frames of the trailing
-        onsets after it. The frames already given are not touched."""
-        rooms = np.asarray(rooms, dtype=np.float64)
-        if rooms.shape != self._onsets.shape:
-            raise ValueError(f"rooms must be ({len(self._onsets)},), got {rooms.shape}")
-        keep = rooms < since
-        if keep.all() or rate <= 0:
-            return rooms
-        heard_rooms, heard = rooms[~keep], self._onsets[~keep]
-        count = int(np.floor((rooms[-1] - max(since, heard_rooms[0])) * rate + 1e-9)) + 1
-        again = rooms[-1] - np.arange(count - 1, -1, -1, dtype=np.float64) / rate
+        The onsets (placed by `heard_at`) are read again, linearly between the room's frames they
+        were heard at, on a grid of `rate` frames per room frame ending at the newest, so the
+        tempogram made from them from now on shows the tempo the models hear on the clock now, not
+        the burst they heard while it caught up (docs/design.md, Tempo). The frames already given
+        are not touched."""
+        keep = self._rooms < since
+        if keep.all() or rate <= 0 or not np.isfinite(self._rooms[-1]):  # nothing since, or not told where
+            return
+        heard_rooms, heard = self._rooms[~keep], self._onsets[~keep]
+        count = int(np.floor((heard_rooms[-1] - max(since, heard_rooms[0])) * rate + 1e-9)) + 1
+        again = heard_rooms[-1] - np.arange(count - 1, -1, -1, dtype=np.float64) / rate
         onsets = np.concatenate([self._onsets[keep], np.interp(again, heard_rooms, heard)])
-        rooms = np.concatenate([rooms[keep], again])
+        rooms = np.concatenate([self._rooms[keep], again])
         size = len(self._onsets)
         if len(onsets) < size:  # squeezed: nothing older is left to fill with
             onsets = np.concatenate([np.zeros(size - len(onsets)), onsets])
             rooms = np.concatenate([np.full(size - len(rooms), -np.inf), rooms])
-        self._onsets = onsets[-size:]
-        return rooms[-size:]
+        self._onsets, self._rooms = onsets[-size:], rooms[-size:]
 
     def _is_onset(self, window: np.ndarray) -> bool:
         """Causal peak pick on the trailing onset strengths `window` (384,), newest last."""

@@ -257,7 +257,7 @@ class ModelTime:
             StreamingMusicFeatures,
             music_features,
         )
-        from dany.engine.music.layout import BEAT, TEMPOGRAM_FRAMES
+        from dany.engine.music.layout import BEAT
         from dany.engine.music.takemusic import beat_column
 
         heard = audio_in_model_time(audio, sample_rate, self.fps, self.positions)
@@ -270,20 +270,15 @@ class ModelTime:
                 [heard, np.zeros(max(0, len(self.positions) * hop - len(heard)), np.float32)]
             )
             moves = {m.frame: m for m in self.moves}
-            rooms = np.full(TEMPOGRAM_FRAMES - 1, -np.inf)  # where each onset the tempogram reads was heard
             parts = []
             for first in range(0, len(self.positions), self.unit):
                 if first in moves:
-                    rooms = stream.retime(rooms, moves[first].since, moves[first].rate)
+                    stream.retime(moves[first].since, moves[first].rate)
                 parts.append(stream.push(heard[first * hop : (first + self.unit) * hop]))
-                rooms = np.concatenate([rooms, self.positions[first : first + self.unit]])[-len(rooms) :]
+                stream.heard_at(self.positions[first : first + len(parts[-1])])
             music = np.concatenate(parts)[: len(self.positions)]
         music[:, BEAT] = beat_column(beats_in_model_time(self.beats, self.positions), len(self.positions))
         return music
-
-    def model_frame(self, room: float) -> int:
-        """The first model frame at or after the room frame `room`."""
-        return int(np.searchsorted(self.positions, room - 1e-9))
 
     def room(self, frames: np.ndarray) -> np.ndarray:
         """Model frames (M, ...) back on the room's frames (T, ...)."""
