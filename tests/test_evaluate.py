@@ -246,16 +246,39 @@ def test_music_study_scores_the_tracker_over_the_recording_and_a_tempo_step(
     assert main([*args, *extra, "--music", str(song), "--out", str(out)]) == 0
     study = json.loads((out / "metrics.json").read_text())["music"]
     tracker = study["tracker"]
-    # the tempo step is danced with the music, without it, and on the model clock that follows it
-    assert [(r["lambda"], r["music"], r["clock"]) for r in study["tempo"]["rows"]] == [
-        (lam, heard, clock)
-        for lam in (0.0, 0.5)
-        for heard, clock in ((True, "room"), (False, "room"), (True, "model"))
+    # the tempo step is danced as live and on the model clock that follows it, each run paired with
+    # the same partner without the step: two takes, two step points, one seed
+    tempo = json.loads((out / "metrics.json").read_text())["tempo"]
+    assert [(r["lambda"], r["clock"], r["runs"]) for r in tempo["rows"]] == [
+        (lam, clock, 4) for lam in (0.0, 0.5) for clock in ("room", "model")
     ]
+    assert tempo["rate"] == 1.25 and tempo["music"] == str(song)
     assert tracker["seconds"] == pytest.approx(20.0)  # the whole recording, not the takes' 3 s
     assert tracker["f1"] > 0.8  # a steady kick: the streaming beats are librosa's once it has locked
     assert tracker["stepped"]["rate"] == 1.25 and 0.0 <= tracker["stepped"]["f1"] <= 1.0
-    assert "Played 1.25x faster from its middle" in (out / "report.md").read_text()
+    report = (out / "report.md").read_text()
+    assert "Played 1.25x faster from its middle" in report
+    assert "### Following a change of tempo" in report and "![tempo_following.png]" in report
+    assert (out / "tempo_following.png").stat().st_size > 10_000
+
+
+def test_a_tempo_step_without_music_steps_the_takes_percussion_and_bad_rates_are_refused(
+    tiny_model_path, folders, tmp_path, capsys
+):
+    held, train = folders
+    args = ["evaluate", "--checkpoint", str(tiny_model_path), "--data", str(held), "--train-data", str(train)]
+    extra = ["--methods", "dany", "--lambdas", "0", "--samples", "1", "--steps", "1", "--dpgd-steps", "1"]
+    assert main([*args, *extra, "--tempo-step", "3", "--out", str(tmp_path / "no")]) == 2
+    assert "--tempo-step 3.0: give a rate in 0.5..2 (1: no tempo study)" in capsys.readouterr().err
+    out = tmp_path / "eval"
+    assert main([*args, *extra, "--tempo-step", "0.8", "--out", str(out)]) == 0
+    results = json.loads((out / "metrics.json").read_text())
+    tempo = results["tempo"]
+    assert tempo["music"] == "percussion on each couple's footwork beat" and tempo["rate"] == 0.8
+    assert [r["clock"] for r in tempo["rows"]] == ["room", "model", "room", "model"]
+    for r in tempo["rows"]:
+        assert len(r["step"]) == len(r["control"]) == len(tempo["edges_s"]) - 1
+        assert r["asked"] == 0.8
 
 
 def test_mfid_halves_of_a_partner_that_ignores_lambda_do_not_move_with_lambda(tiny_model):

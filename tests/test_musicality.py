@@ -11,10 +11,8 @@ from dany.engine.evaluation.musicality import (
     NULL_SHIFTS,
     alignment_row,
     beat_f1,
-    follow_time,
     null_alignment,
     shifted,
-    step_rate,
     stepped_beats,
     tempo_stepped,
 )
@@ -80,30 +78,73 @@ def stepping(step_frames: np.ndarray, n: int, lift: float = 0.12) -> np.ndarray:
     return joints
 
 
-def test_step_rate_and_follow_time_see_a_change_of_pace():
-    steps = np.concatenate([np.arange(10, 450, 15), np.arange(450, 900, 10)])  # 2 -> 3 steps/s at 15 s
-    rate = step_rate(stepping(steps, 900), FPS)
-    res = follow_time(rate, FPS, change_s=15.0)
-    assert res["before"] == pytest.approx(2.0, abs=0.3) and res["after"] == pytest.approx(3.0, abs=0.3)
-    assert 0.0 <= res["follow_s"] <= 2.0
-    steady = follow_time(step_rate(stepping(np.arange(10, 900, 15), 900), FPS), FPS, change_s=15.0)
-    assert np.isnan(steady["follow_s"])
+def test_steps_are_counted_in_bins_from_the_step_and_only_where_the_lead_was_danced():
+    from dany.engine.evaluation.tempo_following import binned_steps
+
+    steps = np.arange(10, 900, 15)  # 2 steps a second over 30 s
+    counts = binned_steps(stepping(steps, 900), FPS, change_s=25.0, edges=(-6, 0, 1, 2, 4, 8))
+    # -6..0 s: 12 steps; 0-1, 1-2: 2 each; 2-4: 4; 4-8 runs past the take's end (29 s): not danced
+    assert counts[:4].tolist() == [12.0, 2.0, 2.0, 4.0] and np.isnan(counts[4])
     # a body that bobs on every beat but keeps its feet down makes no steps
-    assert np.nansum(step_rate(bouncing(steps, 900), FPS)) == 0.0
+    assert np.nansum(binned_steps(bouncing(steps, 900), FPS, change_s=15.0)) == 0.0
 
 
-def test_the_seeds_mean_step_rate_times_a_change_of_pace():
-    from dany.engine.evaluation.musicality import tempo_response, there_and_back
+def test_a_partner_stepping_faster_from_a_second_after_the_step_follows_within_two_seconds():
+    from dany.engine.evaluation.tempo_following import EDGES_S, FOLLOW_S, binned_steps, pooled
 
-    assert there_and_back(np.arange(3)).tolist() == [0, 1, 2, 2, 1, 0, 0, 1, 2]
-    # three seeds stepping at 2 a second, then 2.5 from 20 s on, each a few frames off the others
-    partners = [
-        stepping(np.concatenate([np.arange(5 + k, 600, 15), np.arange(600 + k, 1200, 12)]), 1200)
-        for k in range(3)
-    ]
-    res = tempo_response(partners, FPS, change_s=20.0)
-    assert res["before"] == pytest.approx(2.0, abs=0.1) and res["after"] == pytest.approx(2.5, abs=0.1)
-    assert 0.0 <= res["follow_s"] <= 2.0
+    assert FOLLOW_S == 2.0
+    change, n = 20.0, 1200  # 40 s
+    control, step, lagging = [], [], []
+    for k in range(8):  # eight pairs, each a few frames off the others
+        calm = np.arange(5 + k, n, 15)  # 2 steps a second throughout
+        quick = np.concatenate([calm[calm < 630], np.arange(630 + k, n, 12)])  # 2.5 from 1 s after
+        slow = np.concatenate([calm[calm < 780], np.arange(780 + k, n, 12)])  # 2.5 from 6 s after
+        control.append(binned_steps(stepping(calm, n), FPS, change))
+        step.append(binned_steps(stepping(quick, n), FPS, change))
+        lagging.append(binned_steps(stepping(slow, n), FPS, change))
+    res = pooled(np.array(step), np.array(control), 1.25)
+    assert res["before"] == pytest.approx(1.0, abs=0.02) and res["runs"] == 8
+    assert res["late"] == pytest.approx(1.25, abs=0.04)  # from 2 s on: the asked rate
+    assert res["late_lo"] <= res["late"] <= res["late_hi"] and res["late_hi"] - res["late_lo"] < 0.1
+    assert 1.0 < res["early"] < 1.25  # half of the first 2 s at the old pace
+    assert res["control"][EDGES_S.index(4.0)] == pytest.approx(2.0, abs=0.1)
+    assert res["step"][EDGES_S.index(4.0)] == pytest.approx(2.5, abs=0.1)  # 4-6 s
+    # one that takes 6 s falls short of the asked rate from 2 s on, and is flat in the first 2 s
+    late = pooled(np.array(lagging), np.array(control), 1.25)
+    assert late["early"] == pytest.approx(1.0, abs=0.05) and late["late"] < 1.2
+
+
+def test_a_lead_that_hears_the_step_dances_on_faster_from_it():
+    from dany.engine.evaluation.musicality import there_and_back
+    from dany.engine.evaluation.tempo_following import stepped_lead
+
+    lead = np.arange(100, dtype=np.float64)[:, None] * np.ones((1, 3))
+    quick = stepped_lead(lead, 120.0, 1.25)
+    steady = there_and_back(lead)
+    assert quick.shape == steady.shape
+    np.testing.assert_array_equal(quick[:121], steady[:121])
+    source = np.concatenate([steady, lead[::-1]])[:, 0]
+    np.testing.assert_allclose(
+        quick[200::4, 0], source[220::5][: len(quick[200::4])]
+    )  # 5 of its frames every 4
+
+
+def test_percussion_for_a_tempo_step_plays_the_new_grid_to_the_end():
+    from dany.engine.evaluation.tempo_following import change_points, percussion_piece
+
+    take = Take("t", stepping(np.arange(10, 300, 12), 300), FPS, stepping(np.arange(16, 300, 12), 300))
+    frames = 900
+    changes = change_points(frames, FPS)
+    assert changes == [12.0, 18.0]
+    piece = percussion_piece(take, frames, changes, 1.25, SR)
+    period = np.median(np.diff(piece.beats))
+    for change in changes:
+        audio, beats = piece.stepped[change]
+        assert len(audio) == len(piece.audio) == 30 * SR
+        after = np.diff(beats[beats > change * FPS + period])
+        assert np.allclose(after, period / 1.25, atol=1e-6)  # 1.25x faster from the step to the end
+        assert beats.max() > (30.0 - 60.0 / 1.25 / 100) * FPS - period
+        assert np.array_equal(beats[beats < change * FPS], piece.beats[piece.beats < change * FPS])
 
 
 def test_time_warp_plays_the_same_motion_faster():

@@ -59,7 +59,6 @@ from dany.engine.evaluation.baselines import (
     lead_target,
     mirror_lead,
     random_walk,
-    run_engine,
     used_codes,
 )
 from dany.engine.evaluation.metrics import (
@@ -90,15 +89,14 @@ from dany.engine.evaluation.metrics import (
 from dany.engine.evaluation.metrics.beats import BAILANDO_FPS, BAILANDO_SIGMA, BAILANDO_SMOOTH
 from dany.engine.evaluation.metrics.couple import torso_distance
 from dany.engine.evaluation.metrics.smoothness import phase_acceleration
-from dany.engine.evaluation.musicality import NULL_SHIFTS, alignment_row, tempo_response
+from dany.engine.evaluation.musicality import NULL_SHIFTS, alignment_row
 from dany.engine.model.danymodel import DanyModel
 from dany.engine.model.lam import aligned_units, seed_phase
 from dany.engine.motion.take import Take
-from dany.engine.music.layout import BEAT, SAMPLE_RATE
+from dany.engine.music.layout import BEAT
 from dany.engine.runtime import offline
 from dany.engine.runtime.controls import Controls
 from dany.engine.runtime.stream import StreamEngine
-from dany.engine.runtime.tempo import ModelTime
 
 BASELINES = ("copy_lead", "mirror_lead", "nn_retrieval", "random_walk")
 ABLATIONS = ("no_dmtd", "no_dpgd")
@@ -599,47 +597,6 @@ def music_study(
             mean, _ = _summary(per_seed)
             rows.append({"method": method, "label": LABELS[method], "lambda": lam, **mean})
     return {"lambdas": list(lambdas), "null_shifts": list(NULL_SHIFTS), "rows": rows}
-
-
-def tempo_study(
-    model: DanyModel,
-    lead: np.ndarray,
-    music: np.ndarray,
-    change_s: float,
-    cfg: EvalConfig | None = None,
-    *,
-    device: str = "cpu",
-    lambdas: Sequence[float] = (0.0, 0.5),
-    audio: np.ndarray | None = None,
-    beats: np.ndarray | None = None,
-) -> dict:
-    """The partner's step rate before and after a tempo change in `music` (features) at change_s.
-
-    Per lambda, `musicality.tempo_response` over the seeds; the same partner without music
-    beside it, which shows what the lead alone does to the step rate. With the music's
-    `audio` (SAMPLE_RATE) and `beats` (frames), also the partner on model time
-    (`runtime/tempo.py`, `dany generate --follow-tempo`), whose clock follows the beats.
-    """
-    cfg = cfg or EvalConfig()
-    fps = model.cfg.fps
-    runs = {(True, "room"): (lead, music), (False, "room"): (lead, None)}  # (heard, clock): the inputs
-    if audio is not None and beats is not None:
-        clock = ModelTime(len(lead), beats, fps, model.cfg.unit_frames)
-        runs[True, "model"] = (clock.lead(lead), clock.music(audio, SAMPLE_RATE))
-    rows = []
-    for lam in lambdas:
-        for (heard, on), inputs in runs.items():
-            partners = []
-            for seed in range(cfg.seed, cfg.seed + cfg.samples):
-                engine = StreamEngine(
-                    model, replace(cfg.controls, lam=lam), seed=seed, device=device, forecast=cfg.forecast
-                )
-                partner = run_engine(engine, *inputs)[0]
-                partners.append(clock.room(partner) if on == "model" else partner)
-            rows.append(
-                {"lambda": lam, "music": heard, "clock": on, **tempo_response(partners, fps, change_s)}
-            )
-    return {"change_s": change_s, "seeds": cfg.samples, "rows": rows}
 
 
 def find_run(results: dict, method: str, lam: float) -> dict | None:

@@ -13,10 +13,9 @@
   music changed.
 - The streaming tracker: beat F1 (mir_eval's F-measure: one-to-one matches within
   +-70 ms) of the causal features' beat column against the offline beats.
-- Tempo following: the recording played as is, then faster from a point on
-  (`tempo_stepped`), its beats those of the recording moved with the music (`stepped_beats`);
-  the partner's step rate (feet coming down, per second over a trailing window, `step_rate`)
-  before and after, and how long after the change it takes to pass half-way (`follow_time`).
+- Tempo following (`tempo_following.py`): the recording played as is, then faster from a point
+  on (`tempo_stepped`), its beats those of the recording moved with the music (`stepped_beats`),
+  danced by a lead long enough to see it (`there_and_back`).
 """
 
 from __future__ import annotations
@@ -27,7 +26,6 @@ import librosa
 import numpy as np
 
 from dany.engine.evaluation.metrics import beat_align_score
-from dany.engine.evaluation.metrics.duet import touch_downs
 from dany.engine.runtime.rhythm import NULL_SHIFTS
 
 F1_TOLERANCE_S = 0.07  # mir_eval's beat F-measure window
@@ -83,19 +81,6 @@ def alignment_row(with_music: Sequence[np.ndarray], without: Sequence[np.ndarray
     return row
 
 
-def step_rate(joints: np.ndarray, fps: float, *, window_s: float = 2.0) -> np.ndarray:
-    """Steps (`touch_downs`: a foot down after it rose) per second (T,) over the trailing `window_s`
-    at every frame (NaN before one window). Not motion beats: at 30 fps a motion played faster has
-    its brief speed dips merge, and loses motion beats where it makes every step (docs/design.md, Tempo)."""
-    steps = np.zeros(len(joints))
-    steps[touch_downs(joints, fps)] = 1.0
-    w = max(1, int(round(window_s * fps)))
-    counts = np.convolve(steps, np.ones(w), mode="full")[: len(joints)]
-    out = counts * fps / w
-    out[: w - 1] = np.nan
-    return out
-
-
 def tempo_stepped(audio: np.ndarray, sample_rate: int, change_s: float, rate: float) -> np.ndarray:
     """The recording as is until change_s, then the rest played `rate` times faster (pitch kept)."""
     cut = int(round(change_s * sample_rate))
@@ -112,44 +97,8 @@ def stepped_beats(beats: np.ndarray, change: float, rate: float) -> np.ndarray:
     return np.where(b < change, b, change + (b - change) / rate)
 
 
-def follow_time(
-    rate: np.ndarray, fps: float, change_s: float, *, settle_s: float = 4.0, before_s: float | None = None
-) -> dict:
-    """How the step rate answered a tempo change at change_s.
-
-    before: median rate over the `before_s` (default `settle_s`) before the change; after: median over the
-    frames from change + settle_s on; follow_s: the first time after the change from
-    which the rate stays past the midpoint between the two for most (80 %) of the
-    next `settle_s` (NaN when before and after differ by under 5 %: the rate did not
-    change, or it never settles past the midpoint).
-    """
-    t = np.arange(len(rate)) / fps
-    pre = rate[(t >= change_s - (settle_s if before_s is None else before_s)) & (t < change_s)]
-    post = rate[t >= change_s + settle_s]
-    before = float(np.nanmedian(pre)) if np.isfinite(pre).any() else float("nan")
-    after = float(np.nanmedian(post)) if np.isfinite(post).any() else float("nan")
-    out = {"before": before, "after": after, "follow_s": float("nan")}
-    if not (np.isfinite(before) and np.isfinite(after)) or abs(after - before) < 0.05 * before:
-        return out
-    mid = 0.5 * (before + after)
-    past = (rate - mid) * np.sign(after - before) > 0
-    hold = max(1, int(round(settle_s * fps)))
-    for i in np.flatnonzero(t >= change_s):
-        if i + hold <= len(rate) and past[i : i + hold].mean() >= 0.8:
-            out["follow_s"] = float(t[i] - change_s)
-            break
-    return out
-
-
 def there_and_back(lead: np.ndarray) -> np.ndarray:
     """A lead (T, ...) danced forwards, backwards and forwards again (3T frames, no jump at the turns):
     a take long enough to see a step rate settle on either side of a tempo change."""
     lead = np.asarray(lead)
     return np.concatenate([lead, lead[::-1], lead])
-
-
-def tempo_response(partners: Sequence[np.ndarray], fps: float, change_s: float) -> dict:
-    """`follow_time` of the seeds' mean step rate (`step_rate`) around a tempo change at change_s: one
-    seed makes a step or two in a window, too few to time a change by; before over up to 12 s."""
-    mean = np.stack([step_rate(p, fps) for p in partners]).mean(axis=0)  # NaN where no window yet
-    return follow_time(mean, fps, change_s, before_s=min(12.0, change_s))

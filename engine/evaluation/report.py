@@ -223,32 +223,55 @@ def music_table(results: dict) -> list[str]:
                 else ""
             ),
         ]
-    tempo = study.get("tempo")
-    if tempo:
-        lines += [
-            "",
-            f"Tempo following on {tempo['take']} danced forwards, backwards and forwards again: the music "
-            f"{tempo['rate']:g}x faster from {tempo['change_s']:.1f} s on, its beats moved with it. Step "
-            f"rate: steps (a foot down after it rose 7 cm) per second over the trailing 2 s, the mean of "
-            f"{tempo['seeds']} seeds; before: its median over up to 12 s before the change, after: "
-            "from 4 s after it; follow: seconds until it stays past half-way. Clock: room, the engine as it "
-            "runs live; model, on a clock that follows the music's beats (`dany generate --follow-tempo`, "
-            "offline only).",
-            "",
+    return lines + [""]
+
+
+def tempo_table(results: dict) -> list[str]:
+    """The tempo-following study: steps a second from the step, with and without it, and their ratio."""
+    study = results.get("tempo")
+    if not study:
+        return []
+    edges = study["edges_s"]
+    bins = [f"{a:g} to {b:g}" for a, b in zip(edges[:-1], edges[1:], strict=True)]
+    lines = [
+        "### Following a change of tempo",
+        "",
+        f"Music: {study['music']}, {study['rate']:g}x faster from {' and from '.join(f'{c:g}' for c in study['changes'])} "
+        f"of each lead ({', '.join(study['takes'])}, each danced forwards, backwards and forwards again); "
+        f"{study['seeds']} seeds. Each run is paired with the same partner (same lead, seed and clock) "
+        "without the step. Steps (a foot down after it rose 7 cm) a second, pooled over the runs, in "
+        "bins of seconds from the step; clock: room, the engine as `dany live` runs it; model, on the "
+        "clock that follows the music's beats (`--follow-tempo`).",
+        "",
+    ]
+    rows = []
+    for r in study["rows"]:
+        for what, key in (("no step", "control"), ("step", "step")):
+            rows.append([f"{r['lambda']:g}", r["clock"], what, *(_fmt(v) for v in r[key])])
+    lines += _table(["lambda", "clock", "music", *bins], rows)
+    lines += [
+        "",
+        f"The stepped runs' steps over their pairs' (asked: {study['rate']:g}x): in the first "
+        f"{study['follow_s']:g} s after the step, and from then on (90 % interval, the pairs resampled). "
+        "A partner that follows within "
+        f"{study['follow_s']:g} s steps about the asked ratio from then on.",
+        "",
+    ]
+    rows = [
+        [
+            f"{r['lambda']:g}",
+            r["clock"],
+            str(r["runs"]),
+            _fmt(r["before"]),
+            _fmt(r["early"]),
+            f"{_fmt(r['late'])} ({_fmt(r['late_lo'])}-{_fmt(r['late_hi'])})",
         ]
-        trows = [
-            [
-                f"{r['lambda']:g}",
-                "yes" if r["music"] else "no",
-                r["clock"],
-                _fmt(r["before"]),
-                _fmt(r["after"]),
-                _fmt(r["after"] / r["before"] if _number(r["before"]) and r["before"] else None),
-                _fmt(r["follow_s"]),
-            ]
-            for r in tempo["rows"]
-        ]
-        lines += _table(["lambda", "music", "clock", "steps/s before", "after", "ratio", "follow (s)"], trows)
+        for r in study["rows"]
+    ]
+    lines += _table(
+        ["lambda", "clock", "pairs", "before", f"0-{study['follow_s']:g} s", f"from {study['follow_s']:g} s"],
+        rows,
+    )
     return lines + [""]
 
 
@@ -270,6 +293,9 @@ def markdown(results: dict) -> str:
         *table5(results),
         "",
         *music_table(results),
+        *tempo_table(results),
+        *[f"![{p}]({p})" for p in results.get("tempo_plots", [])],
+        "",
     ]
     if results.get("plots"):
         parts += ["### Plots against lambda", ""] + [f"![{p}]({p})" for p in results["plots"]] + [""]
@@ -358,6 +384,57 @@ def plot_partner(results: dict, out_dir: str | Path) -> list[str]:
         )
     )
     return names
+
+
+def plot_tempo(results: dict, out_dir: str | Path) -> list[str]:
+    """The tempo-following study's steps a second from the step, one panel per lambda."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    study = results.get("tempo")
+    if not study:
+        return []
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    edges = np.asarray(study["edges_s"])
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    lambdas = sorted({r["lambda"] for r in study["rows"]})
+    fig, axes = plt.subplots(1, len(lambdas), figsize=(5 * len(lambdas), 3.5), squeeze=False)
+    for ax, lam in zip(axes[0], lambdas, strict=True):
+        for r in (r for r in study["rows"] if r["lambda"] == lam):
+            colour = "C0" if r["clock"] == "model" else "C1"
+            control = np.asarray(r["control"], np.float64)
+            ax.plot(
+                centres,
+                np.asarray(r["step"], np.float64),
+                "o-",
+                color=colour,
+                label=f"step, {r['clock']} clock",
+            )
+            ax.plot(centres, control, ".:", color=colour, label=f"no step, {r['clock']} clock")
+            after = centres > 0
+            ax.plot(
+                centres[after],
+                control[after] * study["rate"],
+                "--",
+                color=colour,
+                lw=0.8,
+                label=f"asked ({study['rate']:g}x no step)",
+            )
+        ax.axvline(0.0, color="grey", lw=0.8)
+        ax.axvline(study["follow_s"], color="red", lw=0.8, ls=":")
+        ax.set_xlabel("seconds from the tempo step")
+        ax.set_ylabel("steps a second")
+        ax.set_title(f"Tempo {study['rate']:g}x, lambda {lam:g}")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6)
+    fig.tight_layout()
+    path = out_dir / "tempo_following.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return [path.name]
 
 
 def _save(fig, ax, xlabel: str, ylabel: str, title: str, path: Path) -> str:

@@ -59,10 +59,11 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--tempo-step",
         type=float,
-        default=1.25,
         metavar="RATE",
-        help="with --music: also play the music RATE times faster from the middle of the longest take on, "
-        "and measure how the partner's step rate follows (default %(default)s; 1: skip)",
+        help="tempo following: each held-out take danced there and back, the music RATE times faster from "
+        "0.4 and from 0.6 of it, each paired with the same partner without the step; steps counted from "
+        "the step, as live and on the clock that follows the beats (default with --music: 1.25; "
+        "without --music the takes' percussion steps, only when asked; 1: skip)",
     )
     p.add_argument(
         "--methods",
@@ -186,9 +187,9 @@ def _music_study(
     """Music beats per take (offline tracker on --music, else the take's beat column), the study, the tracker F1."""
     from dany.engine.evaluation.evaluate import music_study
     from dany.engine.evaluation.metrics import beat_frames
-    from dany.engine.music.features import MusicConfig, load_audio, music_features
+    from dany.engine.music.features import load_audio
     from dany.engine.music.layout import BEAT, SAMPLE_RATE
-    from dany.engine.music.takemusic import beat_column, offline_beats
+    from dany.engine.music.takemusic import offline_beats
 
     fps = model.cfg.fps
     tracker = None
@@ -202,21 +203,35 @@ def _music_study(
     study = music_study(model, takes, beats, train, cfg, device=args.device)
     study["tracker"] = tracker
     study["music"] = str(args.music) if args.music else "the takes' own"
-    if args.music is not None and args.tempo_step != 1.0:
-        from dany.engine.evaluation.evaluate import tempo_study
-        from dany.engine.evaluation.musicality import stepped_beats, tempo_stepped, there_and_back
+    return study
 
-        take = max(takes, key=len)
-        lead = there_and_back(take.lead)  # long enough for a step rate to settle either side
-        change = len(lead) / fps / 2
-        stepped = tempo_stepped(audio, SAMPLE_RATE, change, args.tempo_step)
-        feats = music_features(stepped, MusicConfig(fps=int(round(fps))), n_frames=len(lead))
-        # the beats moved with the music, not the offline tracker's on the stepped audio
-        moved = stepped_beats(reference, change * fps, args.tempo_step)
-        feats[:, BEAT] = beat_column(moved, len(lead))
-        tempo = tempo_study(model, lead, feats, change, cfg, device=args.device, audio=stepped, beats=moved)
-        tempo.update(take=take.name, rate=args.tempo_step)
-        study["tempo"] = tempo
+
+def _tempo_study(args: argparse.Namespace, model, takes: list[Take], cfg: EvalConfig, progress) -> dict:
+    """`tempo_following` over the held-out takes, on --music (librosa's beats) or each take's percussion."""
+    from dany.engine.evaluation.tempo_following import (
+        change_points,
+        percussion_piece,
+        recording_piece,
+        tempo_following,
+    )
+    from dany.engine.music.features import load_audio
+    from dany.engine.music.layout import SAMPLE_RATE
+    from dany.engine.music.takemusic import offline_beats
+
+    rate, fps = args.tempo_step, model.cfg.fps
+    if args.music is not None:
+        audio = load_audio(args.music, SAMPLE_RATE)
+        beats = offline_beats(audio, SAMPLE_RATE, fps)
+    pieces = []
+    for take in takes:
+        frames = 3 * len(take.lead)  # danced there and back
+        changes = change_points(frames, fps)
+        if args.music is None:
+            pieces.append(percussion_piece(take, frames, changes, rate, SAMPLE_RATE))
+        else:
+            pieces.append(recording_piece(audio, beats, frames, fps, changes, rate, SAMPLE_RATE))
+    study = tempo_following(model, takes, pieces, rate, cfg, device=args.device, progress=progress)
+    study["music"] = str(args.music) if args.music else "percussion on each couple's footwork beat"
     return study
 
 
@@ -249,13 +264,15 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from dany.engine.evaluation.evaluate import evaluate
-    from dany.engine.evaluation.report import markdown, plot_lambda, plot_partner
+    from dany.engine.evaluation.report import markdown, plot_lambda, plot_partner, plot_tempo
     from dany.engine.model.danymodel import DEFAULT_MODEL
     from dany.engine.music.takemusic import features_for
 
     cfg = _config(args)
-    if not 0.5 <= args.tempo_step <= 2.0:
-        raise UserError(f"--tempo-step {args.tempo_step}: give a rate in 0.5..2")
+    if args.tempo_step is None:
+        args.tempo_step = 1.25 if args.music is not None else 1.0
+    if not (args.tempo_step == 1.0 or 0.5 <= args.tempo_step <= 2.0):
+        raise UserError(f"--tempo-step {args.tempo_step}: give a rate in 0.5..2 (1: no tempo study)")
     if args.music is not None and not args.music.is_file():
         raise UserError(f"--music {args.music}: no such file")
     check_out_dir(args.out)
@@ -310,6 +327,13 @@ def run(args: argparse.Namespace) -> int:
     if args.music is not None or own_music:
         print("music study: the partner's beats against the music's, a shifted null, and without music")
         results["music"] = _music_study(args, model, test, train, cfg)
+    if args.tempo_step != 1.0:
+        print(f"tempo following: the music {args.tempo_step:g}x faster from 0.4 and 0.6 of each lead")
+        bar = tqdm(total=1, desc="tempo following", unit="run", leave=False)
+        try:
+            results["tempo"] = _tempo_study(args, model, test, cfg, progress)
+        finally:
+            bar.close()
     results["settings"].update(
         held_out_note=note,
         music=music,
@@ -320,8 +344,9 @@ def run(args: argparse.Namespace) -> int:
     args.out.mkdir(exist_ok=True)
     results["plots"] = plot_lambda(results, args.out)
     results["partner_plots"] = plot_partner(results, args.out)
+    results["tempo_plots"] = plot_tempo(results, args.out)
     (args.out / "metrics.json").write_text(json.dumps(_json_ready(results), indent=2, allow_nan=False) + "\n")
     (args.out / "report.md").write_text(markdown(results))
-    n_plots = len(results["plots"]) + len(results["partner_plots"])
+    n_plots = sum(len(results[k]) for k in ("plots", "partner_plots", "tempo_plots"))
     print(f"wrote {args.out / 'metrics.json'}, {args.out / 'report.md'} and {n_plots} plots")
     return 0
