@@ -201,7 +201,8 @@ def test_a_steady_or_drifting_tempo_and_a_missed_beat_are_never_heard_again():
 
 def test_onsets_heard_again_at_a_new_rate_lie_further_apart():
     """`StreamingMusicFeatures.retime`: a beat heard 12.8 frames apart on a clock at 1 comes 16 apart
-    heard again at 1.25, the newest onset kept newest; what was heard before `since` stays."""
+    heard again at 1.25, the newest onset kept newest; what was heard before `since` keeps its
+    spacing, and the two join without a slip (a frame's slip is a phase jump in the tempogram)."""
     from dany.engine.music.features import StreamingMusicFeatures
     from dany.engine.music.layout import TEMPOGRAM_FRAMES
 
@@ -216,11 +217,14 @@ def test_onsets_heard_again_at_a_new_rate_lie_further_apart():
     stream.heard_at(rooms)
     heard = stream._onsets.copy()
     assert period(heard) == 13
-    stream.retime(400.0, 1.25)
+    stream.retime(400.4, 1.25)  # the tempo moved between two of the room's frames
     again = stream.onset_rooms
     assert period(stream._onsets) == 16
     assert again[-1] == rooms[-1] and np.diff(again[-100:]) == pytest.approx(0.8)
     assert stream._onsets[-1] == heard[-1]
-    old = rooms < 400.0  # heard before the step: kept, moved older by what the stretch added
-    kept = stream._onsets[: int(np.sum(again < 400.0))]
-    np.testing.assert_array_equal(kept, heard[old][len(heard[old]) - len(kept) :])
+    old = again < 400.4  # heard before the step: a frame apart as heard, read between the frames
+    assert np.diff(again[old]) == pytest.approx(1.0)
+    np.testing.assert_allclose(stream._onsets[old], np.interp(again[old], rooms, heard), atol=1e-9)
+    # one line through the step: the frames either side of it as far apart as the two clocks put them
+    i = int(np.sum(old)) - 1
+    assert (400.4 - again[i]) + (again[i + 1] - 400.4) * 1.25 == pytest.approx(1.0)

@@ -275,15 +275,28 @@ class StreamingMusicFeatures:
         keep = self._rooms < since
         if keep.all() or rate <= 0 or not np.isfinite(self._rooms[-1]):  # nothing since, or not told where
             return
-        heard_rooms, heard = self._rooms[~keep], self._onsets[~keep]
-        count = int(np.floor((heard_rooms[-1] - max(since, heard_rooms[0])) * rate + 1e-9)) + 1
-        again = heard_rooms[-1] - np.arange(count - 1, -1, -1, dtype=np.float64) / rate
-        onsets = np.concatenate([self._onsets[keep], np.interp(again, heard_rooms, heard)])
-        rooms = np.concatenate([self._rooms[keep], again])
+        # every trailing strength on one model-time line: the kept ones a frame apart as they were
+        # heard, those since `since` as far apart as `rate` puts their room frames, the two joined
+        # where `since` falls between the frames (not a whole frame on: a slip of a frame at the
+        # join is a phase jump the tempogram sees for the 12.8 s it holds it)
+        told = np.isfinite(self._rooms)
+        index = np.arange(len(self._rooms), dtype=np.float64)
+        kept = keep & told
+        if kept.sum() >= 2:
+            ends = self._rooms[kept][[-2, -1]]
+            at_since = index[kept][-1] + (since - ends[1]) / max(ends[1] - ends[0], 1e-9)
+        else:
+            at_since = index[~keep][0] - 1.0
+        line = np.where(keep, index, at_since + (self._rooms - since) * rate)
+        grid = line[-1] - np.arange(len(line) - 1, -1, -1, dtype=np.float64)
+        onsets = np.interp(grid, line, self._onsets, left=0.0)
+        rooms = np.full(len(grid), -np.inf)  # where each was heard: the line read back into the room
+        later = grid >= at_since
+        rooms[later] = since + (grid[later] - at_since) / rate
+        if kept.any():
+            earlier = ~later & (grid >= index[kept][0])
+            rooms[earlier] = np.interp(grid[earlier], index[kept], self._rooms[kept])
         size = len(self._onsets)
-        if len(onsets) < size:  # squeezed: nothing older is left to fill with
-            onsets = np.concatenate([np.zeros(size - len(onsets)), onsets])
-            rooms = np.concatenate([np.full(size - len(rooms), -np.inf), rooms])
         self._onsets, self._rooms = onsets[-size:], rooms[-size:]
 
     def _is_onset(self, window: np.ndarray) -> bool:

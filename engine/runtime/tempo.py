@@ -149,6 +149,10 @@ class TempoFollower:
         self.retime = None
         moved = abs(math.log(rate / self._heard_at)) > math.log1p(REHEAR_MOVE)
         if moved and self._since is not None and abs(self.clock.aim / rate - 1.0) <= SETTLED:
+            # settled: the clock goes the rest of the way at once, so that what is heard again and
+            # what is heard from now on lie on one grid (0.7 % apart, 1.241 against 1.25, the
+            # tempogram's peaks drift a frame apart over its window, and the partner stopped stepping)
+            rate = self.clock.rate = self.clock.aim
             self.retime, self._heard_at = (self._since, rate), rate
         return rate
 
