@@ -271,10 +271,15 @@ def test_a_tempo_step_without_music_steps_the_takes_percussion_and_bad_rates_are
     assert main([*args, *extra, "--tempo-step", "3", "--out", str(tmp_path / "no")]) == 2
     assert "--tempo-step 3.0: give a rate in 0.5..2 (1: no tempo study)" in capsys.readouterr().err
     out = tmp_path / "eval"
-    assert main([*args, *extra, "--tempo-step", "0.8", "--out", str(out)]) == 0
+    assert (
+        main([*args, *extra, "--tempo-step", "0.8", "--tempo-varispeed", "--tempo-lead", "--out", str(out)])
+        == 0
+    )
     results = json.loads((out / "metrics.json").read_text())
     tempo = results["tempo"]
     assert tempo["music"] == "percussion on each couple's footwork beat" and tempo["rate"] == 0.8
+    assert tempo["stepped_by"].startswith("varispeed") and tempo["lead"] == "dances faster from the step too"
+    assert "stepped by varispeed" in (out / "report.md").read_text()
     assert [r["clock"] for r in tempo["rows"]] == ["room", "model", "room", "model"]
     for r in tempo["rows"]:
         assert len(r["step"]) == len(r["control"]) == len(tempo["edges_s"]) - 1

@@ -114,6 +114,17 @@ def test_a_partner_stepping_faster_from_a_second_after_the_step_follows_within_t
     assert late["early"] == pytest.approx(1.0, abs=0.05) and late["late"] < 1.2
 
 
+def test_varispeed_plays_the_rest_faster_and_keeps_the_length():
+    from dany.engine.evaluation.musicality import varispeed_stepped
+
+    audio = np.linspace(0.0, 1.0, 1001, dtype=np.float32)  # a ramp: each sample says where it came from
+    out = varispeed_stepped(audio, 100, change_s=4.0, rate=1.25)
+    assert len(out) == len(audio)
+    np.testing.assert_array_equal(out[:400], audio[:400])
+    np.testing.assert_allclose(out[400:880], (400 + 1.25 * np.arange(480)) / 1000, atol=1e-6)  # 1.25 on each
+    assert np.all(out[881:] == 0.0)  # the recording ran out sooner
+
+
 def test_a_lead_that_hears_the_step_dances_on_faster_from_it():
     from dany.engine.evaluation.musicality import there_and_back
     from dany.engine.evaluation.tempo_following import stepped_lead

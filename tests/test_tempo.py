@@ -167,7 +167,8 @@ def test_once_the_clock_settles_what_was_heard_since_the_step_is_heard_again_at_
     """The clock takes about 2 s to reach a new tempo; meanwhile the models hear the music faster
     (a burst), which the tempogram's 12.8 s window would carry for as long (the partner nearly stopped
     stepping 5-9 s after such a step). Settled, the clock hears the frames since the step again at
-    its rate: the tempogram the models read then is the steady one's again, sooner."""
+    its rate: the tempogram the models read then is the steady one's again, sooner (at 0.91 against
+    0.68 as heard, the partner stepped as often as without the step; docs/design.md, Tempo)."""
     change = 600.0
     beats, audio = percussion_step(change)
     clock = tempo.ModelTime(1500, beats, FPS, UNIT)
@@ -185,6 +186,10 @@ def test_once_the_clock_settles_what_was_heard_since_the_step_is_heard_again_at_
     alike = [np.corrcoef(heard_again[m], steady)[0, 1] for m in late]
     before = [np.corrcoef(as_heard[m], steady)[0, 1] for m in late]
     assert np.mean(alike) > np.mean(before) + 0.05
+    # heard again on one grid with what comes after it (the clock at the rate asked from the move on,
+    # the join without a frame's slip): 0.82 (at least 0.77) when the two were 0.4 % apart and slipped
+    assert clock.rates[move.frame] == pytest.approx(move.rate, abs=1e-12)
+    assert np.mean(alike) > 0.88 and np.min(alike) > 0.85
 
 
 def test_a_steady_or_drifting_tempo_and_a_missed_beat_are_never_heard_again():

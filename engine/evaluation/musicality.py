@@ -88,6 +88,20 @@ def tempo_stepped(audio: np.ndarray, sample_rate: int, change_s: float, rate: fl
     return np.concatenate([audio[:cut], rest]).astype(np.float32)
 
 
+def varispeed_stepped(audio: np.ndarray, sample_rate: int, change_s: float, rate: float) -> np.ndarray:
+    """The recording as is until change_s, then the rest played `rate` times faster by resampling (its
+    pitch moves with it, as under a DJ's pitch fader or a turntable's); as long as the recording: faster,
+    the end padded with silence, slower, cut."""
+    audio = np.asarray(audio, np.float32)
+    cut = int(round(change_s * sample_rate))
+    rest = np.interp(cut + np.arange(0.0, len(audio) - cut, rate), np.arange(len(audio)), audio)
+    out = np.zeros(len(audio), np.float32)
+    out[:cut] = audio[:cut]
+    rest = rest[: len(audio) - cut]  # slower: what does not fit is not played
+    out[cut : cut + len(rest)] = rest
+    return out
+
+
 def stepped_beats(beats: np.ndarray, change: float, rate: float) -> np.ndarray:
     """A recording's beats (frames, or seconds with change in seconds) where `tempo_stepped` puts them:
     as they were before `change`, `rate` times closer after it. librosa's offline tracker assumes one

@@ -237,7 +237,8 @@ def tempo_table(results: dict) -> list[str]:
         "### Following a change of tempo",
         "",
         f"Music: {study['music']}, {study['rate']:g}x faster from {' and from '.join(f'{c:g}' for c in study['changes'])} "
-        f"of each lead ({', '.join(study['takes'])}, each danced forwards, backwards and forwards again); "
+        f"of each lead ({', '.join(study['takes'])}, each danced forwards, backwards and forwards again), "
+        f"stepped by {study['stepped_by']}; the lead {study['lead']}; "
         f"{study['seeds']} seeds. Each run is paired with the same partner (same lead, seed and clock) "
         "without the step. Steps (a foot down after it rose 7 cm) a second, pooled over the runs, in "
         "bins of seconds from the step; clock: room, the engine as `dany live` runs it; model, on the "

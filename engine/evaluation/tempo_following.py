@@ -28,7 +28,7 @@ import numpy as np
 from dany.engine.evaluation.baselines import run_engine
 from dany.engine.evaluation.evaluate import EvalConfig
 from dany.engine.evaluation.metrics.duet import touch_downs
-from dany.engine.evaluation.musicality import stepped_beats, tempo_stepped, there_and_back
+from dany.engine.evaluation.musicality import stepped_beats, tempo_stepped, there_and_back, varispeed_stepped
 from dany.engine.model.danymodel import DanyModel
 from dany.engine.motion.take import Take
 from dany.engine.motion.timewarp import resample_at
@@ -56,21 +56,36 @@ class Piece:
     stepped: dict[float, tuple[np.ndarray, np.ndarray]]  # change (s) -> (audio, beats)
 
 
-def percussion_piece(take: Take, frames: int, changes_s: Sequence[float], rate: float, sample_rate: int):
+def percussion_piece(
+    take: Take,
+    frames: int,
+    changes_s: Sequence[float],
+    rate: float,
+    sample_rate: int,
+    *,
+    varispeed: bool = False,
+) -> Piece:
     """Percussion on the take's footwork beat grid over `frames` (the danced lead), and the same grid
-    `rate` times faster from each change on, rendered again (a drum machine's tempo step)."""
+    `rate` times faster from each change on, rendered again (a drum machine's tempo step), or with
+    `varispeed` the steady track played faster (`varispeed_stepped`)."""
     from dany.engine.music.beatgrid import beat_grid, render_percussion
 
     fps, duration = take.fps, frames / take.fps
     grid = beat_grid(take.lead, take.partner, fps)
     steady = np.arange(grid.phase_s, duration, 60.0 / grid.bpm)
+    audio = render_percussion(steady, duration, sample_rate)
     stepped = {}
     for change in changes_s:
         times = stepped_beats(steady, change, rate)
         more = times[-1] + (60.0 / grid.bpm / rate) * np.arange(1, int(duration * grid.bpm / 60 * rate))
         times = np.concatenate([times, more[more < duration]])
-        stepped[change] = (render_percussion(times, duration, sample_rate), times * fps)
-    return Piece(render_percussion(steady, duration, sample_rate), steady * fps, stepped)
+        sound = (
+            varispeed_stepped(audio, sample_rate, change, rate)
+            if varispeed
+            else render_percussion(times, duration, sample_rate)
+        )
+        stepped[change] = (sound, times * fps)
+    return Piece(audio, steady * fps, stepped)
 
 
 def recording_piece(
@@ -81,15 +96,21 @@ def recording_piece(
     changes_s: Sequence[float],
     rate: float,
     sample_rate: int,
+    *,
+    varispeed: bool = False,
 ) -> Piece:
     """A recording (its librosa `beats`, frames) from its start over `frames`, and the same played `rate`
-    times faster from each change on by the phase vocoder, its beats moved with it."""
+    times faster from each change on by the phase vocoder (pitch kept), or with `varispeed` by
+    resampling (`varispeed_stepped`), its beats moved with it."""
     need = int(np.ceil(frames / fps * sample_rate))
     steady = np.zeros(need, np.float32)
     steady[: min(need, len(audio))] = audio[:need]
     stepped = {}
     for change in changes_s:
-        faster = tempo_stepped(audio, sample_rate, change, rate)
+        if varispeed:
+            faster = varispeed_stepped(audio, sample_rate, change, rate)
+        else:
+            faster = tempo_stepped(audio, sample_rate, change, rate)
         cut = np.zeros(need, np.float32)
         cut[: min(need, len(faster))] = faster[:need]
         stepped[change] = (cut, stepped_beats(beats, change * fps, rate))

@@ -66,6 +66,17 @@ def configure(p: argparse.ArgumentParser) -> None:
         "without --music the takes' percussion steps, only when asked; 1: skip)",
     )
     p.add_argument(
+        "--tempo-varispeed",
+        action="store_true",
+        help="tempo following: the music steps by playing faster, its pitch with it (a DJ's pitch fader), "
+        "instead of rendered again (percussion) or stretched by the phase vocoder (--music)",
+    )
+    p.add_argument(
+        "--tempo-lead",
+        action="store_true",
+        help="tempo following: the lead dances RATE times faster from the step too, as a lead who hears it",
+    )
+    p.add_argument(
         "--methods",
         help="comma-separated methods (default: all: the baselines, dany, its ablations and real_partner)",
     )
@@ -226,12 +237,23 @@ def _tempo_study(args: argparse.Namespace, model, takes: list[Take], cfg: EvalCo
     for take in takes:
         frames = 3 * len(take.lead)  # danced there and back
         changes = change_points(frames, fps)
+        vari = args.tempo_varispeed
         if args.music is None:
-            pieces.append(percussion_piece(take, frames, changes, rate, SAMPLE_RATE))
+            pieces.append(percussion_piece(take, frames, changes, rate, SAMPLE_RATE, varispeed=vari))
         else:
-            pieces.append(recording_piece(audio, beats, frames, fps, changes, rate, SAMPLE_RATE))
-    study = tempo_following(model, takes, pieces, rate, cfg, device=args.device, progress=progress)
+            pieces.append(
+                recording_piece(audio, beats, frames, fps, changes, rate, SAMPLE_RATE, varispeed=vari)
+            )
+    study = tempo_following(
+        model, takes, pieces, rate, cfg, device=args.device, lead_steps=args.tempo_lead, progress=progress
+    )
     study["music"] = str(args.music) if args.music else "percussion on each couple's footwork beat"
+    study["stepped_by"] = (
+        "varispeed (the pitch moves with the tempo)"
+        if args.tempo_varispeed
+        else ("rendering again" if args.music is None else "the phase vocoder (pitch kept)")
+    )
+    study["lead"] = "dances faster from the step too" if args.tempo_lead else "as recorded"
     return study
 
 
