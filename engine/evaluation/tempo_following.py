@@ -13,9 +13,11 @@ interval from resampling the pairs.
 
 Music: the takes' percussion (kick and hi-hat on each couple's footwork beat grid, re-rendered on
 the stepped grid: a drum machine's step, onsets sharp), or a recording from its start, the rest
-played faster from the step by the phase vocoder (`tempo_stepped`), its librosa beats moved with it.
-Clock: room, the engine as `dany live` runs it; model, on the clock that follows the beats
-(`runtime/tempo.py`, `--follow-tempo`).
+played faster from the step by the phase vocoder (`tempo_stepped`), its librosa beats moved with it;
+either can step by varispeed instead (`varispeed_stepped`: a DJ's pitch fader). The lead dances as
+recorded, or faster from the step too (`stepped_lead`: a lead who hears the step). Clock: room, the
+engine as `dany live` runs it; model, on the clock that follows the beats (`runtime/tempo.py`,
+`--follow-tempo`).
 """
 
 from __future__ import annotations
@@ -186,8 +188,9 @@ def tempo_following(
     progress: Callable[[int, int, str], None] | None = None,
 ) -> dict:
     """The study over `takes`, each danced there and back to its `pieces` (`percussion_piece`,
-    `recording_piece`, made for the danced lead): per lambda and clock, `pooled` over the takes, the
-    step points and `cfg.samples` seeds."""
+    `recording_piece`, made for the danced lead; with `lead_steps` the lead dances `rate` times faster
+    from each step too): per lambda and clock, `pooled` over the takes, the step points and
+    `cfg.samples` seeds. A model clock that never leaves 1 reuses the room's runs."""
     from dany.engine.music.features import MusicConfig
     from dany.engine.music.layout import SAMPLE_RATE
     from dany.engine.music.takemusic import recording_features
