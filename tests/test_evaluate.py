@@ -270,6 +270,8 @@ def test_a_tempo_step_without_music_steps_the_takes_percussion_and_bad_rates_are
     extra = ["--methods", "dany", "--lambdas", "0", "--samples", "1", "--steps", "1", "--dpgd-steps", "1"]
     assert main([*args, *extra, "--tempo-step", "3", "--out", str(tmp_path / "no")]) == 2
     assert "--tempo-step 3.0: give a rate in 0.5..2 (1: no tempo study)" in capsys.readouterr().err
+    assert main([*args, *extra, "--tempo-lead", "--out", str(tmp_path / "no")]) == 2
+    assert "give --tempo-step RATE too" in capsys.readouterr().err
     out = tmp_path / "eval"
     assert (
         main([*args, *extra, "--tempo-step", "0.8", "--tempo-varispeed", "--tempo-lead", "--out", str(out)])

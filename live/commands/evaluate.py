@@ -295,6 +295,10 @@ def run(args: argparse.Namespace) -> int:
         args.tempo_step = 1.25 if args.music is not None else 1.0
     if not (args.tempo_step == 1.0 or 0.5 <= args.tempo_step <= 2.0):
         raise UserError(f"--tempo-step {args.tempo_step}: give a rate in 0.5..2 (1: no tempo study)")
+    if args.tempo_step == 1.0 and (args.tempo_varispeed or args.tempo_lead):
+        raise UserError(
+            "--tempo-varispeed and --tempo-lead shape the tempo study: give --tempo-step RATE too"
+        )
     if args.music is not None and not args.music.is_file():
         raise UserError(f"--music {args.music}: no such file")
     check_out_dir(args.out)
