@@ -105,18 +105,26 @@ def recording_piece(
     times faster from each change on by the phase vocoder (pitch kept), or with `varispeed` by
     resampling (`varispeed_stepped`), its beats moved with it."""
     need = int(np.ceil(frames / fps * sample_rate))
-    steady = np.zeros(need, np.float32)
-    steady[: min(need, len(audio))] = audio[:need]
     stepped = {}
     for change in changes_s:
-        if varispeed:
-            faster = varispeed_stepped(audio, sample_rate, change, rate)
-        else:
-            faster = tempo_stepped(audio, sample_rate, change, rate)
-        cut = np.zeros(need, np.float32)
-        cut[: min(need, len(faster))] = faster[:need]
-        stepped[change] = (cut, stepped_beats(beats, change * fps, rate))
+        # only what the danced lead hears (`need` samples after the step at `rate`), and a second more,
+        # which keeps the phase vocoder's last frames off what is heard
+        heard = change * sample_rate + (need - change * sample_rate) * rate
+        source = audio[: int(np.ceil(heard)) + sample_rate]
+        step = varispeed_stepped if varispeed else tempo_stepped
+        stepped[change] = (
+            _fit(step(source, sample_rate, change, rate), need),
+            stepped_beats(beats, change * fps, rate),
+        )
+    steady = _fit(audio, need)
     return Piece(steady, np.asarray(beats, np.float64), stepped)
+
+
+def _fit(audio: np.ndarray, samples: int) -> np.ndarray:
+    """The audio cut or padded with silence to `samples`, float32."""
+    out = np.zeros(samples, np.float32)
+    out[: min(samples, len(audio))] = audio[:samples]
+    return out
 
 
 def stepped_lead(lead: np.ndarray, change: float, rate: float) -> np.ndarray:

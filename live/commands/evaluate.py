@@ -192,21 +192,33 @@ def _load_folder(folder: Path, fps: float, what: str) -> list[Take]:
     return load_takes(folder, fps)
 
 
+def _recording(path: Path, fps: float) -> tuple[np.ndarray, np.ndarray]:
+    """--music's audio (SAMPLE_RATE) and its beats (frames at fps) by librosa's offline tracker."""
+    from dany.engine.music.features import load_audio
+    from dany.engine.music.layout import SAMPLE_RATE
+    from dany.engine.music.takemusic import offline_beats
+
+    audio = load_audio(path, SAMPLE_RATE)
+    return audio, offline_beats(audio, SAMPLE_RATE, fps)
+
+
 def _music_study(
-    args: argparse.Namespace, model, takes: list[Take], train: list[Take], cfg: EvalConfig
+    args: argparse.Namespace,
+    model,
+    takes: list[Take],
+    train: list[Take],
+    cfg: EvalConfig,
+    recording: tuple[np.ndarray, np.ndarray] | None,
 ) -> dict:
     """Music beats per take (offline tracker on --music, else the take's beat column), the study, the tracker F1."""
     from dany.engine.evaluation.evaluate import music_study
     from dany.engine.evaluation.metrics import beat_frames
-    from dany.engine.music.features import load_audio
-    from dany.engine.music.layout import BEAT, SAMPLE_RATE
-    from dany.engine.music.takemusic import offline_beats
+    from dany.engine.music.layout import BEAT
 
     fps = model.cfg.fps
     tracker = None
-    if args.music is not None:
-        audio = load_audio(args.music, SAMPLE_RATE)
-        reference = offline_beats(audio, SAMPLE_RATE, fps)
+    if recording is not None:
+        audio, reference = recording
         beats = [reference for _ in takes]
         tracker = _tracker_f1(audio, reference, fps, args.tempo_step)
     else:
@@ -217,7 +229,14 @@ def _music_study(
     return study
 
 
-def _tempo_study(args: argparse.Namespace, model, takes: list[Take], cfg: EvalConfig, progress) -> dict:
+def _tempo_study(
+    args: argparse.Namespace,
+    model,
+    takes: list[Take],
+    cfg: EvalConfig,
+    recording: tuple[np.ndarray, np.ndarray] | None,
+    progress,
+) -> dict:
     """`tempo_following` over the held-out takes, on --music (librosa's beats) or each take's percussion."""
     from dany.engine.evaluation.tempo_following import (
         change_points,
@@ -225,24 +244,19 @@ def _tempo_study(args: argparse.Namespace, model, takes: list[Take], cfg: EvalCo
         recording_piece,
         tempo_following,
     )
-    from dany.engine.music.features import load_audio
     from dany.engine.music.layout import SAMPLE_RATE
-    from dany.engine.music.takemusic import offline_beats
 
     rate, fps = args.tempo_step, model.cfg.fps
-    if args.music is not None:
-        audio = load_audio(args.music, SAMPLE_RATE)
-        beats = offline_beats(audio, SAMPLE_RATE, fps)
     pieces = []
     for take in takes:
         frames = 3 * len(take.lead)  # danced there and back
         changes = change_points(frames, fps)
         vari = args.tempo_varispeed
-        if args.music is None:
+        if recording is None:
             pieces.append(percussion_piece(take, frames, changes, rate, SAMPLE_RATE, varispeed=vari))
         else:
             pieces.append(
-                recording_piece(audio, beats, frames, fps, changes, rate, SAMPLE_RATE, varispeed=vari)
+                recording_piece(*recording, frames, fps, changes, rate, SAMPLE_RATE, varispeed=vari)
             )
     study = tempo_following(
         model, takes, pieces, rate, cfg, device=args.device, lead_steps=args.tempo_lead, progress=progress
@@ -350,14 +364,15 @@ def run(args: argparse.Namespace) -> int:
             f"generated {gen['partner_s']:.0f} s of partners (DanY and ablations, every lambda and seed) "
             f"in {gen['wall_s']:.1f} s: {gen['realtime_factor']:.0f}x real time"
         )
+    recording = _recording(args.music, fps) if args.music is not None else None
     if args.music is not None or own_music:
         print("music study: the partner's beats against the music's, a shifted null, and without music")
-        results["music"] = _music_study(args, model, test, train, cfg)
+        results["music"] = _music_study(args, model, test, train, cfg, recording)
     if args.tempo_step != 1.0:
         print(f"tempo following: the music {args.tempo_step:g}x faster from 0.4 and 0.6 of each lead")
         bar = tqdm(total=1, desc="tempo following", unit="run", leave=False)
         try:
-            results["tempo"] = _tempo_study(args, model, test, cfg, progress)
+            results["tempo"] = _tempo_study(args, model, test, cfg, recording, progress)
         finally:
             bar.close()
     results["settings"].update(
