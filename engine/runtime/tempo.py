@@ -394,8 +394,9 @@ class RoomFrames:
         want = self._anchor + grid / self.fps
         j = np.clip(np.searchsorted(src_t, want - self.SNAP_S), 0, len(src_t) - 1)
         snapped = np.abs(src_t[j] - want) <= self.SNAP_S
-        want = np.where(snapped, src_t[j], want)
-        place = np.interp(want, src_t, np.arange(len(src_t), dtype=np.float64))  # a snapped one: j exactly
+        # a snapped one is model frame j exactly, at the room's time: a clock at exactly 1.25 meets the
+        # room's frames every fifth, and its own times there would move them by up to SNAP_S
+        place = np.where(snapped, j, np.interp(want, src_t, np.arange(len(src_t), dtype=np.float64)))
         out = {k: resample_at(src[k], place) for k in linear}
         near = np.round(place).astype(int)
         out.update({k: src[k][near] for k in nearest})
