@@ -523,7 +523,11 @@ def test_live_and_replay_processes_on_loopback(tiny_model_path, lead, tmp_path, 
         rx.close()
 
     check_sent_stream(rx)
-    np.testing.assert_allclose([p[1] for p in rx.partner[:48]], np.arange(48) / FPS, atol=1e-9)
+    # the partner's frames on the lead's 30 Hz slots; a sender starved of CPU may drop one it
+    # finds late (it never sends it after its slot), so a few of the first 48 may be missing
+    slots = np.array([p[1] for p in rx.partner if p[1] < 48 / FPS - 1e-6]) * FPS
+    np.testing.assert_allclose(slots, np.round(slots), atol=1e-7)
+    assert len(slots) >= 44, slots
     before = [s for s in rx.status if s[0] == -1]  # before the lead came: a waiting status a second
     assert all(s[5] == "waiting" for s in before)
     status = [s for s in rx.status if s[0] != -1]

@@ -203,10 +203,12 @@ def test_training_variants_warp_each_take_under_every_soundtrack_and_cache_them(
     take = Take("t10", take.lead[:150], take.fps, take.partner[:150])
     cfg = variants.VariantConfig(time_warps=(1.0, 1.25))
     out = variants.training_variants([take], [KICK], tmp_path, cfg)
-    assert [t.name for t in out] == ["t10#0", "t10#1", "t10#2", "t10@1.25#0", "t10@1.25#1", "t10@1.25#2"]
+    # percussion, the kick loop, the loop over percussion, a synthesised piece, one varispeed
+    assert [t.name for t in out] == [f"t10{w}#{s}" for w in ("", "@1.25") for s in range(5)]
     assert all(t.music.shape == (len(t), 419) for t in out)
-    assert len(out[3]) == 120 and out[3].lead is out[4].lead  # one warped dance under three soundtracks
-    assert not np.allclose(out[0].music, out[1].music)  # percussion, the kick loop, the loop over percussion
+    assert len(out[5]) == 120 and out[5].lead is out[9].lead  # one warped dance under five soundtracks
+    for a, b in ((0, 1), (0, 3), (3, 4), (8, 9)):
+        assert not np.allclose(out[a].music, out[b].music)
 
     def no_features(*_a, **_k):
         raise AssertionError("recomputed a cached soundtrack")
@@ -214,6 +216,7 @@ def test_training_variants_warp_each_take_under_every_soundtrack_and_cache_them(
     monkeypatch.setattr(variants, "music_features", no_features)
     again = variants.training_variants([take], [KICK], tmp_path, cfg)
     np.testing.assert_array_equal(again[2].music, out[2].music)
+    np.testing.assert_array_equal(again[9].music, out[9].music)
 
 
 def test_a_recording_without_beats_is_a_one_line_error_naming_it(tmp_path):

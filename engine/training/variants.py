@@ -2,9 +2,11 @@
 
 The diffusion stages learn from whole-take variants, encoded once (`CodeWindows`):
 every take is also danced at the rates of `TIME_WARPS`, and each version carries
-several soundtracks on its own footwork beat grid: the rendered kick/hi-hat, and
-each training recording fitted to the grid (`fitting.fit_to_grid`) from a random
-beat, at a random gain, alone and with the percussion mixed in. Feature
+several soundtracks on its own footwork beat grid: the rendered kick/hi-hat, each
+training recording fitted to the grid (`fitting.fit_to_grid`) from a random beat,
+at a random gain, alone and with the percussion mixed in, and pieces synthesised on
+the grid with kits of their own (`groove`): one as drawn, one varispeed (its pitch
+moved with the dance's rate, as a DJ's pitch fader moves it). Feature
 extraction and the phase vocoder take minutes, so the variants are cached in the
 run folder and `dany train` resumes without redoing them.
 """
@@ -24,6 +26,7 @@ from dany.engine.motion.timewarp import FASTEST, SLOWEST, warp_take
 from dany.engine.music.beatgrid import beat_grid, render_percussion
 from dany.engine.music.features import MusicConfig, load_audio, music_features
 from dany.engine.music.fitting import TrackBeats, fit_to_grid
+from dany.engine.music.groove import Kit, render_groove
 
 TIME_WARPS = (SLOWEST, 0.9, 1.0, 1.12, FASTEST)  # the same dance slower and faster
 OVER_PERCUSSION = (False, True)  # each recording alone, and mixed over the percussion
@@ -33,13 +36,22 @@ OVER_PERCUSSION = (False, True)  # each recording alone, and mixed over the perc
 class VariantConfig:
     time_warps: tuple[float, ...] = TIME_WARPS
     seed: int = 0
+    grooves: int = 1  # synthesised pieces per version, each with a kit of its own
+    varispeed_grooves: int = 1  # the same, their pitch moved with the version's rate
+
+    def soundtracks(self, n_tracks: int) -> int:
+        """How many soundtracks each version carries (what `_soundtracks` makes)."""
+        return 1 + len(OVER_PERCUSSION) * n_tracks + self.grooves + self.varispeed_grooves
 
 
-def _soundtracks(take: Take, tracks: Sequence[TrackBeats], rng: np.random.Generator) -> list[np.ndarray]:
-    """Audio soundtracks on the take's footwork beat: percussion, and each track alone and over percussion."""
-    cfg = MusicConfig(fps=int(round(take.fps)))
+def _soundtracks(
+    take: Take, tracks: Sequence[TrackBeats], rng: np.random.Generator, rate: float, cfg: VariantConfig
+) -> list[np.ndarray]:
+    """Audio soundtracks on the take's footwork beat (the take danced at `rate`): percussion, each
+    track alone and over percussion, then the synthesised pieces (the last ones varispeed)."""
+    music = MusicConfig(fps=int(round(take.fps)))
     grid = beat_grid(take.lead, take.partner, take.fps)
-    percussion = render_percussion(grid.beat_times, take.duration, cfg.sample_rate)
+    percussion = render_percussion(grid.beat_times, take.duration, music.sample_rate)
     out = [percussion]
     for track in tracks:
         for with_percussion in OVER_PERCUSSION:
@@ -48,6 +60,9 @@ def _soundtracks(take: Take, tracks: Sequence[TrackBeats], rng: np.random.Genera
             if with_percussion:
                 audio = audio + rng.uniform(0.3, 0.7) * percussion
             out.append(audio.astype(np.float32))
+    for speed in (1.0,) * cfg.grooves + (rate,) * cfg.varispeed_grooves:
+        kit = Kit.draw(rng)
+        out.append(render_groove(grid.beat_times, take.duration, music.sample_rate, kit, speed=speed))
     return out
 
 
@@ -83,11 +98,11 @@ def training_variants(
         warped = warp_take(take, r)
         rng = np.random.default_rng((cfg.seed, i))  # the same draws whether or not some are cached
         sounds = None
-        for s in range(1 + len(OVER_PERCUSSION) * len(beats)):  # what _soundtracks makes
+        for s in range(cfg.soundtracks(len(beats))):
             name = f"{warped.name}#{s}"
             if name not in stored:
                 if sounds is None:
-                    sounds = _soundtracks(warped, beats, rng)
+                    sounds = _soundtracks(warped, beats, rng, r, cfg)
                 mcfg = MusicConfig(fps=int(round(warped.fps)))
                 new[name] = music_features(sounds[s], mcfg, n_frames=len(warped))
             music = stored.get(name, new.get(name))
