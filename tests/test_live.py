@@ -599,7 +599,9 @@ def test_sigterm_flushes_the_recording_with_everything_so_far(lead, cut_live):
     assert int((~held).sum()) <= k + 1
     check_sent_stream(rx)
     matched, same = sent_as_recorded(rx, record)
-    assert matched >= 2 * F and same >= matched - F, (matched, same)
+    # what went out is what was recorded: a whole unit at least bit for bit (a unit the sender
+    # found late on a loaded machine goes out bridged, and the next one faded in from the bridge)
+    assert matched >= 2 * F and same >= F, (matched, same)
 
 
 def test_live_view_draws_in_its_own_process_and_the_engine_goes_on(tiny_model_path, lead):

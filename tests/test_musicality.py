@@ -90,11 +90,11 @@ def test_steps_are_counted_in_bins_from_the_step_and_only_where_the_lead_was_dan
 
 
 def test_a_partner_stepping_faster_from_a_second_after_the_step_follows_within_two_seconds():
-    from dany.engine.evaluation.tempo_following import EDGES_S, FOLLOW_S, binned_steps, pooled
+    from dany.engine.evaluation.tempo_following import EDGES_S, FOLLOW_S, binned_steps, played_faster, pooled
 
     assert FOLLOW_S == 2.0
     change, n = 20.0, 1200  # 40 s
-    control, step, lagging = [], [], []
+    control, step, lagging, at_once = [], [], [], []
     for k in range(8):  # eight pairs, each a few frames off the others
         calm = np.arange(5 + k, n, 15)  # 2 steps a second throughout
         quick = np.concatenate([calm[calm < 630], np.arange(630 + k, n, 12)])  # 2.5 from 1 s after
@@ -102,7 +102,11 @@ def test_a_partner_stepping_faster_from_a_second_after_the_step_follows_within_t
         control.append(binned_steps(stepping(calm, n), FPS, change))
         step.append(binned_steps(stepping(quick, n), FPS, change))
         lagging.append(binned_steps(stepping(slow, n), FPS, change))
-    res = pooled(np.array(step), np.array(control), 1.25)
+        at_once.append(binned_steps(played_faster(stepping(calm, n), change * FPS, 1.25), FPS, change))
+    res = pooled(np.array(step), np.array(control), 1.25, at_once=np.array(at_once))
+    # the controls played 1.25x faster from the step: 1.25x at once, in the first 2 s too
+    assert res["at_once_late"] == pytest.approx(1.25, abs=0.04)
+    assert res["at_once_early"] == pytest.approx(1.25, abs=0.15)
     assert res["before"] == pytest.approx(1.0, abs=0.02) and res["runs"] == 8
     assert res["late"] == pytest.approx(1.25, abs=0.04)  # from 2 s on: the asked rate
     assert res["late_lo"] <= res["late"] <= res["late_hi"] and res["late_hi"] - res["late_lo"] < 0.1
@@ -112,6 +116,16 @@ def test_a_partner_stepping_faster_from_a_second_after_the_step_follows_within_t
     # one that takes 6 s falls short of the asked rate from 2 s on, and is flat in the first 2 s
     late = pooled(np.array(lagging), np.array(control), 1.25)
     assert late["early"] == pytest.approx(1.0, abs=0.05) and late["late"] < 1.2
+
+
+def test_played_faster_keeps_the_frames_before_the_change_and_runs_out_sooner():
+    from dany.engine.evaluation.tempo_following import played_faster
+
+    ramp = np.arange(100, dtype=np.float64)[:, None]  # each frame says where it came from
+    out = played_faster(ramp, change=40.0, rate=1.25)
+    assert len(out) == 40 + 48  # 59 frames after the change, played in 47.2
+    np.testing.assert_array_equal(out[:41, 0], ramp[:41, 0])
+    np.testing.assert_allclose(out[40:, 0], 40 + 1.25 * np.arange(48))
 
 
 def test_varispeed_plays_the_rest_faster_and_keeps_the_length():

@@ -254,8 +254,10 @@ def tempo_table(results: dict) -> list[str]:
         "",
         f"The stepped runs' steps over their pairs' (asked: {study['rate']:g}x): in the first "
         f"{study['follow_s']:g} s after the step, and from then on (90 % interval, the pairs resampled). "
-        "A partner that follows within "
-        f"{study['follow_s']:g} s steps about the asked ratio from then on.",
+        "At once: the pairs' own partners played "
+        f"{study['rate']:g}x faster from the step (a partner that follows at once, the same motion), "
+        "what the step count reads for the asked ratio; a partner that follows within "
+        f"{study['follow_s']:g} s reads about that from then on.",
         "",
     ]
     rows = [
@@ -266,11 +268,21 @@ def tempo_table(results: dict) -> list[str]:
             _fmt(r["before"]),
             _fmt(r["early"]),
             f"{_fmt(r['late'])} ({_fmt(r['late_lo'])}-{_fmt(r['late_hi'])})",
+            f"{_fmt(r.get('at_once_early'))} / {_fmt(r.get('at_once_late'))}",
         ]
         for r in study["rows"]
     ]
+    follow = study["follow_s"]
     lines += _table(
-        ["lambda", "clock", "pairs", "before", f"0-{study['follow_s']:g} s", f"from {study['follow_s']:g} s"],
+        [
+            "lambda",
+            "clock",
+            "pairs",
+            "before",
+            f"0-{follow:g} s",
+            f"from {follow:g} s",
+            f"at once: 0-{follow:g} s / from {follow:g} s",
+        ],
         rows,
     )
     return lines + [""]

@@ -9,7 +9,10 @@ coming down after it rose, `touch_downs`) are counted in bins of seconds from th
 and pooled over the runs; the ratio of the stepped runs' steps to their controls' over each stretch
 is what the step changed, the lead's own figures cancelling. The music issue asks the step rate to
 follow within `FOLLOW_S` = 2 s: the ratio from then on (`late`) against the rate asked, with a 90 %
-interval from resampling the pairs.
+interval from resampling the pairs. The count itself is not rate-free (a lift played faster is seen
+at fewer frames and more often stays under a step's rise), so each row also reads `at_once`: the
+controls themselves played `rate` times faster from the step (`played_faster`), a partner that
+follows at once with the very same motion; a partner that follows within 2 s reads about that.
 
 Music: the takes' percussion (kick and hi-hat on each couple's footwork beat grid, re-rendered on
 the stepped grid: a drum machine's step, onsets sharp), or a recording from its start, the rest
@@ -136,6 +139,15 @@ def stepped_lead(lead: np.ndarray, change: float, rate: float) -> np.ndarray:
     return resample_at(source, np.where(at < change, at, change + (at - change) * rate))
 
 
+def played_faster(joints: np.ndarray, change: float, rate: float) -> np.ndarray:
+    """Frames (T, ...) as they are before frame `change` and `rate` times faster from it (fewer frames:
+    the motion runs out sooner)."""
+    n = len(joints)
+    frames = int(np.floor(change + (n - 1 - change) / rate)) + 1 if change < n else n
+    at = np.arange(frames, dtype=np.float64)
+    return resample_at(joints, np.where(at < change, at, change + (at - change) * rate))
+
+
 def binned_steps(joints: np.ndarray, fps: float, change_s: float, edges: Sequence[float] = EDGES_S):
     """Steps in each bin [edges[i], edges[i+1]) seconds from change_s; NaN where a bin is not wholly danced."""
     edges = np.asarray(edges, np.float64)
@@ -153,9 +165,18 @@ def _ratio(step: np.ndarray, control: np.ndarray) -> float:
     return float(step[both].sum() / total) if total > 0 else float("nan")
 
 
-def pooled(step: np.ndarray, control: np.ndarray, rate: float, edges=EDGES_S, *, seed: int = 0) -> dict:
+def pooled(
+    step: np.ndarray,
+    control: np.ndarray,
+    rate: float,
+    edges=EDGES_S,
+    *,
+    at_once: np.ndarray | None = None,
+    seed: int = 0,
+) -> dict:
     """The figures of a row from paired counts (runs, bins): steps a second per bin, both ways, and the
-    ratio in the first `FOLLOW_S` s after the step and from then on, with a 90 % interval for the latter."""
+    ratio in the first `FOLLOW_S` s after the step and from then on, with a 90 % interval for the latter;
+    with `at_once` (the controls' counts played faster from the step) the same ratios of those."""
     edges = np.asarray(edges, np.float64)
     width = np.diff(edges)
     danced = np.isfinite(step).sum(axis=0)
@@ -180,6 +201,8 @@ def pooled(step: np.ndarray, control: np.ndarray, rate: float, edges=EDGES_S, *,
         "late_hi": float(hi),
         "asked": rate,
         "runs": len(step),
+        "at_once_early": _ratio(at_once[:, early], control[:, early]) if at_once is not None else None,
+        "at_once_late": _ratio(at_once[:, late], control[:, late]) if at_once is not None else None,
     }
 
 
@@ -252,7 +275,7 @@ def tempo_following(
     for lam in lambdas:
         room = {}  # (take, seed, change or None) -> the room clock's partner, for a clock that stays at 1
         for clock in CLOCKS:
-            step, control = [], []
+            step, control, at_once = [], [], []
             for k, run in enumerate(runs):
                 steady, stepped = run[clock]
                 for seed in seeds:
@@ -265,7 +288,9 @@ def tempo_following(
                         else:
                             step.append(binned_steps(partner, fps, change))
                             control.append(binned_steps(calm, fps, change))
-            rows.append({"lambda": lam, "clock": clock, **pooled(np.array(step), np.array(control), rate)})
+                            at_once.append(binned_steps(played_faster(calm, change * fps, rate), fps, change))
+            figures = pooled(np.array(step), np.array(control), rate, at_once=np.array(at_once))
+            rows.append({"lambda": lam, "clock": clock, **figures})
     return {
         "rate": rate,
         "edges_s": list(EDGES_S),
