@@ -268,7 +268,7 @@ def tempo_table(results: dict) -> list[str]:
             _fmt(r["before"]),
             _fmt(r["early"]),
             f"{_fmt(r['late'])} ({_fmt(r['late_lo'])}-{_fmt(r['late_hi'])})",
-            f"{_fmt(r.get('at_once_early'))} / {_fmt(r.get('at_once_late'))}",
+            f"{_fmt(r['at_once_early'])} / {_fmt(r['at_once_late'])}",
         ]
         for r in study["rows"]
     ]

@@ -130,13 +130,17 @@ def _fit(audio: np.ndarray, samples: int) -> np.ndarray:
     return out
 
 
+def _faster_from(frames: int, change: float, rate: float) -> np.ndarray:
+    """Source positions of `frames` frames: as they are before frame `change`, `rate` times faster from it."""
+    at = np.arange(frames, dtype=np.float64)
+    return np.where(at < change, at, change + (at - change) * rate)
+
+
 def stepped_lead(lead: np.ndarray, change: float, rate: float) -> np.ndarray:
     """`there_and_back(lead)` danced `rate` times faster from frame `change` on (the lead hears the step
     too): as many frames, the dance carried on backwards once more where the faster one needs it."""
-    frames = 3 * len(lead)
     source = np.concatenate([there_and_back(lead), lead[::-1]])
-    at = np.arange(frames, dtype=np.float64)
-    return resample_at(source, np.where(at < change, at, change + (at - change) * rate))
+    return resample_at(source, _faster_from(3 * len(lead), change, rate))
 
 
 def played_faster(joints: np.ndarray, change: float, rate: float) -> np.ndarray:
@@ -144,8 +148,7 @@ def played_faster(joints: np.ndarray, change: float, rate: float) -> np.ndarray:
     the motion runs out sooner)."""
     n = len(joints)
     frames = int(np.floor(change + (n - 1 - change) / rate)) + 1 if change < n else n
-    at = np.arange(frames, dtype=np.float64)
-    return resample_at(joints, np.where(at < change, at, change + (at - change) * rate))
+    return resample_at(joints, _faster_from(frames, change, rate))
 
 
 def binned_steps(joints: np.ndarray, fps: float, change_s: float, edges: Sequence[float] = EDGES_S):
