@@ -104,7 +104,10 @@ def test_a_forecast_partner_is_placed_frame_by_frame_as_the_lead_comes(model, ta
 def test_partner_stands_opposite_the_lead_without_jumps(model, take):
     partner, _, _ = generate(model, take.lead, take.music, seed=0)
     dist = np.linalg.norm(partner[:, 0, [0, 2]] - take.lead[:, 0, [0, 2]], axis=1)
-    assert 0.4 < np.median(dist) < 1.2  # placed as a couple, not on top of the lead
+    real = np.linalg.norm(take.partner[:, 0, [0, 2]] - take.lead[:, 0, [0, 2]], axis=1)
+    # placed as a couple, not on top of the lead nor across the room (these frames' real couple
+    # stands 1.57 m apart at the median, 2.7 m at the start)
+    assert 0.4 < np.median(dist) < 1.3 * np.median(real)
     step = np.linalg.norm(np.diff(partner, axis=0), axis=-1).max(axis=1)
     assert np.percentile(step, 99) < 0.25  # no joint jumps 25 cm between frames
 

@@ -26,6 +26,7 @@ from dany.engine.model.vqvae import PAPER_VQVAE, PoseVQVAE, VQVAEConfig
 from dany.engine.motion.placement import Placement
 from dany.engine.motion.pose import to_model, turn_root_motion
 from dany.engine.motion.skeleton import mirror
+from dany.engine.motion.spacing import Spacing
 from dany.engine.motion.take import Take
 from dany.engine.music.layout import MUSIC_DIM
 
@@ -173,7 +174,7 @@ class DanyModel(nn.Module):
     def from_payload(cls, data: dict[str, Any], path: str | Path) -> DanyModel:
         try:
             cfg = ModelConfig.from_dict(data["config"])
-            placement = from_dict(Placement, data.get("placement", {}))
+            placement = _placement(data.get("placement", {}))
         except (ConfigError, ValueError, KeyError, TypeError) as exc:
             raise CheckpointError(f"{path}: config does not fit this version of dany ({exc})") from exc
         model = cls(cfg, placement)
@@ -189,6 +190,13 @@ class DanyModel(nn.Module):
         if not path.exists() and path == DEFAULT_MODEL:
             raise CheckpointError(f"{path}: the default model is missing; train one with `dany train all`")
         return cls.from_payload(load_checkpoint(path, kind), path)
+
+
+def _placement(data: dict[str, Any]) -> Placement:
+    """The Placement of a payload; models saved before the spacing regression have none."""
+    data = dict(data)
+    spacing = data.pop("spacing", None)
+    return from_dict(Placement, {**data, "spacing": from_dict(Spacing, spacing) if spacing else None})
 
 
 def _plain(cfg: ModelConfig) -> dict[str, Any]:

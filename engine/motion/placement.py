@@ -2,8 +2,9 @@
 
 The decoded partner carries its own root motion (`pose.ROOT_MOTION`): steps in its
 heading frame and turns. `Placer` integrates them, frame by frame and causally,
-and adds three things the codes cannot know: a slow pull towards the offset and
-relative heading the real pairs keep (so the couple does not drift apart), a
+and adds three things the codes cannot know: a slow pull towards where the real
+pairs' follower stands given what the lead is doing (`spacing`) and the relative
+heading they keep (so the couple comes together and apart as the pairs do), a
 planted foot that stays where it touched down, and a hard floor on the torso
 distance to the lead (the real pairs' closest), so the partner never stands
 inside the lead.
@@ -22,6 +23,7 @@ import numpy as np
 from dany.engine.motion.footlock import CONTACT_HEIGHT_M, FLOOR_WINDOW_S, FloorLevel, FootLock
 from dany.engine.motion.pose import root_xz, to_world, turn, velocity, wrap
 from dany.engine.motion.skeleton import FEET, PELVIS, TORSO, heading, torso_xz
+from dany.engine.motion.spacing import Spacing, SpacingTracker
 from dany.engine.motion.take import Take
 
 
@@ -35,6 +37,7 @@ class Placement:
     heading_smoothing_s: float = 0.5  # time constant of the lead heading the offset follows
     min_gap: float = 0.25  # m: the closest the real pairs' torsos come (horizontal); a hard floor
     distance: float = 0.8  # m: the real pairs' median pelvis distance (the pull aims GOAL_STRETCH times it)
+    spacing: Spacing | None = None  # where the partner stands read from the lead; None: the offset above
 
     @classmethod
     def fit(cls, takes: Sequence[Take]) -> Placement:
@@ -51,12 +54,23 @@ class Placement:
         rel = float(np.angle(np.exp(1j * (heading(partner) - h)).mean()))
         gap = float(np.linalg.norm(torso_xz(partner) - torso_xz(lead), axis=-1).min())
         distance = float(np.median(np.linalg.norm(off, axis=-1)))
-        return cls(float(np.median(lateral)), float(np.median(forward)), rel, min_gap=gap, distance=distance)
+        return cls(
+            float(np.median(lateral)),
+            float(np.median(forward)),
+            rel,
+            min_gap=gap,
+            distance=distance,
+            spacing=Spacing.fit(pairs),
+        )
 
-    def offset_world(self, lead_heading: float) -> tuple[float, float]:
-        """Partner pelvis offset as world (x, z) for a lead heading (radians)."""
+    def offset_world(
+        self, lead_heading: float, spot: tuple[float, float] | None = None
+    ) -> tuple[float, float]:
+        """Partner pelvis offset as world (x, z) for a lead heading (radians): the learnt one, or
+        `spot` (lateral, forward) in the lead's heading frame."""
+        lateral, forward = spot if spot is not None else (self.lateral, self.forward)
         c, s = math.cos(lead_heading), math.sin(lead_heading)
-        return self.lateral * c + self.forward * s, -self.lateral * s + self.forward * c
+        return lateral * c + forward * s, -lateral * s + forward * c
 
 
 TROUPE_GAP = 0.5  # m: the closest two partners' torsos come (horizontal), side by side with room
@@ -71,20 +85,41 @@ TURN_TIME_S = 0.4
 # within 22.7 (144.4, 55.8, 4.68), 1 within 24.6 (154.9, 58.2, 3.99); the real follower 22.0
 FACE_LEAD = 0.75
 RECENT_FRAMES = 16  # world frames a Placer keeps of what it placed (the rhythm scoring's history)
-# s: the pull towards where the partner should stand, while a foot is planted and between
-# supports. Chosen on training takes (05, 11, 02; 2 seeds; lambda 0.5, forecast, 4 drafts),
-# planted / swing: 3 / 1 s (until 2026-12-21) FID_k 133, FID_g 40.7, FID_cd 4.64, foot sliding
-# 0.315, distance 0.422 statures, bearing 42.7 deg; 2 / 0.25 s 110, 40.9, 3.98, 0.336, 0.441,
-# 37.7; 1.5 / 0.25 s 124, 35.9, 4.16, 0.359; 1 / 0.25 s 115, 36.7, 4.49, 0.403; 1.5 / 0.5 s 121,
-# 36.3, 4.53, 0.355 (the real follower: foot sliding 0.315, distance 0.523, bearing 13.8 deg)
-PLANTED_PULL_S = 2.0
-SWING_PULL_S = 0.25
 # The pull's goal lies this many times the pairs' median distance from the lead: the partner's own
 # steps carry it in faster than the pull brings it back, so it settles nearer than its goal.
 # Chosen on training takes (05, 11, 02; 2 seeds; lambda 0.5) with the model of 2026-12-24, x1 /
 # x1.25: couple distance 0.440 / 0.540 statures (the real follower 0.523), FID_k 128.0 / 124.2,
 # FID_g 37.8 / 36.7, FID_cd 4.31 / 3.67, foot sliding 0.328 / 0.346, bearing 32.4 / 28.6 deg
 GOAL_STRETCH = 1.25
+
+
+@dataclass(frozen=True)
+class Pull:
+    """How a Placer pulls the partner towards where it should stand: the time constants (s) while a
+    foot is planted and between supports, and how far the goal's direction turns towards where the
+    partner is (1) rather than where it should stand (0)."""
+
+    planted_s: float
+    swing_s: float
+    free_bearing: float
+
+
+# With the one learnt offset (a model without `Placement.spacing`). Chosen on training takes (05, 11,
+# 02; 2 seeds; lambda 0.5, forecast, 4 drafts), planted / swing: 3 / 1 s (until 2026-12-21) FID_k
+# 133, FID_g 40.7, FID_cd 4.64, foot sliding 0.315, distance 0.422 statures, bearing 42.7 deg; 2 /
+# 0.25 s 110, 40.9, 3.98, 0.336, 0.441, 37.7; 1.5 / 0.25 s 124, 35.9, 4.16, 0.359; 1 / 0.25 s 115,
+# 36.7, 4.49, 0.403; 1.5 / 0.5 s 121, 36.3, 4.53, 0.355 (the real follower: foot sliding 0.315,
+# distance 0.523, bearing 13.8 deg)
+FIXED_PULL = Pull(planted_s=2.0, swing_s=0.25, free_bearing=0.5)
+# With the spot read from the lead, which moves as the couple comes together and apart. Training
+# takes 05, 11, 02 (the spacing fitted without them; 4 seeds; lambda 0.5), planted 2 s, bearing
+# 0.75 / 0.5 / 0.25 / 0: FID_cd 2.13 / 1.27 / 1.04 / 1.06, FID_k 152.6 / 134.6 / 125.8 / 127.8, BAS
+# 0.334 / 0.314 / 0.327 / 0.296, foot sliding 0.343 / 0.370 / 0.374 / 0.369 (the fixed offset: 3.24,
+# 135.6, 0.377, 0.390). Then, bearing 0.25, planted 2 / 4 s: foot sliding 0.374 / 0.357, FID_cd 1.04
+# / 1.23, FID_k 125.8 / 130.8, FID_g 39.7 / 36.4; held out (take_03, take_10, seeds 6-11) 0.359 /
+# 0.336 (the real follower 0.279), FID_cd 1.22 / 1.17, FID_k 245 / 211: the spot moves, and a pull
+# while a foot is planted drags it; a faster swing pull (0.15 s) jolted the pelvis (57 -> 81 m/s^2).
+READ_PULL = Pull(planted_s=4.0, swing_s=0.25, free_bearing=0.25)
 # s: the pelvis's floor velocity is low-passed with this time constant. Planted, the root follows the
 # supporting foot; between supports, the decoded velocity; and the pull changes its gain when a foot
 # lands: the real follower's own frames placed so had a pelvis jolt (horizontal acceleration p95) of
@@ -141,8 +176,8 @@ class FootPlanter:
         *,
         contact_height: float = CONTACT_HEIGHT_M,
         floor_window_s: float = FLOOR_WINDOW_S,
-        planted_time_s: float = PLANTED_PULL_S,
-        swing_time_s: float = SWING_PULL_S,
+        planted_time_s: float = FIXED_PULL.planted_s,
+        swing_time_s: float = FIXED_PULL.swing_s,
         smoothing_s: float | None = None,
         feet: tuple[int, ...] = FEET,
     ) -> None:
@@ -251,10 +286,11 @@ class Placer:
     """Stands decoded partner frames beside the lead, frame by frame and causally.
 
     Position: `FootPlanter` over the partner's own steps, pulled towards a point at
-    `GOAL_STRETCH` times the real pairs' median distance from the lead, in a direction halfway between
-    where the partner is and where the learnt offset would put it (so the partner
-    may circle the lead, but drifts back in front of it), never closer than the
-    learnt torso gap. Facing: the partner's own turns, pulled towards facing the lead
+    `GOAL_STRETCH` times the distance the partner should keep from the lead, in a direction between
+    where the partner is and where it should stand (so the partner may circle the lead, but drifts
+    back), never closer than the learnt torso gap. Where it should stand and how far: read from the
+    lead's recent motion frame by frame (`Placement.spacing`, a `SpacingTracker`), or for a model
+    without one the pairs' median offset and distance. Facing: the partner's own turns, pulled towards facing the lead
     (weight FACE_LEAD) and the lead's smoothed heading plus the learnt relative heading.
     `slot` turns the learnt offset about the lead (radians): a troupe's places.
     """
@@ -266,16 +302,19 @@ class Placer:
         *,
         slot: float = 0.0,
         turn_time_s: float = TURN_TIME_S,
-        free_bearing: float = 0.5,
+        pull: Pull | None = None,
         lock_feet: bool = True,
     ) -> None:
         self.placement = placement
         self.fps = fps
         self.slot = slot
         self.turn_gain = _gain(turn_time_s, fps)
-        self.free_bearing = free_bearing
+        if pull is None:
+            pull = FIXED_PULL if placement.spacing is None else READ_PULL
+        self.free_bearing = pull.free_bearing
         self.heading = HeadingFilter(placement.heading_smoothing_s, fps)
-        self.planter = FootPlanter(fps)
+        self.spacing = SpacingTracker(placement.spacing, fps) if placement.spacing is not None else None
+        self.planter = FootPlanter(fps, planted_time_s=pull.planted_s, swing_time_s=pull.swing_s)
         # every touching foot pinned after the root is placed; off for the lead's own motion placed
         # as a partner (copy and mirror references), whose feet are real
         self.lock = FootLock(fps) if lock_feet else None
@@ -288,14 +327,17 @@ class Placer:
         far shared, since none is ever changed; a whole deep copy cost about 3x as much)."""
         new = copy.copy(self)
         new.heading, new.planter = copy.deepcopy(self.heading), copy.deepcopy(self.planter)
+        new.spacing = copy.deepcopy(self.spacing)
         new.lock = copy.deepcopy(self.lock)
         new.recent = deque(self.recent, maxlen=self.recent.maxlen)
         return new
 
-    def _goal(self, lead_root: tuple[float, float], offset: tuple[float, float], root) -> tuple[float, float]:
+    def _goal(
+        self, lead_root: tuple[float, float], offset: tuple[float, float], distance: float, root
+    ) -> tuple[float, float]:
         n = max(1e-6, math.hypot(*offset))
         lx, lz = offset[0] / n, offset[1] / n  # the learnt direction
-        d = self.placement.distance * GOAL_STRETCH
+        d = distance * GOAL_STRETCH
         if root is None:
             return lead_root[0] + d * lx, lead_root[1] + d * lz
         hx, hz = root[0] - lead_root[0], root[1] - lead_root[1]
@@ -325,24 +367,32 @@ class Placer:
         frame: np.ndarray,
         turned: float,
         lead: LeadMarks,
+        lead_joints: np.ndarray,
         keep_out: Sequence[tuple[Sequence[float], float]] = (),
     ) -> tuple[tuple[float, float], float]:
         """Place the next model frame (25, 3), whose own turn is `turned`, beside the lead frame of
-        the same instant: its pelvis floor position (x, z) and facing, clear of the lead and of
-        `keep_out` ((point, gap) pairs). The torso's floor position is then `planter.torso`."""
+        the same instant (its marks and world joints (24, 3)): its pelvis floor position (x, z) and
+        facing, clear of the lead and of `keep_out` ((point, gap) pairs). The torso's floor position
+        is then `planter.torso`."""
         lead_h = self.heading.step(lead.heading)
         pl = self.placement
-        offset = pl.offset_world(lead_h + self.slot)
+        if self.spacing is not None:
+            lateral, forward, distance = self.spacing.step(lead_joints)
+            offset = pl.offset_world(lead_h + self.slot, (lateral, forward))
+        else:
+            offset, distance = pl.offset_world(lead_h + self.slot), pl.distance
         self.facing = self._facing(turned, lead.root, lead_h + pl.relative_heading, self.planter.root)
-        goal = self._goal(lead.root, offset, self.planter.root)
+        goal = self._goal(lead.root, offset, distance, self.planter.root)
         away = [*keep_out, (lead.torso, pl.min_gap)]  # the lead's last: it holds
         return self.planter.step(frame, goal, self.facing, away), self.facing
 
     def __call__(self, frames: np.ndarray, lead: np.ndarray) -> np.ndarray:
         """World joints (T, 24, 3) for model frames (T, 25, 3) beside lead world joints (T, 24, 3)."""
         placed = [
-            self.step(f, a, m)
-            for f, a, m in zip(frames, turn(frames, self.fps).tolist(), lead_marks(lead), strict=True)
+            self.step(f, a, m, j)
+            for f, a, m, j in zip(
+                frames, turn(frames, self.fps).tolist(), lead_marks(lead), lead, strict=True
+            )
         ]
         return self.world(frames, placed)
 
@@ -421,7 +471,7 @@ class Floor:
                     for j, p in enumerate(self.placers)
                     if j != i and p.planter.torso is not None
                 ]
-                placed[i].append(placer.step(frames[i, t], turns[i][t], marks, others))
+                placed[i].append(placer.step(frames[i, t], turns[i][t], marks, lead[t], others))
         return np.stack(
             [p.world(f, placed_i) for p, f, placed_i in zip(self.placers, frames, placed, strict=True)]
         )
