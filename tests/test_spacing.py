@@ -83,8 +83,8 @@ def test_the_partner_placed_by_it_keeps_the_real_couples_distance_better(fitted)
         for name, p in (("fixed", fixed), ("read", read))
     }
     corr = {k: np.corrcoef(v, real)[0, 1] for k, v in dist.items()}
-    assert corr["read"] > 0.85 and corr["read"] > corr["fixed"] + 0.2, corr  # measured 0.95, 0.59
-    # and it comes in and goes out as far as the real follower does (spread 0.69 m, real 0.76; fixed 0.26)
+    assert corr["read"] > 0.85 and corr["read"] > corr["fixed"] + 0.2, corr  # measured 0.96, 0.59
+    # and it comes in and goes out as far as the real follower does (spread 0.68 m, real 0.76; fixed 0.26)
     assert dist["read"].std() > 0.7 * real.std() > dist["fixed"].std(), (dist["read"].std(), real.std())
 
 

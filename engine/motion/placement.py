@@ -118,8 +118,13 @@ FIXED_PULL = Pull(planted_s=2.0, swing_s=0.25, free_bearing=0.5)
 # 135.6, 0.377, 0.390). Then, bearing 0.25, planted 2 / 4 s: foot sliding 0.374 / 0.357, FID_cd 1.04
 # / 1.23, FID_k 125.8 / 130.8, FID_g 39.7 / 36.4; held out (take_03, take_10, seeds 6-11) 0.359 /
 # 0.336 (the real follower 0.279), FID_cd 1.22 / 1.17, FID_k 245 / 211: the spot moves, and a pull
-# while a foot is planted drags it; a faster swing pull (0.15 s) jolted the pelvis (57 -> 81 m/s^2).
-READ_PULL = Pull(planted_s=4.0, swing_s=0.25, free_bearing=0.25)
+# while a foot is planted drags it (6 s: 0.351 / 0.320, but the couple's distance 0.03-0.04
+# statures further from the real pairs', nearer on the training takes and farther held out).
+# Then, planted 4 s, swing 0.15 / 0.25 / 0.5 s: pelvis jolt 81 / 57 / 40 m/s^2 (the real follower
+# 24), FID_cd 1.16 / 1.25 / 1.29, FID_g 38.4 / 37.5 / 39.7, BAS 0.322 / 0.310 / 0.333, foot sliding
+# 0.363 / 0.357 / 0.352; held out over seeds 0-17, 0.25 / 0.5 s: jolt 60.4 / 41.8, FID_cd 1.21 /
+# 1.36, FID_g 38.4 / 36.4, foot sliding 0.332 / 0.314, FID_k 243 / 243, bearing 29 / 35 deg.
+READ_PULL = Pull(planted_s=4.0, swing_s=0.5, free_bearing=0.25)
 # s: the pelvis's floor velocity is low-passed with this time constant. Planted, the root follows the
 # supporting foot; between supports, the decoded velocity; and the pull changes its gain when a foot
 # lands: the real follower's own frames placed so had a pelvis jolt (horizontal acceleration p95) of
