@@ -110,3 +110,25 @@ def test_a_model_file_keeps_its_spacing(tmp_path, fitted):
     assert loaded.placement == model.placement
     features = take_features(take.lead[:40])
     np.testing.assert_array_equal(loaded.placement.spacing.predict(features), spacing.predict(features))
+
+
+def test_a_model_file_from_before_the_spacing_places_as_before(tmp_path, fitted):
+    """A file saved without a spacing loads with none, and its partner is pulled to the one learnt
+    offset with the pull it always had."""
+    import torch
+
+    from dany.engine.motion.placement import FIXED_PULL, READ_PULL
+
+    spacing, take = fitted
+    model = DanyModel(TINY_MODEL, Placement(spacing=spacing)).eval()
+    model.save(tmp_path / "m.pt")
+    payload = torch.load(tmp_path / "m.pt", weights_only=True)
+    del payload["placement"]["spacing"]
+    torch.save(payload, tmp_path / "old.pt")
+    old = DanyModel.load(tmp_path / "old.pt")
+    assert old.placement.spacing is None
+    frames, lead = to_model(take.partner[:60].astype(np.float32), FPS), take.lead[:60].astype(np.float32)
+    placed = Placer(old.placement, FPS)(frames, lead)
+    np.testing.assert_array_equal(placed, Placer(old.placement, FPS, pull=FIXED_PULL)(frames, lead))
+    assert Placer(old.placement, FPS).free_bearing == FIXED_PULL.free_bearing
+    assert Placer(model.placement, FPS).free_bearing == READ_PULL.free_bearing
