@@ -295,8 +295,9 @@ class Placer:
     where the partner is and where it should stand (so the partner may circle the lead, but drifts
     back), never closer than the learnt torso gap. Where it should stand and how far: read from the
     lead's recent motion frame by frame (`Placement.spacing`, a `SpacingTracker`), or for a model
-    without one the pairs' median offset and distance. Facing: the partner's own turns, pulled towards facing the lead
-    (weight FACE_LEAD) and the lead's smoothed heading plus the learnt relative heading.
+    without one the pairs' median offset and distance; how fast: `Pull` (`READ_PULL` or
+    `FIXED_PULL`). Facing: the partner's own turns, pulled towards facing the lead (weight
+    FACE_LEAD) and the lead's smoothed heading plus the learnt relative heading.
     `slot` turns the learnt offset about the lead (radians): a troupe's places.
     """
 
