@@ -130,5 +130,5 @@ def test_a_model_file_from_before_the_spacing_places_as_before(tmp_path, fitted)
     frames, lead = to_model(take.partner[:60].astype(np.float32), FPS), take.lead[:60].astype(np.float32)
     placed = Placer(old.placement, FPS)(frames, lead)
     np.testing.assert_array_equal(placed, Placer(old.placement, FPS, pull=FIXED_PULL)(frames, lead))
-    assert Placer(old.placement, FPS).free_bearing == FIXED_PULL.free_bearing
-    assert Placer(model.placement, FPS).free_bearing == READ_PULL.free_bearing
+    assert Placer(old.placement, FPS).pull == FIXED_PULL
+    assert Placer(model.placement, FPS).pull == READ_PULL

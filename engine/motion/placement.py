@@ -23,7 +23,7 @@ import numpy as np
 from dany.engine.motion.footlock import CONTACT_HEIGHT_M, FLOOR_WINDOW_S, FloorLevel, FootLock
 from dany.engine.motion.pose import root_xz, to_world, turn, velocity, wrap
 from dany.engine.motion.skeleton import FEET, PELVIS, TORSO, heading, torso_xz
-from dany.engine.motion.spacing import Spacing, SpacingTracker
+from dany.engine.motion.spacing import Spacing, SpacingTracker, partner_offsets
 from dany.engine.motion.take import Take
 
 
@@ -47,21 +47,10 @@ class Placement:
             return cls()
         lead = np.concatenate([t.lead for t in pairs])
         partner = np.concatenate([t.partner for t in pairs])
-        h = heading(lead)
-        off = partner[:, PELVIS, [0, 2]] - lead[:, PELVIS, [0, 2]]
-        lateral = off[:, 0] * np.cos(h) - off[:, 1] * np.sin(h)
-        forward = off[:, 0] * np.sin(h) + off[:, 1] * np.cos(h)
-        rel = float(np.angle(np.exp(1j * (heading(partner) - h)).mean()))
+        lateral, forward, distance = np.median(partner_offsets(lead, partner), axis=0).tolist()
+        rel = float(np.angle(np.exp(1j * (heading(partner) - heading(lead))).mean()))
         gap = float(np.linalg.norm(torso_xz(partner) - torso_xz(lead), axis=-1).min())
-        distance = float(np.median(np.linalg.norm(off, axis=-1)))
-        return cls(
-            float(np.median(lateral)),
-            float(np.median(forward)),
-            rel,
-            min_gap=gap,
-            distance=distance,
-            spacing=Spacing.fit(pairs),
-        )
+        return cls(lateral, forward, rel, min_gap=gap, distance=distance, spacing=Spacing.fit(pairs))
 
     def offset_world(
         self, lead_heading: float, spot: tuple[float, float] | None = None
@@ -317,7 +306,7 @@ class Placer:
         self.turn_gain = _gain(turn_time_s, fps)
         if pull is None:
             pull = FIXED_PULL if placement.spacing is None else READ_PULL
-        self.free_bearing = pull.free_bearing
+        self.pull = pull
         self.heading = HeadingFilter(placement.heading_smoothing_s, fps)
         self.spacing = SpacingTracker(placement.spacing, fps) if placement.spacing is not None else None
         self.planter = FootPlanter(fps, planted_time_s=pull.planted_s, swing_time_s=pull.swing_s)
@@ -349,7 +338,7 @@ class Placer:
         hx, hz = root[0] - lead_root[0], root[1] - lead_root[1]
         norm = math.hypot(hx, hz)
         hx, hz = (hx / norm, hz / norm) if norm > 1e-6 else (lx, lz)
-        b = self.free_bearing
+        b = self.pull.free_bearing
         wx, wz = b * hx + (1.0 - b) * lx, b * hz + (1.0 - b) * lz
         n = max(1e-6, math.hypot(wx, wz))
         return lead_root[0] + d * wx / n, lead_root[1] + d * wz / n

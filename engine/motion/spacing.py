@@ -50,7 +50,7 @@ def lead_features(history: Sequence[np.ndarray]) -> np.ndarray:
     travel = rotate_y(travel[:, None, :], -h[0])[:, 0]
     turned = h[0] - h[1:]
     cols += [travel[:, [0, 2]].reshape(-1), np.cos(turned), np.sin(turned)]
-    return np.concatenate(cols).astype(np.float64)
+    return np.concatenate(cols)
 
 
 def take_features(lead: np.ndarray) -> np.ndarray:
@@ -60,7 +60,8 @@ def take_features(lead: np.ndarray) -> np.ndarray:
 
 
 def partner_offsets(lead: np.ndarray, partner: np.ndarray) -> np.ndarray:
-    """The partner's pelvis offset in the lead's heading frame and its distance, per frame (T, 3)."""
+    """The partner's pelvis offset in the lead's heading frame (lateral: towards the lead's left,
+    forward) and its floor distance, per frame (T, 3), metres."""
     off = partner[:, PELVIS] - lead[:, PELVIS]
     off = rotate_y(off[:, None, :].astype(np.float64), -heading(lead))[:, 0]
     return np.stack([off[:, 0], off[:, 2], np.hypot(off[:, 0], off[:, 2])], axis=-1)

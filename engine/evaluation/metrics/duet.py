@@ -18,7 +18,8 @@ from dany.engine.evaluation.metrics.beats import motion_beats
 from dany.engine.evaluation.metrics.features import canonical_pose, kinetic_features
 from dany.engine.evaluation.metrics.fid import FeatureStats, frechet_distance, mean_pairwise_distance
 from dany.engine.motion.footlock import CONTACT_HEIGHT_M, FLOOR_WINDOW_S, FloorLevel
-from dany.engine.motion.skeleton import FEET, PELVIS, heading, root_relative, rotate_y
+from dany.engine.motion.skeleton import FEET, PELVIS, heading, root_relative
+from dany.engine.motion.spacing import partner_offsets
 
 LEFT_HAND, RIGHT_HAND = 22, 23
 
@@ -157,10 +158,9 @@ def duet_frame_features(lead: np.ndarray, partner: np.ndarray) -> np.ndarray:
         for a in (LEFT_HAND, RIGHT_HAND)
         for b in (LEFT_HAND, RIGHT_HAND)
     ]
-    lead_heading = heading(lead)
-    offset = rotate_y((partner[:, PELVIS] - lead[:, PELVIS])[:, None, :], -lead_heading)[:, 0]
-    turn = heading(partner) - lead_heading
-    columns = [root, *hands, offset[:, 0], offset[:, 2], np.cos(turn), np.sin(turn)]
+    offset = partner_offsets(lead, partner)
+    turn = heading(partner) - heading(lead)
+    columns = [root, *hands, offset[:, 0], offset[:, 1], np.cos(turn), np.sin(turn)]
     return np.stack(columns, axis=-1)
 
 
