@@ -11,7 +11,7 @@ from dany.engine.evaluation.metrics import foot_sliding_rate
 from dany.engine.evaluation.metrics.couple import torso_distance
 from dany.engine.motion.blend import SeamBlender
 from dany.engine.motion.files import read_npz
-from dany.engine.motion.placement import Placement, Placer
+from dany.engine.motion.placement import Placement, Placer, Pull
 from dany.engine.motion.pose import root_xz, to_model
 from dany.engine.motion.skeleton import torso_xz
 
@@ -93,6 +93,31 @@ def test_the_placed_pelvis_does_not_jolt(couple):
     raw.planter = FootPlanter(FPS, smoothing_s=0.0)
     jolted = pelvis_jolt_p95(raw(frames, lead), FPS)
     assert jolted > 2.5 * real and smoothed < 0.85 * jolted
+
+
+def test_a_pull_eased_between_planted_and_swing_does_not_jolt_the_pelvis(couple):
+    """The pull's gain steps 16-fold (4 s planted, 0.25 s in the air) on the frame a foot lands or
+    the last one lifts; eased over 0.1 s, the real follower's own frames placed jolt about half as
+    much (measured 31.7 against 62.3 m/s^2, its own 23.3) and their feet slide no more."""
+    from dany.engine.evaluation.metrics import pelvis_jolt_p95
+
+    lead, partner = couple
+    frames = to_model(partner, FPS)
+
+    def placed(blend_s: float) -> np.ndarray:
+        return Placer(Placement(), FPS, pull=Pull(4.0, 0.25, 0.25, blend_s=blend_s))(frames, lead)
+
+    switched, eased = placed(0.0), placed(0.1)
+    assert pelvis_jolt_p95(eased, FPS) < 0.7 * pelvis_jolt_p95(switched, FPS)
+    assert pelvis_jolt_p95(eased, FPS) < 1.6 * pelvis_jolt_p95(partner, FPS)
+    assert foot_sliding_rate(eased, FPS) <= foot_sliding_rate(switched, FPS) + 0.01
+    # frame by frame, unit by unit and on a copy alike: the easing's state goes with the placer
+    placer = Placer(Placement(), FPS, pull=Pull(4.0, 0.25, 0.25, blend_s=0.1))
+    units = np.concatenate([placer(frames[k : k + 8], lead[k : k + 8]) for k in range(0, 120, 8)])
+    np.testing.assert_array_equal(units, eased[:120])
+    import copy
+
+    np.testing.assert_array_equal(copy.deepcopy(placer)(frames[120:], lead[120:]), eased[120:])
 
 
 def test_the_partner_travels_with_its_own_steps(couple):

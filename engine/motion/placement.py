@@ -85,12 +85,15 @@ GOAL_STRETCH = 1.25
 @dataclass(frozen=True)
 class Pull:
     """How a Placer pulls the partner towards where it should stand: the time constants (s) while a
-    foot is planted and between supports, and how far the goal's direction turns towards where the
-    partner is (1) rather than where it should stand (0)."""
+    foot is planted and between supports, how far the goal's direction turns towards where the
+    partner is (1) rather than where it should stand (0), and the time constant (s) over which the
+    pull's gain goes over from its planted to its swing value and back as the feet lift and land
+    (0: at once, on the frame a foot lands or the last one lifts)."""
 
     planted_s: float
     swing_s: float
     free_bearing: float
+    blend_s: float = 0.0
 
 
 # With the one learnt offset (a model without `Placement.spacing`). Chosen on training takes (05, 11,
@@ -113,7 +116,15 @@ FIXED_PULL = Pull(planted_s=2.0, swing_s=0.25, free_bearing=0.5)
 # 24), FID_cd 1.16 / 1.25 / 1.29, FID_g 38.4 / 37.5 / 39.7, BAS 0.322 / 0.310 / 0.333, foot sliding
 # 0.363 / 0.357 / 0.352; held out over seeds 0-17, 0.25 / 0.5 s: jolt 60.4 / 41.8, FID_cd 1.21 /
 # 1.36, FID_g 38.4 / 36.4, foot sliding 0.332 / 0.314, FID_k 243 / 243, bearing 29 / 35 deg.
-READ_PULL = Pull(planted_s=4.0, swing_s=0.5, free_bearing=0.25)
+# Then (2026-12-25, evening) the jolt traced: the real follower's own frames placed (training takes
+# 05, 11, 02) jolt 45 m/s^2 against their own 24; 36 planted with no pull at all, 24-26 with the
+# root on the decoded steps alone (no foot planted), so about a third is the pull's gain stepping
+# 16-fold on the frame a foot lands or the last one lifts. Eased over 0.1 s (`Pull.blend_s`), with
+# the swing pull 0.25 / 0.5 s (DanY, training takes, seeds 4-11, lambda 0.5; switched at once,
+# swing 0.5 s in brackets): pelvis jolt 33.8 / 32.0 (41.9), FID_k 110.7 / 134.9 (126.1), FID_g 43.3
+# / 43.5 (46.1), FID_cd 1.28 / 1.43 (1.33), foot sliding 0.346 / 0.339 (0.341); 0.15 / 0.2 s eased
+# over 0.1 / 0.15 s no better. Held out: docs/design.md, "The pull's gain eased".
+READ_PULL = Pull(planted_s=4.0, swing_s=0.25, free_bearing=0.25, blend_s=0.1)
 # s: the pelvis's floor velocity is low-passed with this time constant. Planted, the root follows the
 # supporting foot; between supports, the decoded velocity; and the pull changes its gain when a foot
 # lands: the real follower's own frames placed so had a pelvis jolt (horizontal acceleration p95) of
@@ -172,6 +183,7 @@ class FootPlanter:
         floor_window_s: float = FLOOR_WINDOW_S,
         planted_time_s: float = FIXED_PULL.planted_s,
         swing_time_s: float = FIXED_PULL.swing_s,
+        blend_time_s: float = FIXED_PULL.blend_s,
         smoothing_s: float | None = None,
         feet: tuple[int, ...] = FEET,
     ) -> None:
@@ -180,6 +192,7 @@ class FootPlanter:
         self.contact_height, self.floor_window_s = contact_height, floor_window_s
         self.planted_gain = _gain(planted_time_s, fps)
         self.swing_gain = _gain(swing_time_s, fps)
+        self.blend_gain = _gain(blend_time_s, fps) if blend_time_s > 0 else None  # None: switched
         self.feet = list(feet)
         self.reset()
 
@@ -195,6 +208,7 @@ class FootPlanter:
         self.torso: np.ndarray | None = None  # the torso's floor position (2,) after the last step
         self.support: int | None = None  # index into feet of the planted joint
         self.support_xz: np.ndarray | None = None
+        self.airborne: float | None = None  # the pull's gain between planted (0) and swing (1)
         self.floor = FloorLevel(self.fps, self.contact_height, self.floor_window_s)
 
     def step(
@@ -220,15 +234,21 @@ class FootPlanter:
         support = self.support if self.support is not None and touching[self.support] else None
         if support is None and any(touching):
             support = min((h, i) for i, h in enumerate(height) if touching[i])[1]
+        planted_gain, swing_gain = self.planted_gain, self.swing_gain
+        if self.blend_gain is not None:  # one gain, eased from planted to swing and back
+            air = 0.0 if support is not None else 1.0
+            a = air if self.airborne is None else self.airborne + self.blend_gain * (air - self.airborne)
+            self.airborne = a
+            planted_gain = swing_gain = planted_gain + (swing_gain - planted_gain) * a
         if self.root is None:
             rx, rz = gx, gz
         elif support is not None and support == self.support and self.support_xz is not None:
             rx, rz = self.support_xz[0] - feet[support][0], self.support_xz[1] - feet[support][1]
-            rx, rz = rx + self.planted_gain * (gx - rx), rz + self.planted_gain * (gz - rz)
+            rx, rz = rx + planted_gain * (gx - rx), rz + planted_gain * (gz - rz)
         else:
             vx, vz = velocity(pose, self.fps).tolist()
             rx, rz = self.root[0] + c * vx + s * vz, self.root[1] - s * vx + c * vz
-            rx, rz = rx + self.swing_gain * (gx - rx), rz + self.swing_gain * (gz - rz)
+            rx, rz = rx + swing_gain * (gx - rx), rz + swing_gain * (gz - rz)
         if self.root is not None and self.smooth_gain < 1.0:
             vx, vz = rx - self.root[0], rz - self.root[1]
             if self.velocity is not None:
@@ -309,7 +329,9 @@ class Placer:
         self.pull = pull
         self.heading = HeadingFilter(placement.heading_smoothing_s, fps)
         self.spacing = SpacingTracker(placement.spacing, fps) if placement.spacing is not None else None
-        self.planter = FootPlanter(fps, planted_time_s=pull.planted_s, swing_time_s=pull.swing_s)
+        self.planter = FootPlanter(
+            fps, planted_time_s=pull.planted_s, swing_time_s=pull.swing_s, blend_time_s=pull.blend_s
+        )
         # every touching foot pinned after the root is placed; off for the lead's own motion placed
         # as a partner (copy and mirror references), whose feet are real
         self.lock = FootLock(fps) if lock_feet else None
