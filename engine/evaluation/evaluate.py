@@ -39,7 +39,8 @@ Definitions (all at the model frame rate, on whole takes cut to `max_frames`):
   height minus lowest foot height), facing (median angle, degrees, between the
   partner's heading and the direction to the lead), bearing (median angle, degrees,
   between the lead's heading and its direction to the partner: 0 in front of the
-  lead, 90 at its side). Means over takes.
+  lead, 90 at its side), hands held (share of frames with a partner hand within 0.15 m
+  of the lead's opposite hand). Means over takes.
 """
 
 from __future__ import annotations
@@ -78,6 +79,7 @@ from dany.engine.evaluation.metrics import (
     frame_jump_p999,
     frechet_distance,
     gen_div,
+    hands_held,
     mean_pairwise_distance,
     mfid,
     motion_features,
@@ -137,6 +139,7 @@ METRICS = (
     "couple_distance",
     "facing_deg",
     "bearing_deg",
+    "hands_held",
 )
 DETERMINISTIC = ("copy_lead", "mirror_lead", "nn_retrieval", "real_partner")
 LAMBDA_FREE = (*BASELINES, "real_partner")  # their output does not depend on lambda, only the mask does
@@ -382,6 +385,7 @@ class Scorer:
             ),
             "facing_deg": _nanmean([facing(l, g) for l, g in zip(self.leads, gens, strict=True)]),
             "bearing_deg": _nanmean([bearing(l, g) for l, g in zip(self.leads, gens, strict=True)]),
+            "hands_held": _nanmean([hands_held(l, g) for l, g in zip(self.leads, gens, strict=True)]),
         }
 
     def profiles(self, samples: Sequence[Partners]) -> dict[str, list[float]]:

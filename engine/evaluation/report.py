@@ -39,6 +39,7 @@ PARTNER_COLUMNS = (
     ("couple_distance", "Distance (statures)"),
     ("facing_deg", "Facing (°)"),
     ("bearing_deg", "Bearing (°)"),
+    ("hands_held", "Hands held"),
 )
 LAMBDA_COLUMNS = (("mfid_lead", "FID lead half"), ("mfid_partner", "FID partner half"))
 PLOTTED = ("mfid", "gen_div", "bas", "fid_k", "fid_g", "fid_cd", "bed_s", "foot_sliding", "aligned_error_mm")
@@ -104,7 +105,8 @@ def partner_table(results: dict) -> list[str]:
         "coming down after it rose 7 cm (a shuffle is no step). Torso overlap: share "
         "of frames with torsos under 0.15 m apart; distance in the lead's statures; facing: median angle "
         "between the partner's heading and the direction to the lead; bearing: median angle between the lead's "
-        "heading and the direction to the partner (0: in front of the lead, 90: at its side). Closest to the "
+        "heading and the direction to the partner (0: in front of the lead, 90: at its side); hands held: share "
+        "of frames with a partner hand within 0.15 m of the lead's opposite one. Closest to the "
         "real partner is best.",
         "",
         *_table(["Method", *(h for _, h in PARTNER_COLUMNS)], rows),

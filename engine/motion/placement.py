@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dany.engine.motion.footlock import CONTACT_HEIGHT_M, FLOOR_WINDOW_S, FloorLevel, FootLock
+from dany.engine.motion.handhold import HandHold
 from dany.engine.motion.pose import root_xz, to_world, turn, velocity, wrap
 from dany.engine.motion.skeleton import FEET, PELVIS, TORSO, heading, torso_xz
 from dany.engine.motion.spacing import Spacing, SpacingTracker, partner_offsets
@@ -335,6 +336,7 @@ class Placer:
         # every touching foot pinned after the root is placed; off for the lead's own motion placed
         # as a partner (copy and mirror references), whose feet are real
         self.lock = FootLock(fps) if lock_feet else None
+        self.hands = HandHold(fps)  # the partner's hands closed on the lead's where they come near
         self.facing: float | None = None
         self.recent: deque[np.ndarray] = deque(maxlen=RECENT_FRAMES)  # the last world frames placed
 
@@ -346,6 +348,7 @@ class Placer:
         new.heading, new.planter = copy.deepcopy(self.heading), copy.deepcopy(self.planter)
         new.spacing = copy.deepcopy(self.spacing)
         new.lock = copy.deepcopy(self.lock)
+        new.hands = copy.deepcopy(self.hands)
         new.recent = deque(self.recent, maxlen=self.recent.maxlen)
         return new
 
@@ -411,13 +414,18 @@ class Placer:
                 frames, turn(frames, self.fps).tolist(), lead_marks(lead), lead, strict=True
             )
         ]
-        return self.world(frames, placed)
+        return self.world(frames, placed, lead)
 
-    def world(self, frames: np.ndarray, placed: list[tuple[tuple[float, float], float]]) -> np.ndarray:
-        """World joints (T, 24, 3) of model frames (T, 25, 3) at their placed (root, facing)s, feet pinned."""
+    def world(
+        self, frames: np.ndarray, placed: list[tuple[tuple[float, float], float]], lead: np.ndarray
+    ) -> np.ndarray:
+        """World joints (T, 24, 3) of model frames (T, 25, 3) at their placed (root, facing)s beside the
+        lead's (T, 24, 3): feet pinned, hands held."""
         world = _world(frames, placed)
-        if self.lock is not None and len(world):  # none when every frame was placed one by one (forecast)
-            world = np.stack([self.lock(pose) for pose in world])
+        if len(world):  # none when every frame was placed one by one (forecast)
+            if self.lock is not None:
+                world = np.stack([self.lock(pose) for pose in world])
+            world = np.stack([self.hands(pose, other) for pose, other in zip(world, lead, strict=True)])
         self.recent.extend(world)
         return world
 
@@ -490,5 +498,5 @@ class Floor:
                 ]
                 placed[i].append(placer.step(frames[i, t], turns[i][t], marks, lead[t], others))
         return np.stack(
-            [p.world(f, placed_i) for p, f, placed_i in zip(self.placers, frames, placed, strict=True)]
+            [p.world(f, placed_i, lead) for p, f, placed_i in zip(self.placers, frames, placed, strict=True)]
         )

@@ -75,6 +75,9 @@ HEAD = 15
 FEET = (7, 8, 10, 11)  # ankles and toes, for foot contact
 LEFT_HIP, RIGHT_HIP = 1, 2
 LEFT_SHOULDER, RIGHT_SHOULDER = 16, 17
+LEFT_ELBOW, RIGHT_ELBOW = 18, 19
+LEFT_WRIST, RIGHT_WRIST = 20, 21
+LEFT_HAND, RIGHT_HAND = 22, 23
 TORSO = (0, 3, 6, 9)  # pelvis, spine1, spine2, spine3: where two dancers must not overlap
 
 

@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from dany.engine.motion.handhold import HOLDS
 from dany.engine.motion.skeleton import FEET, HEAD, PELVIS, heading, torso_xz
 
 OVERLAP_DISTANCE = 0.15  # m: torsos closer than this interpenetrate
+HELD_DISTANCE = 0.15  # m: a partner hand this close to the lead's opposite one holds it
 
 
 def _pair(lead: np.ndarray, partner: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -24,6 +26,17 @@ def torso_distance(lead: np.ndarray, partner: np.ndarray) -> np.ndarray:
     """Per frame (T,), m: horizontal distance between the torso centroids (mean of pelvis..spine3)."""
     lead, partner = _pair(lead, partner)
     return np.linalg.norm(torso_xz(partner) - torso_xz(lead), axis=-1)
+
+
+def hands_held(lead: np.ndarray, partner: np.ndarray, *, distance: float = HELD_DISTANCE) -> float:
+    """Share of frames on which a partner hand is within ``distance`` (m, 3-D) of the lead's opposite
+    hand (the partner's right to the lead's left, or left to right: a couple facing each other
+    holding hands); NaN for no frames. The CMU pairs: 0.04-0.28 per take."""
+    lead, partner = _pair(lead, partner)
+    if not len(lead):
+        return float("nan")
+    near = [np.linalg.norm(partner[:, a] - lead[:, b], axis=-1) < distance for a, b in HOLDS]
+    return float(np.logical_or.reduce(near).mean())
 
 
 def torso_overlap(

@@ -18,10 +18,8 @@ from dany.engine.evaluation.metrics.beats import motion_beats
 from dany.engine.evaluation.metrics.features import canonical_pose, kinetic_features
 from dany.engine.evaluation.metrics.fid import FeatureStats, frechet_distance, mean_pairwise_distance
 from dany.engine.motion.footlock import CONTACT_HEIGHT_M, FLOOR_WINDOW_S, FloorLevel
-from dany.engine.motion.skeleton import FEET, PELVIS, heading, root_relative
+from dany.engine.motion.skeleton import FEET, LEFT_HAND, PELVIS, RIGHT_HAND, heading, root_relative
 from dany.engine.motion.spacing import partner_offsets
-
-LEFT_HAND, RIGHT_HAND = 22, 23
 
 MfidFeature = Literal["pose", "canonical_pose", "unit_kinetic"]
 
