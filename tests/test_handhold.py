@@ -52,9 +52,9 @@ def test_hands_held_counts_a_partner_hand_on_the_lead_opposite_one(couple):
 
 
 def test_a_partner_placed_beside_the_lead_takes_its_hands(couple):
-    """The real follower's own frames placed hold hands on about 2 % of the frames without the hold
-    (their hands went where the real follower's did, but the body now stands elsewhere) and on about
-    as many as the real couple (10 %) with it."""
+    """The real follower's own frames placed (take_10's first 8 s) hold hands on 8 % of the frames
+    without the hold (the real couple 12.5 %: the hands go where the real follower's went, but the
+    body stands elsewhere) and on 41 % with it."""
     lead, partner = couple
     frames = to_model(partner, FPS)
     with_hold = Placer(Placement(), FPS)(frames, lead)
