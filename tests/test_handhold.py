@@ -3,25 +3,24 @@
 from __future__ import annotations
 
 import copy
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import cmu_take
 
 from dany.engine.evaluation.metrics import hands_held
-from dany.engine.motion.files import read_npz
 from dany.engine.motion.handhold import ARMS, HOLDS, HandHold
 from dany.engine.motion.placement import Placement, Placer
 from dany.engine.motion.pose import to_model
 
-TAKE = Path(__file__).resolve().parents[1] / "data" / "cmu_salsa" / "take_10.npz"
 FPS = 30.0
 
 
 @pytest.fixture(scope="module")
 def couple() -> tuple[np.ndarray, np.ndarray]:
-    take = read_npz(TAKE)
-    return take.lead[:240].astype(np.float32), take.partner[:240].astype(np.float32)
+    """take_10's first 8 s: lead and real follower."""
+    take = cmu_take("take_10", 240)
+    return take.lead.astype(np.float32), take.partner.astype(np.float32)
 
 
 def _held(lead: np.ndarray, partner: np.ndarray, hold: HandHold) -> np.ndarray:
