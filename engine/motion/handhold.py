@@ -20,6 +20,7 @@ import math
 import numpy as np
 
 from dany.engine.motion.footlock import two_bone
+from dany.engine.motion.lag import follow_gain
 from dany.engine.motion.skeleton import (
     LEFT_ELBOW,
     LEFT_HAND,
@@ -47,10 +48,6 @@ GRIP_M = 0.3  # m: this close, it holds
 EASE_S = 0.2  # s: how fast a hold follows the hands coming in and out of reach
 
 
-def _gain(time_s: float, fps: float) -> float:
-    return 1.0 - math.exp(-1.0 / max(1e-6, time_s * fps))
-
-
 class HandHold:
     """Closes the partner's hands on the lead's, one placed frame after another (see the module)."""
 
@@ -60,7 +57,7 @@ class HandHold:
         if not 0.0 <= grip < reach:
             raise ValueError(f"a hold needs 0 <= grip < reach, got grip {grip} and reach {reach}")
         self.reach, self.grip = reach, grip
-        self.ease = _gain(ease_s, fps)
+        self.ease = follow_gain(ease_s, fps)
         self.held = [0.0] * len(HOLDS)  # per hold: the share of the way its hand goes now
 
     def __deepcopy__(self, memo: dict) -> HandHold:

@@ -22,6 +22,7 @@ import numpy as np
 
 from dany.engine.motion.footlock import CONTACT_HEIGHT_M, FLOOR_WINDOW_S, FloorLevel, FootLock
 from dany.engine.motion.handhold import HandHold
+from dany.engine.motion.lag import follow_gain
 from dany.engine.motion.pose import root_xz, to_world, turn, velocity, wrap
 from dany.engine.motion.skeleton import FEET, PELVIS, TORSO, heading, torso_xz
 from dany.engine.motion.spacing import Spacing, SpacingTracker, partner_offsets
@@ -158,11 +159,6 @@ class HeadingFilter:
         return math.atan2(self.state.imag, self.state.real)
 
 
-def _gain(time_s: float, fps: float) -> float:
-    """Per-frame share of an error closed by a first-order pull with this time constant."""
-    return 1.0 - math.exp(-1.0 / max(1e-6, time_s * fps))
-
-
 class FootPlanter:
     """Causal root placement from the partner's own steps, with the supporting foot planted.
 
@@ -189,11 +185,13 @@ class FootPlanter:
         feet: tuple[int, ...] = FEET,
     ) -> None:
         self.fps = fps
-        self.smooth_gain = _gain(ROOT_SMOOTHING_S if smoothing_s is None else smoothing_s, fps)  # 0 s: 1, off
+        self.smooth_gain = follow_gain(
+            ROOT_SMOOTHING_S if smoothing_s is None else smoothing_s, fps
+        )  # 0 s: 1, off
         self.contact_height, self.floor_window_s = contact_height, floor_window_s
-        self.planted_gain = _gain(planted_time_s, fps)
-        self.swing_gain = _gain(swing_time_s, fps)
-        self.blend_gain = _gain(blend_time_s, fps) if blend_time_s > 0 else None  # None: switched
+        self.planted_gain = follow_gain(planted_time_s, fps)
+        self.swing_gain = follow_gain(swing_time_s, fps)
+        self.blend_gain = follow_gain(blend_time_s, fps) if blend_time_s > 0 else None  # None: switched
         self.feet = list(feet)
         self.reset()
 
@@ -324,7 +322,7 @@ class Placer:
         self.placement = placement
         self.fps = fps
         self.slot = slot
-        self.turn_gain = _gain(turn_time_s, fps)
+        self.turn_gain = follow_gain(turn_time_s, fps)
         if pull is None:
             pull = FIXED_PULL if placement.spacing is None else READ_PULL
         self.pull = pull

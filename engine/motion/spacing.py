@@ -22,6 +22,7 @@ from functools import cached_property
 
 import numpy as np
 
+from dany.engine.motion.lag import follow_gain
 from dany.engine.motion.skeleton import PELVIS, heading, mirror, rotate_y
 from dany.engine.motion.take import Take
 
@@ -126,7 +127,7 @@ class SpacingTracker:
 
     def __init__(self, spacing: Spacing, fps: float, smoothing_s: float = SPOT_SMOOTHING_S) -> None:
         self.spacing = spacing
-        self.gain = 1.0 - math.exp(-1.0 / (smoothing_s * fps)) if smoothing_s > 0 else 1.0
+        self.gain = follow_gain(smoothing_s, fps)
         self.history: deque[np.ndarray] = deque(maxlen=max(LAGS) + 1)
         self.spot: np.ndarray | None = None
 
