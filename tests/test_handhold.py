@@ -10,7 +10,7 @@ from conftest import cmu_take
 
 from dany.engine.evaluation.metrics import hands_held
 from dany.engine.motion.handhold import ARMS, HOLDS, HandHold
-from dany.engine.motion.placement import Placement, Placer
+from dany.engine.motion.placement import Floor, Placement, Placer
 from dany.engine.motion.pose import to_model
 
 FPS = 30.0
@@ -117,3 +117,18 @@ def test_a_glitched_lead_frame_leaves_the_hands_finite(couple):
     assert np.isfinite(held).all()
     with pytest.raises(ValueError):
         HandHold(FPS, reach=0.2, grip=0.3)
+
+
+def test_in_a_troupe_only_the_partner_in_front_takes_the_lead_hands(couple):
+    lead, partner = couple
+    frames = np.repeat(to_model(partner, FPS)[None], 3, axis=0)
+    together = Floor(Placement(), FPS, 3, together=True)
+    assert [p.hands is not None for p in together.placers] == [False, True, False]  # slots -60, 0, 60 deg
+    placed = together(frames, lead)
+    free = Floor(Placement(), FPS, 3, together=True)
+    free.placers[1].hands = None
+    unheld = free(frames, lead)
+    np.testing.assert_array_equal(placed[[0, 2]], unheld[[0, 2]])
+    assert hands_held(lead, placed[1]) > hands_held(lead, unheld[1])
+    # batched solos each dance with the lead alone, hands and all
+    assert all(p.hands is not None for p in Floor(Placement(), FPS, 3, together=False).placers)

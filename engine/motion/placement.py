@@ -318,6 +318,7 @@ class Placer:
         turn_time_s: float = TURN_TIME_S,
         pull: Pull | None = None,
         lock_feet: bool = True,
+        hold_hands: bool = True,
     ) -> None:
         self.placement = placement
         self.fps = fps
@@ -334,7 +335,8 @@ class Placer:
         # every touching foot pinned after the root is placed; off for the lead's own motion placed
         # as a partner (copy and mirror references), whose feet are real
         self.lock = FootLock(fps) if lock_feet else None
-        self.hands = HandHold(fps)  # the partner's hands closed on the lead's where they come near
+        # the partner's hands closed on the lead's where they come near; in a troupe one partner's
+        self.hands = HandHold(fps) if hold_hands else None
         self.facing: float | None = None
         self.recent: deque[np.ndarray] = deque(maxlen=RECENT_FRAMES)  # the last world frames placed
 
@@ -423,7 +425,8 @@ class Placer:
         if len(world):  # none when every frame was placed one by one (forecast)
             if self.lock is not None:
                 world = np.stack([self.lock(pose) for pose in world])
-            world = np.stack([self.hands(pose, other) for pose, other in zip(world, lead, strict=True)])
+            if self.hands is not None:
+                world = np.stack([self.hands(pose, other) for pose, other in zip(world, lead, strict=True)])
         self.recent.extend(world)
         return world
 
@@ -466,8 +469,9 @@ class Floor:
 
     Together (a troupe), each partner has its own slot around the lead, and no torso
     comes closer than `gap` to another partner's (as it stood at its latest frame) nor
-    closer than the learnt gap to the lead's. Apart, each is placed as if it danced
-    alone with the lead (batched solos).
+    closer than the learnt gap to the lead's, and only the partner nearest the lead's front
+    takes the lead's hands (a lead has two). Apart, each is placed as if it danced alone
+    with the lead (batched solos), hands and all.
     """
 
     def __init__(
@@ -475,7 +479,12 @@ class Floor:
     ):
         self.together, self.gap = together, gap
         bearings = slots(partners) if together else [0.0] * partners
-        self.placers = [Placer(placement, fps, slot=b) for b in bearings]
+        # a lead has two hands: together, only the partner nearest the front takes them
+        front = min(range(partners), key=lambda i: abs(bearings[i]))
+        self.placers = [
+            Placer(placement, fps, slot=b, hold_hands=not together or i == front)
+            for i, b in enumerate(bearings)
+        ]
 
     def frame(self, frames: np.ndarray, lead: np.ndarray) -> np.ndarray:
         """World joints (P, 24, 3) of every partner's next model frame (P, 25, 3) beside one lead frame (24, 3)."""
