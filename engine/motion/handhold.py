@@ -75,7 +75,7 @@ class HandHold:
             x = (self.reach - d) / (self.reach - self.grip) if math.isfinite(d) else 0.0
             x = min(1.0, max(0.0, x))
             self.held[i] += self.ease * (x * x * (3.0 - 2.0 * x) - self.held[i])
-            share = self.held[i] * max(0.0, d - HAND_GAP) / d if d > HAND_GAP and math.isfinite(d) else 0.0
+            share = self.held[i] * (d - HAND_GAP) / d if HAND_GAP < d < math.inf else 0.0  # NaN: none
             if share < 1e-4:
                 continue
             shoulder, elbow, wrist = ARMS[hand]

@@ -7,7 +7,8 @@ pairs' follower stands given what the lead is doing (`spacing`) and the relative
 heading they keep (so the couple comes together and apart as the pairs do), a
 planted foot that stays where it touched down, and a hard floor on the torso
 distance to the lead (the real pairs' closest), so the partner never stands
-inside the lead.
+inside the lead. On the placed world frames the touching feet are then pinned
+(`footlock`) and the hands closed on the lead's where they come near (`handhold`).
 """
 
 from __future__ import annotations
@@ -236,9 +237,9 @@ class FootPlanter:
         planted_gain, swing_gain = self.planted_gain, self.swing_gain
         if self.blend_gain is not None:  # one gain, eased from planted to swing and back
             air = 0.0 if support is not None else 1.0
-            a = air if self.airborne is None else self.airborne + self.blend_gain * (air - self.airborne)
-            self.airborne = a
-            planted_gain = swing_gain = planted_gain + (swing_gain - planted_gain) * a
+            was = air if self.airborne is None else self.airborne
+            self.airborne = was + self.blend_gain * (air - was)
+            planted_gain = swing_gain = planted_gain + (swing_gain - planted_gain) * self.airborne
         if self.root is None:
             rx, rz = gx, gz
         elif support is not None and support == self.support and self.support_xz is not None:
