@@ -784,6 +784,30 @@ def test_a_tempo_step_is_heard_again_at_the_clocks_rate_once_it_settles():
     assert len(since_step) > 100 and np.diff(since_step) == pytest.approx(1 / paces[-1], abs=0.02)
 
 
+def test_following_a_sound_card_the_clock_speeds_up_within_a_few_seconds_of_a_tempo_step():
+    """Percussion heard on a sound card (no OSC beats, no file) at 110 BPM, 1.25x faster from 16 s:
+    the clock stays at 1 before the step and runs 1.2x or more from 5 s after it to the end (measured
+    4.1 s; 8.2 s while the tracker read the features' 12.8 s tempogram, centred 6.4 s back)."""
+    change, seconds = 16.0, 30.0
+    before = np.arange(0.5, change, 60 / 110)
+    after = before[-1] + np.arange(1, 80) * 60 / 137.5
+    audio = render_percussion(np.concatenate([before, after[after < seconds]]), seconds, 24000)
+    source, now = _FakeAudio(24000), [0.0]
+    aligner = MusicAligner(source, FPS, F, clock=lambda: now[0], follow_tempo=True)
+    hop, taken, times, paces = 24000 // 30, 0, [], []
+    while taken < len(audio) - 2 * F * hop:
+        n = int(round(F * hop / aligner.rate))  # the room's audio one unit on the clock takes
+        source.pending = [audio[taken : taken + n]]
+        taken += n
+        now[0] = taken / 24000
+        times.append(now[0])
+        paces.append(aligner.pace())
+        aligner.units(1)
+    times, paces = np.array(times), np.array(paces)
+    assert (paces[times < change] == 1.0).all()
+    assert paces[times > change + 5.0].min() > 1.2
+
+
 def test_a_pass_of_the_engine_thread_that_fails_is_counted_and_the_thread_goes_on(model):
     session, handler = make_session(model)
     calls = []

@@ -1,10 +1,15 @@
 """The streaming beat: a tempo from the tempogram, and a beat clock locked to the trailing onsets.
 
-- Tempo: the period is the peak of a moving average of the tempogram rows
-  (`tempo_smoothing` per frame) over [min_bpm, max_bpm] under librosa's log-normal
+- Tempo: the period is the peak of a moving average (`tempo_smoothing` per frame) of
+  the tracker's own tempogram rows over [min_bpm, max_bpm] under librosa's log-normal
   tempo prior, refined to a fraction of a frame by a parabola through its neighbours
   on that curve (until 2026-12-21 on the tempogram without the prior: F1 0.54 against
-  0.63 on Let's Go Fishin').
+  0.63 on Let's Go Fishin'). The rows (`tempo_rows`) are the trailing onsets'
+  autocorrelation under a window that weighs the newest onset 1 and falls as cos^2 to
+  0 `tempo_window_s` back, divided by `UNBIAS` of the window's own. Until 2026-12-25
+  they were the features' tempogram, whose Hann window over 12.8 s weighs the onsets of
+  6.4 s ago most and nothing of the last second: it heard a 1.25x step 5.6-9.2 s after
+  it, these 1.3-4.4 s after it (docs/design.md, "Which beats").
 - Evidence: a comb of `comb_beats` teeth one period apart, older teeth weighted down
   by `comb_decay`, laid over the trailing onset strengths and read between frames
   (linear interpolation), so a period of 13.9 frames does not drift off its onsets.
@@ -35,6 +40,7 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
+import librosa
 import numpy as np
 
 from dany.engine.music.layout import TEMPOGRAM_FRAMES
@@ -44,7 +50,12 @@ if TYPE_CHECKING:
 
 _PHASE_STEP = 0.25  # frames between the phases a (re)lock tries
 _OFFSET_STEP = 0.04  # periods between the grid offsets a beat's correction tries
-RETIME = 0.3  # a tempo this much away from the one the clock locked at: lock again at once
+RETIME = 0.3
+# How much of the recency window's own lag bias (its autocorrelation, which falls with the lag and
+# so favours short periods) the tracker's rows are divided by: 1 flattens it and then hears Let's
+# Go Fishin' on its subdivisions (F1 0.25 against 0.55), 0 keeps it and hears a swing click track's
+# two thirds of a beat (150 BPM) instead of its beat (100)
+UNBIAS = 0.5
 
 
 def _between(values: np.ndarray, at: np.ndarray) -> np.ndarray:
@@ -66,6 +77,11 @@ class BeatTracker:
         in_range = (bpm >= c.min_bpm) & (bpm <= c.max_bpm)
         # librosa.feature.tempo's prior: log-normal around start_bpm, one octave wide.
         self._tempo_prior = np.where(in_range, np.exp(-0.5 * np.log2(bpm / c.start_bpm) ** 2), 0.0)
+        age = np.arange(TEMPOGRAM_FRAMES - 1, -1, -1, dtype=np.float64) / c.fps  # s, oldest first
+        span = min(c.tempo_window_s, TEMPOGRAM_FRAMES / c.fps)
+        self._recent = np.where(age < span, np.cos(0.5 * np.pi * age / span) ** 2, 0.0)
+        own = librosa.autocorrelate(self._recent)
+        self._unbias = np.where(own > 1e-3 * own[0], own[0] / np.maximum(own, 1e-12), 0.0) ** UNBIAS
         self._teeth = np.arange(c.comb_beats)
         self._weights = c.comb_decay**self._teeth
         self._offsets = np.arange(-c.lock_window, c.lock_window + 1e-9, _OFFSET_STEP)
@@ -85,8 +101,16 @@ class BeatTracker:
         """The tempo followed now (BPM); NaN before the tempogram shows a pulse."""
         return self._tempo_bpm
 
+    def tempo_rows(self, onsets: np.ndarray) -> np.ndarray:
+        """The tracker's tempogram rows (k, 384) of trailing onset windows (k, 384), newest last:
+        their autocorrelation under the recency window, divided by `UNBIAS` of the window's own,
+        each scaled to peak 1 (all-zero stays zero)."""
+        rows = librosa.autocorrelate(np.asarray(onsets, dtype=np.float64) * self._recent, axis=-1)
+        rows *= self._unbias
+        return librosa.util.normalize(rows, norm=np.inf, axis=-1)
+
     def step(self, tempogram_row: np.ndarray, onsets: np.ndarray) -> bool:
-        """Advance one frame (its tempogram row; trailing onset strengths, newest last): a beat?"""
+        """Advance one frame (its `tempo_rows` row; trailing onset strengths, newest last): a beat?"""
         t = float(self._frame)
         self._frame += 1
         c = self.config

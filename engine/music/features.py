@@ -72,6 +72,9 @@ class MusicConfig:
     max_bpm: float = 240.0
     start_bpm: float = 120.0
     tempo_smoothing: float = 0.9  # per-frame weight of the old tempogram in the tempo estimate
+    tempo_window_s: float = (
+        9.0  # the tracker's tempo weighs onsets from 1 now to 0 this long ago (at most the tempogram)
+    )
     comb_beats: int = 8  # teeth of the beat comb
     comb_decay: float = 0.9  # weight of each older tooth
     phase_gain: float = 0.4  # share of the comb's offset the beat clock takes at each beat
@@ -88,6 +91,10 @@ class MusicConfig:
             raise ValueError(f"need 0 < min_bpm < max_bpm, got {self.min_bpm}, {self.max_bpm}")
         if 60.0 * self.fps / self.min_bpm >= TEMPOGRAM_FRAMES:
             raise ValueError(f"min_bpm {self.min_bpm} needs a longer lag than the tempogram holds")
+        if self.tempo_window_s <= 60.0 / self.min_bpm:
+            raise ValueError(
+                f"tempo_window_s {self.tempo_window_s} must hold a beat at min_bpm {self.min_bpm}"
+            )
 
     @property
     def hop(self) -> int:
@@ -240,11 +247,12 @@ class StreamingMusicFeatures:
         tempogram = librosa.autocorrelate(windows * self._tg_window, axis=-1)
         tempogram = librosa.util.normalize(tempogram, norm=np.inf, axis=-1)  # (k, 384)
 
+        tracked = self._beats.tempo_rows(windows)  # the tracker's own, weighing the newest onsets most
         peaks = np.zeros(k)
         beats = np.zeros(k)
         for i in range(k):
             peaks[i] = self._is_onset(windows[i])
-            beats[i] = self._beats.step(tempogram[i], windows[i])
+            beats[i] = self._beats.step(tracked[i], windows[i])
             self._frame += 1
 
         out = np.concatenate(
