@@ -256,8 +256,10 @@ def test_music_study_scores_the_tracker_over_the_recording_and_a_tempo_step(
     assert tracker["seconds"] == pytest.approx(20.0)  # the whole recording, not the takes' 3 s
     assert tracker["f1"] > 0.8  # a steady kick: the streaming beats are librosa's once it has locked
     assert tracker["stepped"]["rate"] == 1.25 and 0.0 <= tracker["stepped"]["f1"] <= 1.0
+    # 120 -> 150 BPM: heard 3.3 s after the step (the tracker before 2026-12-25: not in the 8 s left)
+    assert tracker["stepped"]["tempo_heard_s"] < 4.5
     report = (out / "report.md").read_text()
-    assert "Played 1.25x faster from its middle" in report
+    assert "Played 1.25x faster from its middle" in report and "s after the step (and for 2 s on)" in report
     assert "### Following a change of tempo" in report and "![tempo_following.png]" in report
     assert (out / "tempo_following.png").stat().st_size > 10_000
 

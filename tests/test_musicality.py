@@ -259,3 +259,16 @@ def test_stepped_beats_are_where_the_stepped_music_puts_its_clicks():
     heard = moved[(moved > 1.0) & (moved < len(stepped) / config.sample_rate - 0.2)]
     nearest = np.abs(onsets[None, :] - heard[:, None]).min(axis=1)
     assert nearest.max() <= 2.5 / config.fps  # each moved beat is a kick of the stepped audio
+
+
+def test_a_tempo_step_counts_as_heard_once_the_tempo_stays_near_the_new_one_or_its_octave():
+    from dany.engine.evaluation.musicality import tempo_heard_after
+
+    fps = 30.0
+    tempo = np.full(20 * 30, 110.0)
+    tempo[10 * 30 : 11 * 30] = 120.0  # on its way
+    tempo[11 * 30 :] = 275.0  # the new tempo (137.5) heard an octave up
+    tempo[12 * 30] = 200.0  # one stray frame: the hold starts again after it
+    assert tempo_heard_after(tempo, fps, 10.0, 1.25) == pytest.approx(2 + 1 / fps)
+    assert np.isnan(tempo_heard_after(np.full(20 * 30, 110.0), fps, 10.0, 1.25))  # never heard
+    assert np.isnan(tempo_heard_after(np.full(20 * 30, np.nan), fps, 10.0, 1.25))  # no tempo before

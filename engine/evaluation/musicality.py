@@ -12,7 +12,8 @@
   against the same beats. Its difference to the partner with music is what the
   music changed.
 - The streaming tracker: beat F1 (mir_eval's F-measure: one-to-one matches within
-  +-70 ms) of the causal features' beat column against the offline beats.
+  +-70 ms) of the causal features' beat column against the offline beats, and after a tempo
+  step how long its tempo takes to hear the new one (`tempo_heard_after`).
 - Tempo following (`tempo_following.py`): the recording played as is, then faster from a point
   on (`tempo_stepped`), its beats those of the recording moved with the music (`stepped_beats`),
   danced by a lead long enough to see it (`there_and_back`).
@@ -68,6 +69,48 @@ def beat_f1(estimated_s: Sequence[float], reference_s: Sequence[float], toleranc
     precision, recall = hits / len(est), hits / len(ref)
     f1 = 0.0 if hits == 0 else 2 * precision * recall / (precision + recall)
     return precision, recall, f1
+
+
+def tracked_tempo(samples: np.ndarray, config, unit: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """The streaming tracker as a sound card runs it, `unit` frames of audio at a time: its beat
+    frames, and the tempo (BPM; NaN before it hears a pulse) it followed at each frame (read after
+    each push, so for every frame of that push)."""
+    from dany.engine.music.features import StreamingMusicFeatures
+    from dany.engine.music.layout import BEAT
+
+    features = StreamingMusicFeatures(config)
+    block = unit * config.hop
+    beats, tempo = [], []
+    for start in range(0, len(samples), block):
+        rows = features.push(samples[start : start + block])
+        beats.append(rows[:, BEAT] > 0.5)
+        tempo += [features.tempo_bpm] * len(rows)
+    column = np.concatenate(beats) if beats else np.zeros(0, bool)
+    return np.flatnonzero(column), np.asarray(tempo, np.float64)
+
+
+HEARD_WITHIN = 0.04  # a tracked tempo this close to the new one (or its double or half) has heard it
+HEARD_HOLD_S = 2.0  # ... and stays so this long
+
+
+def tempo_heard_after(tempo: np.ndarray, fps: float, change_s: float, rate: float) -> float:
+    """Seconds from a tempo step (the music `rate` times faster from `change_s`) until the tracked
+    tempo (BPM per frame) stays within `HEARD_WITHIN` of `rate` times the median it held over the 8 s
+    before (or of its double or half) for `HEARD_HOLD_S`; NaN when it never does or held none."""
+    change = int(round(change_s * fps))
+    before = tempo[max(0, change - int(8 * fps)) : change]
+    before = before[np.isfinite(before)]
+    if not len(before):
+        return float("nan")
+    target = rate * float(np.median(before))
+    near = np.zeros(len(tempo), bool)
+    for octave in (0.5, 1.0, 2.0):
+        near |= np.abs(tempo / (octave * target) - 1.0) < HEARD_WITHIN  # NaN compares False
+    hold = int(round(HEARD_HOLD_S * fps))
+    for t in range(change, len(tempo) - hold + 1):
+        if near[t : t + hold].all():
+            return (t - change) / fps
+    return float("nan")
 
 
 def alignment_row(with_music: Sequence[np.ndarray], without: Sequence[np.ndarray] | None, beats, fps) -> dict:

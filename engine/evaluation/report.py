@@ -220,12 +220,22 @@ def music_table(results: dict) -> list[str]:
             f"{t['recall']:.2f}, F1 {t['f1']:.2f} (+-70 ms)."
             + (
                 f" Played {t['stepped']['rate']:g}x faster from its middle (librosa's beats moved with it): "
-                f"F1 {t['stepped']['f1']:.2f}."
+                f"F1 {t['stepped']['f1']:.2f}; {_heard(t['stepped'].get('tempo_heard_s'))}."
                 if t.get("stepped")
                 else ""
             ),
         ]
     return lines + [""]
+
+
+def _heard(seconds: float | None) -> str:
+    """How soon the tracked tempo heard a tempo step, in words."""
+    from dany.engine.evaluation.musicality import HEARD_HOLD_S, HEARD_WITHIN
+
+    near = f"within {HEARD_WITHIN:.0%} of the new one"
+    if seconds is None:
+        return f"its tempo never stayed {near} for {HEARD_HOLD_S:g} s"
+    return f"its tempo {near} {seconds:.1f} s after the step (and for {HEARD_HOLD_S:g} s on)"
 
 
 def tempo_table(results: dict) -> list[str]:

@@ -277,22 +277,31 @@ def _tracker_f1(audio: np.ndarray, reference: np.ndarray, fps: float, rate: floa
     faster from its middle (the reference: librosa's beats moved with the music)."""
     import numpy as np
 
-    from dany.engine.evaluation.musicality import beat_f1, stepped_beats, tempo_stepped
-    from dany.engine.music.features import MusicConfig, music_features
-    from dany.engine.music.layout import BEAT, SAMPLE_RATE
+    from dany.engine.evaluation.musicality import (
+        beat_f1,
+        stepped_beats,
+        tempo_heard_after,
+        tempo_stepped,
+        tracked_tempo,
+    )
+    from dany.engine.music.features import MusicConfig
+    from dany.engine.music.layout import SAMPLE_RATE
 
     config = MusicConfig(fps=int(round(fps)))
 
-    def score(samples: np.ndarray, beats: np.ndarray) -> dict:
-        heard = np.flatnonzero(music_features(samples, config)[:, BEAT] > 0.5)
+    def score(samples: np.ndarray, beats: np.ndarray) -> tuple[dict, np.ndarray]:
+        heard, tempo = tracked_tempo(samples, config)
         p, r, f1 = beat_f1(heard / fps, np.asarray(beats) / fps)
-        return {"precision": p, "recall": r, "f1": f1, "seconds": len(samples) / SAMPLE_RATE}
+        return {"precision": p, "recall": r, "f1": f1, "seconds": len(samples) / SAMPLE_RATE}, tempo
 
-    tracker = {**score(audio, reference), "reference": "librosa"}
+    whole, _ = score(audio, reference)
+    tracker = {**whole, "reference": "librosa"}
     if rate != 1.0:
         change = len(audio) / SAMPLE_RATE / 2
         stepped = tempo_stepped(audio, SAMPLE_RATE, change, rate)
-        tracker["stepped"] = {"rate": rate, **score(stepped, stepped_beats(reference, change * fps, rate))}
+        scored, tempo = score(stepped, stepped_beats(reference, change * fps, rate))
+        heard_s = tempo_heard_after(tempo, fps, change, rate)
+        tracker["stepped"] = {"rate": rate, **scored, "tempo_heard_s": None if np.isnan(heard_s) else heard_s}
     return tracker
 
 
