@@ -27,6 +27,8 @@ import librosa
 import numpy as np
 
 from dany.engine.evaluation.metrics import beat_align_score
+from dany.engine.music.features import MusicConfig, StreamingMusicFeatures
+from dany.engine.music.layout import BEAT
 from dany.engine.runtime.rhythm import NULL_SHIFTS
 
 F1_TOLERANCE_S = 0.07  # mir_eval's beat F-measure window
@@ -71,13 +73,10 @@ def beat_f1(estimated_s: Sequence[float], reference_s: Sequence[float], toleranc
     return precision, recall, f1
 
 
-def tracked_tempo(samples: np.ndarray, config, unit: int = 8) -> tuple[np.ndarray, np.ndarray]:
+def tracked_tempo(samples: np.ndarray, config: MusicConfig, unit: int = 8) -> tuple[np.ndarray, np.ndarray]:
     """The streaming tracker as a sound card runs it, `unit` frames of audio at a time: its beat
     frames, and the tempo (BPM; NaN before it hears a pulse) it followed at each frame (read after
     each push, so for every frame of that push)."""
-    from dany.engine.music.features import StreamingMusicFeatures
-    from dany.engine.music.layout import BEAT
-
     features = StreamingMusicFeatures(config)
     block = unit * config.hop
     beats, tempo = [], []

@@ -50,7 +50,7 @@ if TYPE_CHECKING:
 
 _PHASE_STEP = 0.25  # frames between the phases a (re)lock tries
 _OFFSET_STEP = 0.04  # periods between the grid offsets a beat's correction tries
-RETIME = 0.3
+RETIME = 0.3  # a tempo this much away from the one the clock locked at: lock again at once
 # How much of the recency window's own lag bias (its autocorrelation, which falls with the lag and
 # so favours short periods) the tracker's rows are divided by: 1 flattens it and then hears Let's
 # Go Fishin' on its subdivisions (F1 0.25 against 0.55), 0 keeps it and hears a swing click track's

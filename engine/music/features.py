@@ -72,9 +72,8 @@ class MusicConfig:
     max_bpm: float = 240.0
     start_bpm: float = 120.0
     tempo_smoothing: float = 0.9  # per-frame weight of the old tempogram in the tempo estimate
-    tempo_window_s: float = (
-        9.0  # the tracker's tempo weighs onsets from 1 now to 0 this long ago (at most the tempogram)
-    )
+    # the tracker's tempo weighs the onsets from 1 now to 0 this long ago (at most the tempogram's)
+    tempo_window_s: float = 9.0
     comb_beats: int = 8  # teeth of the beat comb
     comb_decay: float = 0.9  # weight of each older tooth
     phase_gain: float = 0.4  # share of the comb's offset the beat clock takes at each beat
