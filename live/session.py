@@ -209,8 +209,13 @@ class MusicAligner:
         the next unit's rate from the beats heard by now (1 when not following)."""
         self._pull()
         if self.follower is not None:
-            self.rate = self.follower.next_rate(self.room_now, self.config.fps, self.unit_frames)
-            if self.follower.retime is not None:  # settled at a new tempo: hear since it began again
+            newest = self._tracked_interval()
+            self.rate = self.follower.next_rate(self.room_now, self.config.fps, self.unit_frames, newest)
+            # settled at a new tempo: hear since it began again; not on a sound card's own tempo, which
+            # the clock follows within 2 s: hearing those seconds again only joins two grids in the
+            # onsets, and 6-8 s later the partner stood still (12 seeds, 1.25x percussion: 0.25 steps
+            # a second at 6-8 s after the step, 1.50 not heard again; docs/design.md, "Which beats")
+            if self.follower.retime is not None and newest is None:
                 self.features.retime(*self.follower.retime)
         return self.rate
 
@@ -287,6 +292,17 @@ class MusicAligner:
         for i, (a, b) in enumerate(zip(lo, hi, strict=True)):
             col[i] = float(np.any(is_beat(np.arange(a, b))))
         return col
+
+    def _tracked_interval(self) -> float | None:
+        """The live input's beat interval now (room frames) as its tracker follows it, where the
+        follower hears that tracker's beats: their gaps show a new tempo only beats after the tracker
+        has heard it (a 1.25x step: the clock half-way 3.7 s after it on the gaps, 1.6 s on this)."""
+        if self.beats_heard or self._known is not None or self._room_features is None:
+            return None
+        if self._room_features.frames_out < TEMPOGRAM_FRAMES:
+            return None
+        bpm = self._room_features.tempo_bpm
+        return 60.0 * self.config.fps / bpm if math.isfinite(bpm) and bpm > 0 else None
 
     def _hear(self, rows: np.ndarray, spans: np.ndarray, tracked: np.ndarray) -> None:
         """The tempo follower hears the new beats at their room frames: OSC beats where they rule (the

@@ -786,8 +786,9 @@ def test_a_tempo_step_is_heard_again_at_the_clocks_rate_once_it_settles():
 
 def test_following_a_sound_card_the_clock_speeds_up_within_a_few_seconds_of_a_tempo_step():
     """Percussion heard on a sound card (no OSC beats, no file) at 110 BPM, 1.25x faster from 16 s:
-    the clock stays at 1 before the step and runs 1.2x or more from 5 s after it to the end (measured
-    4.1 s; 8.2 s while the tracker read the features' 12.8 s tempogram, centred 6.4 s back)."""
+    the clock stays at 1 before the step and runs over 1.15x from 3 s after it to the end (the clock
+    reading the tracker's tempo; on the tracker's beat gaps alone it passes 1.15 only about 4 s after
+    the step, and 8 s while the tracker read the features' 12.8 s tempogram, centred 6.4 s back)."""
     change, seconds = 16.0, 30.0
     before = np.arange(0.5, change, 60 / 110)
     after = before[-1] + np.arange(1, 80) * 60 / 137.5
@@ -805,7 +806,7 @@ def test_following_a_sound_card_the_clock_speeds_up_within_a_few_seconds_of_a_te
         aligner.units(1)
     times, paces = np.array(times), np.array(paces)
     assert (paces[times < change] == 1.0).all()
-    assert paces[times > change + 5.0].min() > 1.2
+    assert paces[times > change + 3.0].min() > 1.15
 
 
 def test_a_pass_of_the_engine_thread_that_fails_is_counted_and_the_thread_goes_on(model):

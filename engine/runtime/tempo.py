@@ -12,7 +12,8 @@ and nothing changes.
 
 The rate of each unit is set when the unit begins, from the beats heard by then (causal, as
 live): the piece's tempo is that of its first `REFERENCE_BEATS` beats, the tempo now that of
-the last `NOW_BEATS` (`interval`: a line through them); their ratio is moved by octaves where that
+the last `NOW_BEATS` (`interval`: a line through them; from a sound card, the streaming tracker's
+own tempo, which its beats show only some beats later); their ratio is moved by octaves where that
 lands within the time warps the pairs were trained with (`SLOWEST`..`FASTEST`: a tempo twice
 as fast is stepped on every other beat), else held within them, read as 1 within `BAND`, and
 eased in over `EASE_S`; when the beats stop (`QUIET_BEATS`), the clock goes back to 1. Once the
@@ -87,22 +88,29 @@ class TempoClock:
         self.aim = 1.0  # the rate the beats asked for at the last step
         self.reference: float | None = None  # the piece's beat interval (frames)
 
-    def target(self, beats: np.ndarray, now: float | None = None) -> float:
+    def target(self, beats: np.ndarray, now: float | None = None, newest: float | None = None) -> float:
         """The rate the beats heard so far (sorted frames) ask for at frame `now`: the piece's interval
-        over the newest; 1 once `QUIET_BEATS` intervals pass with no beat (the music stopped)."""
+        over the newest (that of the last `NOW_BEATS`, or `newest` frames where the beats' source
+        knows its tempo before its beats show it and the two differ by more than `BAND`); 1 once `QUIET_BEATS` intervals pass with no beat
+        (the music stopped)."""
         beats = np.unique(np.asarray(beats, dtype=np.float64))
         if self.reference is None:
             if len(beats) < REFERENCE_BEATS:
                 return 1.0
             self.reference = interval(beats[:REFERENCE_BEATS])
-        newest = interval(beats[-NOW_BEATS:])
+        from_beats = interval(beats[-NOW_BEATS:])
+        if newest is None or abs(math.log(newest / from_beats)) <= math.log1p(BAND):
+            newest = from_beats  # once the beats agree, theirs: a line through them is finer
         if now is not None and now - beats[-1] > QUIET_BEATS * newest:
             return 1.0
         return rate_for(self.reference / newest)
 
-    def step(self, beats: np.ndarray, span_s: float, now: float | None = None) -> float:
-        """The rate of a unit lasting about span_s that begins at frame `now`, after the beats heard."""
-        target = self.aim = self.target(beats, now)
+    def step(
+        self, beats: np.ndarray, span_s: float, now: float | None = None, newest: float | None = None
+    ) -> float:
+        """The rate of a unit lasting about span_s that begins at frame `now`, after the beats heard
+        (`newest`: see `target`)."""
+        target = self.aim = self.target(beats, now, newest)
         self.rate += (target - self.rate) * min(1.0, span_s / EASE_S)
         if abs(target - self.rate) < ARRIVED:
             self.rate = target  # back at 1, a model frame is a room frame again, exactly
@@ -141,11 +149,13 @@ class TempoFollower:
                     self._gaps.append(gap)
             self._recent.append(float(beat))
 
-    def next_rate(self, now: float, fps: float, unit: int) -> float:
+    def next_rate(self, now: float, fps: float, unit: int, newest: float | None = None) -> float:
         """The rate of the unit after the room frame `now` (where the unit before it ended); `retime`
-        says whether what was heard should be heard again at it."""
+        says whether what was heard should be heard again at it. `newest`: the beat interval (frames)
+        now, where the beats come from a tracker that knows it before its beats show it (a sound
+        card's: `BeatTracker.tempo_bpm`); else read from the last `NOW_BEATS` beats."""
         beats = np.asarray(self._first + list(self._recent), dtype=np.float64)
-        rate = self.clock.step(beats, unit / fps / self.clock.rate, now)
+        rate = self.clock.step(beats, unit / fps / self.clock.rate, now, newest)
         self.retime = None
         moved = abs(math.log(rate / self._heard_at)) > math.log1p(REHEAR_MOVE)
         if moved and self._since is not None and abs(self.clock.aim / rate - 1.0) <= SETTLED:
