@@ -91,8 +91,8 @@ class TempoClock:
     def target(self, beats: np.ndarray, now: float | None = None, newest: float | None = None) -> float:
         """The rate the beats heard so far (sorted frames) ask for at frame `now`: the piece's interval
         over the newest (that of the last `NOW_BEATS`, or `newest` frames where the beats' source
-        knows its tempo before its beats show it and the two differ by more than `BAND`); 1 once `QUIET_BEATS` intervals pass with no beat
-        (the music stopped)."""
+        knows its tempo before its beats show it and the two differ by more than `BAND`); 1 once
+        `QUIET_BEATS` intervals pass with no beat (the music stopped)."""
         beats = np.unique(np.asarray(beats, dtype=np.float64))
         if self.reference is None:
             if len(beats) < REFERENCE_BEATS:
