@@ -209,13 +209,10 @@ class MusicAligner:
         the next unit's rate from the beats heard by now (1 when not following)."""
         self._pull()
         if self.follower is not None:
-            newest = self._tracked_interval()
-            self.rate = self.follower.next_rate(self.room_now, self.config.fps, self.unit_frames, newest)
-            # settled at a new tempo: hear since it began again; not on a sound card's own tempo, which
-            # the clock follows within 2 s: hearing those seconds again only joins two grids in the
-            # onsets, and 6-8 s later the partner stood still (12 seeds, 1.25x percussion: 0.25 steps
-            # a second at 6-8 s after the step, 1.50 not heard again; docs/design.md, "Which beats")
-            if self.follower.retime is not None and newest is None:
+            self.rate = self.follower.next_rate(
+                self.room_now, self.config.fps, self.unit_frames, self._tracked_interval()
+            )
+            if self.follower.retime is not None:  # settled at a new tempo: hear since it began again
                 self.features.retime(*self.follower.retime)
         return self.rate
 
@@ -297,12 +294,23 @@ class MusicAligner:
         """The live input's beat interval now (room frames) as its tracker follows it, where the
         follower hears that tracker's beats: their gaps show a new tempo only beats after the tracker
         has heard it (a 1.25x step: the clock half-way 3.7 s after it on the gaps, 1.6 s on this)."""
-        if self.beats_heard or self._known is not None or self._room_features is None:
-            return None
-        if self._room_features.frames_out < TEMPOGRAM_FRAMES:
+        if not self._follows_tracker:
             return None
         bpm = self._room_features.tempo_bpm
         return 60.0 * self.config.fps / bpm if math.isfinite(bpm) and bpm > 0 else None
+
+    @property
+    def _follows_tracker(self) -> bool:
+        """Whether the tempo follower hears the live input's own tracked beats now: no OSC beats, no
+        file, and the tracker has heard a whole tempogram (before that its beats are not yet the
+        music's: on Vibe Ace its first beats come 1.2x too fast, and the clock took them as the
+        piece's tempo)."""
+        return (
+            not self.beats_heard
+            and self._known is None
+            and self._room_features is not None
+            and self._room_features.frames_out >= TEMPOGRAM_FRAMES
+        )
 
     def _hear(self, rows: np.ndarray, spans: np.ndarray, tracked: np.ndarray) -> None:
         """The tempo follower hears the new beats at their room frames: OSC beats where they rule (the
@@ -312,10 +320,7 @@ class MusicAligner:
         elif self._known is not None:
             at = np.arange(int(np.ceil(spans[0] - 1e-9)), int(np.ceil(spans[-1] - 1e-9)))
             self.follower.hear(at[self._known_at(at)])
-        elif self._room_features.frames_out >= TEMPOGRAM_FRAMES:
-            # before its tempogram has heard a whole window the tracker's beats are not yet the
-            # music's (on Vibe Ace its first beats come 1.2x too fast, and the clock took them as the
-            # piece's tempo)
+        elif self._follows_tracker:
             self.follower.hear(tracked)
 
     def _append(self, rows: np.ndarray) -> None:

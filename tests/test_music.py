@@ -202,16 +202,13 @@ def test_the_tracked_tempo_hears_a_tempo_step_within_a_few_seconds() -> None:
     """Percussion at 110 BPM, 1.25x faster (137.5) from 20 s: the streaming tracker's tempo holds 110
     before the step and reads 137.5 from 2.5 s after it (measured 1.3 s; the features' own tempogram,
     which the tracker read until 2026-12-25, 5.6 s)."""
+    from dany.engine.evaluation.musicality import tracked_tempo
     from dany.engine.music.beatgrid import render_percussion
 
     before = np.arange(0.5, 20.0, 60 / 110)
     after = before[-1] + np.arange(1, 60) * 60 / 137.5
     audio = render_percussion(np.concatenate([before, after[after < 32.0]]), 32.0, CONFIG.sample_rate)
-    extractor = StreamingMusicFeatures(CONFIG)
-    hop, tempo = 8 * CONFIG.hop, []
-    for i in range(0, len(audio), hop):
-        tempo += [extractor.tempo_bpm] * len(extractor.push(audio[i : i + hop]))
-    tempo = np.array(tempo)
+    _, tempo = tracked_tempo(audio, CONFIG)
     fps = CONFIG.fps
     assert np.abs(tempo[12 * fps : 20 * fps] / 110 - 1).max() < 0.04
     assert np.abs(tempo[int(22.5 * fps) :] / 137.5 - 1).max() < 0.04

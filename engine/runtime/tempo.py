@@ -153,7 +153,8 @@ class TempoFollower:
         """The rate of the unit after the room frame `now` (where the unit before it ended); `retime`
         says whether what was heard should be heard again at it. `newest`: the beat interval (frames)
         now, where the beats come from a tracker that knows it before its beats show it (a sound
-        card's: `BeatTracker.tempo_bpm`); else read from the last `NOW_BEATS` beats."""
+        card's: `BeatTracker.tempo_bpm`; nothing is heard again then); else read from the last
+        `NOW_BEATS` beats."""
         beats = np.asarray(self._first + list(self._recent), dtype=np.float64)
         rate = self.clock.step(beats, unit / fps / self.clock.rate, now, newest)
         self.retime = None
@@ -163,7 +164,12 @@ class TempoFollower:
             # what is heard from now on lie on one grid (0.7 % apart, 1.241 against 1.25, the
             # tempogram's peaks drift a frame apart over its window, and the partner stopped stepping)
             rate = self.clock.rate = self.clock.aim
-            self.retime, self._heard_at = (self._since, rate), rate
+            self._heard_at = rate
+            # Not heard again on a source's own tempo (`newest`), which the clock follows within
+            # 2 s: hearing those seconds again only joins two grids in the onsets, and 6-8 s later
+            # the partner stood still (12 seeds, 1.25x percussion on a sound card: 0.25 steps a
+            # second 6-8 s after the step, 1.50 not heard again; docs/design.md, "Which beats").
+            self.retime = (self._since, rate) if newest is None else None
         return rate
 
 
